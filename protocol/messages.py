@@ -1,0 +1,337 @@
+"""The messages of SeReS protocol v1, as typed dataclasses.
+
+Each message class carries its wire ``TYPE`` code and a ``LAYOUT``: the ordered ``(field, struct-code)``
+pairs of its fixed part, little-endian. Classes with a ``TAIL`` end in a variable-length array of uint16
+(raw ADC samples). ``protocol/SPEC.md`` is the normative description; this table is the same thing in code,
+and ``SCHEMA_HASH`` is computed from it, so any change to a layout changes the hash.
+
+Units on the wire: angles in centidegrees (int16), times in milliseconds (uint32), brightness in raw ADC
+counts (uint16, 10-bit). The dataclasses keep the wire units; the client converts to degrees.
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, field, fields
+from enum import IntEnum
+from typing import ClassVar
+
+PROTOCOL_VERSION = 1
+MAX_PAYLOAD = 64  # bytes of body, excluding the 4-byte header and the 2-byte CRC
+HEADER = struct.Struct("<BBH")  # version, type, seq
+MAX_RAW_READ = 28  # samples that fit in one READING_RAW body
+MAX_SWEEP_SAMPLES = 24  # samples per point that fit in one SAMPLE body
+
+
+class Axis(IntEnum):
+    YAW = 0
+    PITCH = 1
+
+
+class ErrorCode(IntEnum):
+    """Codes carried by ERROR. See SPEC.md §6."""
+
+    BAD_VERSION = 1  # header version is not 1
+    UNKNOWN_TYPE = 2  # message type not known to this firmware
+    BAD_LENGTH = 3  # body length does not match the type's layout
+    OUT_OF_RANGE = 4  # an argument is outside its range (e.g. MOVE beyond the servo limits)
+    BUSY = 5  # a sweep is running; only PING, STATUS, ABORT, HELLO are served
+    BAD_ARGUMENT = 6  # an argument is malformed (zero step, n = 0, unknown face, unknown key)
+    NOT_SUPPORTED = 7  # a known, optional command this firmware does not implement
+    INTERNAL = 8  # firmware fault
+
+
+class ConfigKey(IntEnum):
+    SERVO_SPEED = 1  # centidegrees per second, 100..60000
+    SETTLE_MS = 2  # milliseconds after motion ends before the reply / first sample, 0..5000
+    ADC_AVERAGING = 3  # ADC conversions averaged into each reported sample, 1..64
+
+
+class SweepStatus(IntEnum):
+    COMPLETE = 0
+    ABORTED = 1
+    ERROR = 2
+
+
+@dataclass(frozen=True)
+class Message:
+    TYPE: ClassVar[int]
+    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = ()
+    TAIL: ClassVar[str | None] = None  # name of a trailing uint16 array field
+
+    @classmethod
+    def struct(cls) -> struct.Struct:
+        return struct.Struct("<" + "".join(code for _, code in cls.LAYOUT))
+
+
+# --- requests (host -> module), types 0x01..0x3F ----------------------------------------------------------
+@dataclass(frozen=True)
+class HelloRequest(Message):
+    TYPE: ClassVar[int] = 0x01
+    LAYOUT: ClassVar = (("host_version", "B"),)
+    host_version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class Ping(Message):
+    TYPE: ClassVar[int] = 0x02
+    LAYOUT: ClassVar = (("token", "I"),)
+    token: int = 0
+
+
+@dataclass(frozen=True)
+class Move(Message):
+    TYPE: ClassVar[int] = 0x03
+    LAYOUT: ClassVar = (("yaw_cdeg", "h"), ("pitch_cdeg", "h"))
+    yaw_cdeg: int = 0
+    pitch_cdeg: int = 0
+
+
+@dataclass(frozen=True)
+class Read(Message):
+    TYPE: ClassVar[int] = 0x04
+    LAYOUT: ClassVar = (("face", "B"), ("n", "H"))
+    face: int = 0
+    n: int = 1
+
+
+@dataclass(frozen=True)
+class Sweep(Message):
+    TYPE: ClassVar[int] = 0x05
+    LAYOUT: ClassVar = (
+        ("axis", "B"),
+        ("face", "B"),
+        ("start_cdeg", "h"),
+        ("stop_cdeg", "h"),
+        ("step_cdeg", "h"),
+        ("other_cdeg", "h"),
+        ("samples", "B"),
+        ("settle_ms", "H"),
+        ("first_index", "H"),
+    )
+    axis: int = Axis.YAW
+    face: int = 0
+    start_cdeg: int = -5000
+    stop_cdeg: int = 5000
+    step_cdeg: int = 100
+    other_cdeg: int = 0
+    samples: int = 1
+    settle_ms: int = 0
+    first_index: int = 0
+
+
+@dataclass(frozen=True)
+class Abort(Message):
+    TYPE: ClassVar[int] = 0x06
+
+
+@dataclass(frozen=True)
+class StatusRequest(Message):
+    TYPE: ClassVar[int] = 0x07
+
+
+@dataclass(frozen=True)
+class ConfigGet(Message):
+    TYPE: ClassVar[int] = 0x08
+    LAYOUT: ClassVar = (("key", "B"),)
+    key: int = ConfigKey.SERVO_SPEED
+
+
+@dataclass(frozen=True)
+class ConfigSet(Message):
+    TYPE: ClassVar[int] = 0x09
+    LAYOUT: ClassVar = (("key", "B"), ("value", "i"))
+    key: int = ConfigKey.SERVO_SPEED
+    value: int = 0
+
+
+# --- replies and stream frames (module -> host), types 0x80..0xFF -----------------------------------------
+@dataclass(frozen=True)
+class Hello(Message):
+    TYPE: ClassVar[int] = 0x81
+    LAYOUT: ClassVar = (
+        ("protocol_version", "B"),
+        ("schema_hash", "I"),
+        ("fw_major", "B"),
+        ("fw_minor", "B"),
+        ("fw_patch", "B"),
+        ("module_id", "H"),
+        ("adc_bits", "B"),
+        ("yaw_min_cdeg", "h"),
+        ("yaw_max_cdeg", "h"),
+        ("pitch_min_cdeg", "h"),
+        ("pitch_max_cdeg", "h"),
+        ("dock_faces", "B"),
+        ("boot_count", "H"),
+    )
+    protocol_version: int = PROTOCOL_VERSION
+    schema_hash: int = 0
+    fw_major: int = 0
+    fw_minor: int = 0
+    fw_patch: int = 0
+    module_id: int = 0
+    adc_bits: int = 10
+    yaw_min_cdeg: int = -5000
+    yaw_max_cdeg: int = 5000
+    pitch_min_cdeg: int = -5000
+    pitch_max_cdeg: int = 5000
+    dock_faces: int = 4
+    boot_count: int = 0
+
+
+@dataclass(frozen=True)
+class Pong(Message):
+    TYPE: ClassVar[int] = 0x82
+    LAYOUT: ClassVar = (("token", "I"), ("uptime_ms", "I"))
+    token: int = 0
+    uptime_ms: int = 0
+
+
+@dataclass(frozen=True)
+class Moved(Message):
+    TYPE: ClassVar[int] = 0x83
+    LAYOUT: ClassVar = (("yaw_cdeg", "h"), ("pitch_cdeg", "h"), ("uptime_ms", "I"))
+    yaw_cdeg: int = 0
+    pitch_cdeg: int = 0
+    uptime_ms: int = 0
+
+
+@dataclass(frozen=True)
+class ReadingRaw(Message):
+    TYPE: ClassVar[int] = 0x84
+    LAYOUT: ClassVar = (("face", "B"), ("uptime_ms", "I"))
+    TAIL: ClassVar = "samples"
+    face: int = 0
+    uptime_ms: int = 0
+    samples: tuple[int, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class ReadingStats(Message):
+    TYPE: ClassVar[int] = 0x85
+    LAYOUT: ClassVar = (
+        ("face", "B"),
+        ("uptime_ms", "I"),
+        ("count", "H"),
+        ("sum", "I"),
+        ("sum_sq", "I"),
+        ("min", "H"),
+        ("max", "H"),
+    )
+    face: int = 0
+    uptime_ms: int = 0
+    count: int = 0
+    sum: int = 0
+    sum_sq: int = 0
+    min: int = 0
+    max: int = 0
+
+
+@dataclass(frozen=True)
+class Sample(Message):
+    TYPE: ClassVar[int] = 0x86
+    LAYOUT: ClassVar = (
+        ("index", "H"),
+        ("yaw_cdeg", "h"),
+        ("pitch_cdeg", "h"),
+        ("face", "B"),
+        ("uptime_ms", "I"),
+    )
+    TAIL: ClassVar = "samples"
+    index: int = 0
+    yaw_cdeg: int = 0
+    pitch_cdeg: int = 0
+    face: int = 0
+    uptime_ms: int = 0
+    samples: tuple[int, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class Done(Message):
+    TYPE: ClassVar[int] = 0x87
+    LAYOUT: ClassVar = (("points", "H"), ("sent", "H"), ("status", "B"))
+    points: int = 0
+    sent: int = 0
+    status: int = SweepStatus.COMPLETE
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    TYPE: ClassVar[int] = 0x88
+    LAYOUT: ClassVar = (("acked_type", "B"),)
+    acked_type: int = 0
+
+
+@dataclass(frozen=True)
+class Status(Message):
+    TYPE: ClassVar[int] = 0x89
+    LAYOUT: ClassVar = (
+        ("yaw_cdeg", "h"),
+        ("pitch_cdeg", "h"),
+        ("busy", "B"),
+        ("uptime_ms", "I"),
+        ("frames_rx", "I"),
+        ("frames_tx", "I"),
+        ("crc_errors", "I"),
+        ("framing_errors", "I"),
+        ("overruns", "I"),
+        ("unknown_types", "I"),
+    )
+    yaw_cdeg: int = 0
+    pitch_cdeg: int = 0
+    busy: int = 0
+    uptime_ms: int = 0
+    frames_rx: int = 0
+    frames_tx: int = 0
+    crc_errors: int = 0
+    framing_errors: int = 0
+    overruns: int = 0
+    unknown_types: int = 0
+
+
+@dataclass(frozen=True)
+class Config(Message):
+    TYPE: ClassVar[int] = 0x8A
+    LAYOUT: ClassVar = (("key", "B"), ("value", "i"))
+    key: int = ConfigKey.SERVO_SPEED
+    value: int = 0
+
+
+@dataclass(frozen=True)
+class Error(Message):
+    TYPE: ClassVar[int] = 0xFF
+    LAYOUT: ClassVar = (("code", "B"), ("ref_type", "B"), ("ref_seq", "H"), ("detail", "h"))
+    code: int = ErrorCode.INTERNAL
+    ref_type: int = 0
+    ref_seq: int = 0
+    detail: int = 0
+
+
+MESSAGES: tuple[type[Message], ...] = (
+    HelloRequest, Ping, Move, Read, Sweep, Abort, StatusRequest, ConfigGet, ConfigSet,
+    Hello, Pong, Moved, ReadingRaw, ReadingStats, Sample, Done, Ack, Status, Config, Error,
+)  # fmt: skip
+BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES}
+
+# Requests that may be re-sent after a timeout without changing the outcome (SPEC.md §7).
+IDEMPOTENT: frozenset[type[Message]] = frozenset(
+    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort}
+)
+
+
+def schema_text() -> str:
+    """The canonical text the schema hash is computed over: one line per message, in type order."""
+    lines = []
+    for m in sorted(MESSAGES, key=lambda m: m.TYPE):
+        body = ",".join(f"{name}:{code}" for name, code in m.LAYOUT)
+        tail = f";{m.TAIL}:H*" if m.TAIL else ""
+        lines.append(f"{m.TYPE:02X} {m.__name__} {body}{tail}")
+    return f"seres-protocol v{PROTOCOL_VERSION}\n" + "\n".join(lines) + "\n"
+
+
+SCHEMA_HASH: int = binascii.crc32(schema_text().encode("ascii")) & 0xFFFFFFFF
+
+
+def field_names(cls: type[Message]) -> list[str]:
+    return [f.name for f in fields(cls)]

@@ -1,0 +1,248 @@
+"""The ``seres-hil`` command line.
+
+Every command has ``--help`` and ``--json`` (one JSON object on stdout). ``--port`` takes a device path or
+any pyserial URL (``socket://``, ``rfc2217://``, ``loop://``, ``mock://?preset=bench``); the environment
+variable ``SERES_PORT`` sets its default. Exit codes: 0 success, 1 a failed verdict or an interrupted run,
+2 a usage, port, file or device error (one line on stderr naming what is at fault).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from typing import Callable, Sequence
+
+from . import __version__
+from .link import LinkError, Module, available_ports
+
+EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit 2."""
+
+
+def _emit(args: argparse.Namespace, obj: dict, text: str | Callable[[], str]) -> None:
+    if getattr(args, "json", False):
+        print(json.dumps(obj, default=str))
+    else:
+        print(text() if callable(text) else text)
+
+
+def _port(args: argparse.Namespace) -> str:
+    port = args.port or os.environ.get("SERES_PORT")
+    if not port:
+        raise CliError("no port given: pass --port PATH|URL or set SERES_PORT (see `seres-hil ports`)")
+    return port
+
+
+def _open(args: argparse.Namespace) -> Module:
+    return Module(_port(args), timeout=args.timeout, retries=args.retries).open()
+
+
+def _pose(text: str) -> tuple[float, float]:
+    try:
+        y, p = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
+    return y, p
+
+
+# --- commands -----------------------------------------------------------------------------------------
+def cmd_ports(args: argparse.Namespace) -> int:
+    ports = available_ports()
+    _emit(args, {"ports": ports}, lambda: "\n".join(ports) if ports else "no serial ports found "
+          "(pseudo-terminals such as the mock's /dev/pts/N are not listed)")
+    return EXIT_OK
+
+
+def cmd_hello(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        ident = mod.identity
+        assert ident is not None
+        d = ident.to_dict() | {"port": mod.port}
+        _emit(args, d, lambda: "\n".join(f"{k:17s} {v}" for k, v in d.items()))
+    return EXIT_OK
+
+
+def cmd_ping(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        rtts = [mod.ping() * 1e6 for _ in range(args.count)]
+        rtts.sort()
+        stats = {
+            "count": len(rtts),
+            "rtt_min_us": rtts[0],
+            "rtt_median_us": statistics.median(rtts),
+            "rtt_p99_us": rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))],
+            "rtt_max_us": rtts[-1],
+            "retries": mod.counters.retries,
+            "port": mod.port,
+        }
+        _emit(args, stats, lambda: (
+            f"{stats['count']} pings to {mod.port}: min {stats['rtt_min_us']:.0f} µs, median "
+            f"{stats['rtt_median_us']:.0f} µs, p99 {stats['rtt_p99_us']:.0f} µs, max {stats['rtt_max_us']:.0f} µs"))
+    return EXIT_OK
+
+
+def cmd_move(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        try:
+            mod.check_pose(args.yaw, args.pitch)
+        except ValueError as e:
+            raise CliError(str(e)) from None
+        pose = mod.move(args.yaw, args.pitch)
+        d = {"commanded": [args.yaw, args.pitch], "reported": [pose.yaw, pose.pitch]}
+        _emit(args, d, f"moved to yaw {pose.yaw:+.2f}°, pitch {pose.pitch:+.2f}° "
+                       f"(commanded {args.yaw:+.2f}°, {args.pitch:+.2f}°)")
+    return EXIT_OK
+
+
+def cmd_read(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        try:
+            r = mod.read(args.n, face=args.face)
+        except ValueError as e:
+            raise CliError(str(e)) from None
+        d = {"face": r.face, "count": r.count, "mean": r.mean, "std": r.std, "min": r.min, "max": r.max,
+             "device_time_ms": r.device_time_ms, "samples": list(r.samples) if r.samples else None}
+        _emit(args, d, lambda: (f"face {r.face}: {r.count} samples, mean {r.mean:.2f} counts, std {r.std:.2f}, "
+                                f"min {r.min}, max {r.max}" + (f"\n{list(r.samples)}" if r.samples else "")))
+    return EXIT_OK
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        d = mod.status()
+        _emit(args, d, lambda: "\n".join(f"{k:15s} {v}" for k, v in d.items()))
+    return EXIT_OK
+
+
+def cmd_abort(args: argparse.Namespace) -> int:
+    with _open(args) as mod:
+        mod.abort()
+        _emit(args, {"aborted": True}, "aborted; servos parked at 0°, 0°")
+    return EXIT_OK
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from .monitor import monitor
+
+    return monitor(args)
+
+
+def cmd_mock(args: argparse.Namespace, rest: list[str]) -> int:
+    from mock_device.cli import main as mock_main
+
+    return mock_main(rest)
+
+
+def _delegate(module: str, func: str) -> Callable[[argparse.Namespace, list[str]], int]:
+    def run(args: argparse.Namespace, rest: list[str]) -> int:
+        import importlib
+
+        return getattr(importlib.import_module(module), func)(rest)
+
+    return run
+
+
+# Commands whose argument parsing lives in their own module (they get the raw argv after the name).
+DELEGATED: dict[str, tuple[Callable[[argparse.Namespace, list[str]], int], str]] = {
+    "mock": (cmd_mock, "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
+}
+
+
+def _register_delegates() -> None:
+    """Add delegated commands whose modules exist in this checkout."""
+    import importlib.util
+
+    candidates = {
+        "sweep": ("seres_hil.sweep", "main", "run a calibration sweep (1D yaw/pitch or a 2D raster)"),
+        "calibrate": ("seres_hil.calibrate", "calibrate_main", "fit a sensor model from sweep files"),
+        "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
+        "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
+        "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
+        "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
+        "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
+        "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
+        "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
+        "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
+    }
+    for name, (mod, func, help_) in candidates.items():
+        if importlib.util.find_spec(mod) is not None:
+            DELEGATED[name] = (_delegate(mod, func), help_)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="seres-hil",
+        description="Hardware-in-the-loop tool for the SeReS module's IR docking detector: talk to a module "
+        "(real or mock), sweep and calibrate its sensor model, localize a beacon, and watch it all in a browser.",
+        epilog="Start with `seres-hil demo`. Ports: a device path (/dev/ttyUSB0) or a URL: socket://HOST:PORT, "
+        "rfc2217://HOST:PORT, loop://, mock://?preset=bench&source=17,17&seed=1&time_scale=0. "
+        "SERES_PORT sets the default port. Exit codes: 0 ok, 1 failed verdict or interrupted, 2 error.",
+    )
+    parser.add_argument("--version", action="version", version=f"seres-hil {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name: str, func: Callable, help_: str, port: bool = True) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(func=func)
+        sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        if port:
+            sp.add_argument("--port", help="device path or pyserial URL (default: $SERES_PORT)")
+            sp.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s (default 0.25)")
+            sp.add_argument("--retries", type=int, default=3, help="re-sends of idempotent requests (default 3)")
+        return sp
+
+    add("ports", cmd_ports, "list the serial ports that exist", port=False)
+    add("hello", cmd_hello, "handshake and print the module's identity")
+    sp = add("ping", cmd_ping, "round-trip time statistics")
+    sp.add_argument("-c", "--count", type=int, default=100, help="number of pings (default 100)")
+    sp = add("move", cmd_move, "move the servos to YAW PITCH (degrees)")
+    sp.add_argument("yaw", type=float, help="yaw, degrees (−50..50 on SeReS)")
+    sp.add_argument("pitch", type=float, help="pitch, degrees (−50..50 on SeReS)")
+    sp = add("read", cmd_read, "read ADC samples from a dock face")
+    sp.add_argument("-n", type=int, default=8, help="samples (1..4096; raw values for n ≤ 28; default 8)")
+    sp.add_argument("--face", type=int, default=0, help="dock face 0..3 (default 0)")
+    add("status", cmd_status, "pose, busy flag and the module's link counters")
+    add("abort", cmd_abort, "stop any sweep and park the servos")
+    sp = add("monitor", cmd_monitor, "decode and print frames from a capture file or a live port")
+    sp.add_argument("capture", nargs="?", help="capture file of raw bytes (omit to listen on --port)")
+    sp.add_argument("--duration", type=float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
+    sp.add_argument("--send-hello", action="store_true", help="send HELLO_REQ first so a live port says something")
+    for name, (func, help_) in DELEGATED.items():
+        sp = sub.add_parser(name, help=help_, add_help=False)
+        sp.set_defaults(delegate=func)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    _register_delegates()
+    parser = build_parser()
+    if argv and argv[0] in DELEGATED:
+        try:
+            return DELEGATED[argv[0]][0](argparse.Namespace(), argv[1:])
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return EXIT_FAIL
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_ERROR
+    try:
+        return args.func(args)
+    except (CliError, LinkError, ValueError) as e:
+        print(f"seres-hil {args.command}: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_FAIL
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,627 @@
+"""The host side of the link: open a port, handshake, and drive the module (``Module``).
+
+``Module`` opens anything pyserial opens — a device path (``/dev/ttyUSB0``), ``socket://host:port``,
+``rfc2217://``, ``loop://`` and our in-process ``mock://`` — and talks protocol v1 (``protocol/SPEC.md``):
+
+* every request gets the next sequence number and waits for the reply with the same number;
+* idempotent requests are re-sent with the same seq after a timeout, a bounded number of times (the module
+  suppresses duplicates, so a re-sent MOVE moves once);
+* a sweep's SAMPLE stream is checked point by point against the plan: a gap (lost frame), a module reset or
+  a disconnect stops the stream, and the sweep is re-issued from the first missing point, so the caller sees
+  every point exactly once, in order, each with the pose the module reported for it.
+
+Degrees in, degrees out; ADC counts as integers. The host never learns anything the wire does not carry.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+import serial
+import serial.tools.list_ports
+
+import protocol as p
+from protocol import messages as m
+
+DEFAULT_TIMEOUT_S = 0.25
+DEFAULT_RETRIES = 3
+DEFAULT_SPEED_CDEG_S = 20000
+DEFAULT_SETTLE_MS = 30
+
+if "mock_device" not in serial.protocol_handler_packages:
+    # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
+    serial.protocol_handler_packages.append("mock_device")
+
+
+# --- errors -------------------------------------------------------------------------------------------
+class LinkError(Exception):
+    """Any failure of the link. ``str(e)`` is one line that names the port and what went wrong."""
+
+
+class PortError(LinkError):
+    """The port cannot be opened (missing, busy, not permitted, bad URL)."""
+
+
+class DeviceTimeout(LinkError):
+    """No reply after all retries."""
+
+
+class DeviceError(LinkError):
+    """The module answered ERROR."""
+
+    def __init__(self, message: str, code: int, detail: int):
+        super().__init__(message)
+        self.code = code
+        self.detail = detail
+
+
+class HandshakeError(LinkError):
+    """The module speaks another protocol version or schema."""
+
+
+class SweepAborted(LinkError):
+    """A sweep was aborted (by ``request_abort``, ABORT from elsewhere, or the caller stopping early)."""
+
+
+class Disconnected(LinkError):
+    """The port went away and did not come back in time."""
+
+
+def available_ports() -> list[str]:
+    """Device paths of the serial ports that exist (``serial.tools.list_ports``; ptys are not listed)."""
+    return sorted(pi.device for pi in serial.tools.list_ports.comports())
+
+
+def port_error(port: str, reason: str) -> PortError:
+    ports = available_ports()
+    listing = ", ".join(ports) if ports else "none found"
+    return PortError(f"cannot open port {port}: {reason}; ports that exist: {listing}")
+
+
+# --- results ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Pose:
+    """A servo pose in degrees."""
+
+    yaw: float
+    pitch: float
+
+
+@dataclass(frozen=True)
+class Identity:
+    """What the module said in HELLO, in host units (degrees)."""
+
+    protocol_version: int
+    schema_hash: int
+    firmware: str
+    module_id: int
+    adc_bits: int
+    yaw_limits: tuple[float, float]
+    pitch_limits: tuple[float, float]
+    dock_faces: int
+    boot_count: int
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["schema_hash"] = f"0x{self.schema_hash:08X}"
+        return d
+
+
+@dataclass(frozen=True)
+class Reading:
+    """``n`` ADC samples from one face. ``samples`` is None when only statistics came (n > 28)."""
+
+    face: int
+    count: int
+    mean: float
+    std: float
+    min: int
+    max: int
+    device_time_ms: int
+    samples: tuple[int, ...] | None = None
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One point of a sweep: its plan index, the reported pose (degrees) and the raw samples (counts)."""
+
+    index: int
+    yaw: float
+    pitch: float
+    face: int
+    samples: tuple[int, ...]
+    device_time_ms: int
+
+
+@dataclass
+class LinkCounters:
+    """Host-side link statistics, for the CLI, the runner and the dashboard."""
+
+    frames_tx: int = 0
+    frames_rx: int = 0
+    crc_errors: int = 0
+    framing_errors: int = 0
+    other_errors: int = 0
+    retries: int = 0
+    timeouts: int = 0
+    stale_frames: int = 0
+    lost_samples: int = 0
+    duplicate_samples: int = 0
+    sweep_restarts: int = 0
+    resets_seen: int = 0
+    reconnects: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def deg_to_cdeg(deg: float) -> int:
+    return int(round(deg * 100.0))
+
+
+def cdeg_to_deg(cdeg: int) -> float:
+    return cdeg / 100.0
+
+
+# --- the module -----------------------------------------------------------------------------------------
+class Module:
+    """A SeReS module on a port. Use as a context manager: it opens the port and handshakes.
+
+    ``port``: a path or pyserial URL (``SERES_PORT`` is the CLI's default). ``timeout``: the base reply
+    timeout in seconds (motion and sampling time are added per request). ``retries``: re-sends of idempotent
+    requests. ``reconnect_s``: how long to wait for a port that went away to come back (0 = fail at once).
+    ``port_provider``: called with the old port when the port stays away, may return a new path.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+        baudrate: int = 115200,
+        reconnect_s: float = 0.0,
+        port_provider: Callable[[str], str | None] | None = None,
+    ):
+        self.port = port
+        self.timeout = timeout
+        self.retries = retries
+        self.baudrate = baudrate
+        self.reconnect_s = reconnect_s
+        self.port_provider = port_provider
+        self.counters = LinkCounters()
+        self.identity: Identity | None = None
+        self.speed_cdeg_s = DEFAULT_SPEED_CDEG_S
+        self.settle_ms = DEFAULT_SETTLE_MS
+        self._ser: serial.SerialBase | None = None
+        self._dec = p.Decoder()
+        self._seq = 0
+        self._pose_cdeg: tuple[int, int] = (0, 0)
+        self._lock = threading.RLock()  # one request at a time, whoever calls
+        self._pending: list[p.Frame] = []
+        self._config_applied: dict[int, int] = {}
+        self._abort_event = threading.Event()
+        self._reset_flag = False
+        self._needs_reconnect = False
+
+    # -- lifecycle --------------------------------------------------------------------------------------
+    def open(self, handshake: bool = True) -> "Module":
+        self._open_port()
+        if handshake:
+            self.hello()
+            self._read_config()
+        return self
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            finally:
+                self._ser = None
+
+    def __enter__(self) -> "Module":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._ser is not None and self._ser.is_open
+
+    def _open_port(self) -> None:
+        try:
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True)
+        except ValueError as e:  # bad URL or parameters
+            raise port_error(self.port, str(e)) from None
+        except serial.SerialException as e:
+            reason = str(e)
+            en = getattr(e, "errno", None) or (e.args[0] if e.args and isinstance(e.args[0], int) else None)
+            if "No such file" in reason or en == 2:
+                reason = "no such device"
+            elif "Permission denied" in reason or en == 13:
+                reason = "permission denied (is your user in the dialout group?)"
+            elif "busy" in reason.lower() or "lock" in reason.lower():
+                reason = "busy (another program has it open)"
+            raise port_error(self.port, reason) from None
+        self._dec = p.Decoder()
+        self._pending.clear()
+
+    # -- framing ------------------------------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self._seq = self._seq % 0xFFFF + 1  # 1..65535, never 0
+        return self._seq
+
+    def _send(self, msg: m.Message, seq: int) -> None:
+        assert self._ser is not None
+        self._ser.write(p.encode(msg, seq))
+        self.counters.frames_tx += 1
+
+    def _poll(self, until: float) -> p.Frame | None:
+        """The next good frame received before the monotonic deadline ``until``, or None."""
+        if self._pending:
+            return self._pending.pop(0)
+        assert self._ser is not None
+        while True:
+            remaining = until - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._ser.timeout = min(remaining, 0.05)
+            waiting = self._ser.in_waiting
+            chunk = self._ser.read(waiting if waiting else 1)
+            if not chunk:
+                continue
+            for item in self._dec.feed(chunk):
+                if isinstance(item, p.FrameError):
+                    if item.reason == "crc":
+                        self.counters.crc_errors += 1
+                    elif item.reason in ("cobs", "short", "oversize"):
+                        self.counters.framing_errors += 1
+                    else:
+                        self.counters.other_errors += 1
+                    continue
+                self.counters.frames_rx += 1
+                if item.seq == 0 and isinstance(item.msg, m.Hello):
+                    self._on_reset(item.msg)
+                self._pending.append(item)
+            if self._pending:
+                return self._pending.pop(0)
+
+    def _on_reset(self, hello: m.Hello) -> None:
+        self.counters.resets_seen += 1
+        self._reset_flag = True
+
+    # -- requests -------------------------------------------------------------------------------------------
+    def request(self, msg: m.Message, extra_s: float = 0.0, reply: tuple[type, ...] | None = None) -> m.Message:
+        """Send one request and return its reply. Idempotent requests are retried; ERROR raises."""
+        with self._lock:
+            return self._with_reconnect(lambda: self._request_once(msg, extra_s, reply))
+
+    def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None) -> m.Message:
+        if self._ser is None:
+            raise LinkError(f"{self.port}: port is not open")
+        seq = self._next_seq()
+        attempts = 1 + (self.retries if type(msg) in m.IDEMPOTENT else 0)
+        name = type(msg).__name__
+        for attempt in range(attempts):
+            if attempt:
+                self.counters.retries += 1
+            self._send(msg, seq)
+            deadline = time.monotonic() + self.timeout + extra_s
+            while (frame := self._poll(deadline)) is not None:
+                if frame.seq != seq or isinstance(frame.msg, (m.Sample, m.Done)) and not (reply and type(frame.msg) in reply):
+                    self.counters.stale_frames += frame.seq != 0
+                    continue
+                if isinstance(frame.msg, m.Error):
+                    raise self._device_error(frame.msg, name)
+                if reply and not isinstance(frame.msg, reply):
+                    self.counters.other_errors += 1
+                    continue
+                return frame.msg
+            self.counters.timeouts += 1
+        raise DeviceTimeout(
+            f"{self.port}: no reply to {name} after {attempts} attempt{'s' * (attempts > 1)} "
+            f"({self.timeout + extra_s:.2f} s each)"
+        )
+
+    def _device_error(self, err: m.Error, name: str) -> DeviceError:
+        try:
+            code = m.ErrorCode(err.code).name
+        except ValueError:
+            code = f"code {err.code}"
+        return DeviceError(f"{self.port}: module refused {name}: {code} (detail {err.detail})", err.code, err.detail)
+
+    def _with_reconnect(self, fn: Callable[[], m.Message]) -> m.Message:
+        try:
+            return fn()
+        except (serial.SerialException, OSError) as e:
+            if self.reconnect_s <= 0:
+                raise Disconnected(f"{self.port}: connection lost ({e})") from None
+            self.reconnect()
+            return fn()
+
+    def reconnect(self) -> None:
+        """Re-open the port (same path, or one from ``port_provider``) and handshake again.
+
+        Waits up to ``reconnect_s``. Refuses a different module (another module id).
+        """
+        old_id = self.identity.module_id if self.identity else None
+        self.close()
+        deadline = time.monotonic() + self.reconnect_s
+        last = "not tried"
+        while time.monotonic() < deadline:
+            try:
+                self._open_port()
+                self.hello()
+                break
+            except (PortError, DeviceTimeout, serial.SerialException, OSError) as e:
+                last = str(e)
+                self.close()
+                if self.port_provider is not None:
+                    new = self.port_provider(self.port)
+                    if new:
+                        self.port = new
+                time.sleep(0.05)
+        else:
+            raise Disconnected(f"{self.port}: connection lost and not back after {self.reconnect_s:.1f} s ({last})")
+        self.counters.reconnects += 1
+        if old_id is not None and self.identity and self.identity.module_id != old_id:
+            raise LinkError(f"{self.port}: reconnected to module {self.identity.module_id}, expected {old_id}")
+        self._restore_config()
+
+    # -- API ---------------------------------------------------------------------------------------------------
+    def hello(self) -> Identity:
+        """Handshake: check protocol version and schema hash; return the module's identity."""
+        h = self._request_once(m.HelloRequest(p.PROTOCOL_VERSION), 0.0, (m.Hello,))
+        assert isinstance(h, m.Hello)
+        if h.protocol_version != p.PROTOCOL_VERSION:
+            raise HandshakeError(
+                f"{self.port}: module speaks protocol v{h.protocol_version}, this host speaks v{p.PROTOCOL_VERSION}"
+            )
+        if h.schema_hash != p.SCHEMA_HASH:
+            raise HandshakeError(
+                f"{self.port}: module schema hash 0x{h.schema_hash:08X} differs from the host's 0x{p.SCHEMA_HASH:08X}"
+                " (firmware and host built from different protocol definitions)"
+            )
+        self.identity = Identity(
+            protocol_version=h.protocol_version,
+            schema_hash=h.schema_hash,
+            firmware=f"{h.fw_major}.{h.fw_minor}.{h.fw_patch}",
+            module_id=h.module_id,
+            adc_bits=h.adc_bits,
+            yaw_limits=(cdeg_to_deg(h.yaw_min_cdeg), cdeg_to_deg(h.yaw_max_cdeg)),
+            pitch_limits=(cdeg_to_deg(h.pitch_min_cdeg), cdeg_to_deg(h.pitch_max_cdeg)),
+            dock_faces=h.dock_faces,
+            boot_count=h.boot_count,
+        )
+        self._reset_flag = False
+        return self.identity
+
+    def _read_config(self) -> None:
+        try:
+            self.speed_cdeg_s = self.config_get(m.ConfigKey.SERVO_SPEED)
+            self.settle_ms = self.config_get(m.ConfigKey.SETTLE_MS)
+        except DeviceError:
+            pass
+
+    def _restore_config(self) -> None:
+        for key, value in self._config_applied.items():
+            self.request(m.ConfigSet(key, value), reply=(m.Config,))
+
+    def ping(self) -> float:
+        """One PING round trip; returns the RTT in seconds."""
+        token = int.from_bytes(os.urandom(4), "little")
+        t0 = time.perf_counter()
+        r = self.request(m.Ping(token), reply=(m.Pong,))
+        rtt = time.perf_counter() - t0
+        if r.token != token:  # type: ignore[attr-defined]
+            raise LinkError(f"{self.port}: PONG token mismatch")
+        return rtt
+
+    def check_pose(self, yaw: float, pitch: float) -> None:
+        """Raise ValueError if a pose (degrees) is outside the module's servo limits."""
+        ylo, yhi = self.identity.yaw_limits if self.identity else (-50.0, 50.0)
+        plo, phi = self.identity.pitch_limits if self.identity else (-50.0, 50.0)
+        if not (math.isfinite(yaw) and ylo <= yaw <= yhi):
+            raise ValueError(f"yaw {yaw}° is outside the servo limits [{ylo}°, {yhi}°]")
+        if not (math.isfinite(pitch) and plo <= pitch <= phi):
+            raise ValueError(f"pitch {pitch}° is outside the servo limits [{plo}°, {phi}°]")
+
+    def _motion_s(self, yaw_cdeg: int, pitch_cdeg: int, settle_ms: float | None = None) -> float:
+        d = max(abs(yaw_cdeg - self._pose_cdeg[0]), abs(pitch_cdeg - self._pose_cdeg[1]))
+        settle = self.settle_ms if settle_ms is None else settle_ms
+        return d / max(self.speed_cdeg_s, 1) + settle / 1000.0
+
+    def move(self, yaw: float, pitch: float) -> Pose:
+        """Move to (yaw, pitch) degrees; returns the reported pose once the servos have settled."""
+        self.check_pose(yaw, pitch)
+        yc, pc = deg_to_cdeg(yaw), deg_to_cdeg(pitch)
+        r = self.request(m.Move(yc, pc), extra_s=self._motion_s(yc, pc), reply=(m.Moved,))
+        assert isinstance(r, m.Moved)
+        self._pose_cdeg = (r.yaw_cdeg, r.pitch_cdeg)
+        return Pose(cdeg_to_deg(r.yaw_cdeg), cdeg_to_deg(r.pitch_cdeg))
+
+    def read(self, n: int = 1, face: int = 0) -> Reading:
+        """Take ``n`` samples (1..4096) from dock face ``face``; raw samples come back for n ≤ 28."""
+        if not 1 <= n <= 4096:
+            raise ValueError(f"n = {n} samples is outside 1..4096")
+        faces = self.identity.dock_faces if self.identity else 4
+        if not 0 <= face < faces:
+            raise ValueError(f"face {face} does not exist; this module has faces 0..{faces - 1}")
+        r = self.request(m.Read(face, n), extra_s=n * 0.0005, reply=(m.ReadingRaw, m.ReadingStats))
+        if isinstance(r, m.ReadingRaw):
+            s = np.asarray(r.samples, dtype=float)
+            return Reading(r.face, len(r.samples), float(s.mean()), float(s.std()), int(s.min()), int(s.max()),
+                           r.uptime_ms, tuple(r.samples))
+        assert isinstance(r, m.ReadingStats)
+        mean = r.sum / r.count
+        var = max(r.sum_sq / r.count - mean * mean, 0.0)
+        return Reading(r.face, r.count, mean, math.sqrt(var), r.min, r.max, r.uptime_ms, None)
+
+    def status(self) -> dict:
+        """STATUS in host units: pose (degrees), busy, uptime and the module's link counters."""
+        r = self.request(m.StatusRequest(), reply=(m.Status,))
+        d = asdict(r)
+        d["yaw"] = cdeg_to_deg(d.pop("yaw_cdeg"))
+        d["pitch"] = cdeg_to_deg(d.pop("pitch_cdeg"))
+        d["busy"] = bool(d["busy"])
+        return d
+
+    def config_get(self, key: int) -> int:
+        r = self.request(m.ConfigGet(int(key)), reply=(m.Config,))
+        return r.value  # type: ignore[attr-defined]
+
+    def config_set(self, key: int, value: int) -> int:
+        """Set a CONFIG key; returns the value in force. Remembered and re-applied after a module reset."""
+        r = self.request(m.ConfigSet(int(key), int(value)), reply=(m.Config,))
+        v = r.value  # type: ignore[attr-defined]
+        self._config_applied[int(key)] = v
+        if key == m.ConfigKey.SERVO_SPEED:
+            self.speed_cdeg_s = v
+        elif key == m.ConfigKey.SETTLE_MS:
+            self.settle_ms = v
+        return v
+
+    def abort(self) -> None:
+        """Stop any sweep and park the servos at (0°, 0°)."""
+        self.request(m.Abort(), extra_s=self._motion_s(0, 0), reply=(m.Ack,))
+        self._pose_cdeg = (0, 0)
+
+    # -- sweeps ---------------------------------------------------------------------------------------------------
+    def sweep(
+        self,
+        axis: str,
+        start: float,
+        stop: float,
+        step: float,
+        other: float = 0.0,
+        samples: int = 1,
+        face: int = 0,
+        settle_ms: int = 0,
+        first_index: int = 0,
+    ) -> Iterator[SweepPoint]:
+        """Run an on-board sweep of ``axis`` ('yaw' | 'pitch') and yield every point once, in order.
+
+        Angles in degrees; ``samples`` per point (1..24). Point ``i`` is ``start + i·step``; its index is
+        ``first_index + i``. Lost, duplicated or stale frames, module resets and (with ``reconnect_s``)
+        disconnects are recovered by re-issuing the sweep from the first missing point.
+        """
+        ax = {"yaw": m.Axis.YAW, "pitch": m.Axis.PITCH}.get(axis)
+        if ax is None:
+            raise ValueError(f"axis {axis!r} is not 'yaw' or 'pitch'")
+        if step == 0 or (stop - start) * step < 0:
+            raise ValueError(f"step {step}° does not lead from {start}° to {stop}°")
+        if not 1 <= samples <= m.MAX_SWEEP_SAMPLES:
+            raise ValueError(f"samples per point {samples} is outside 1..{m.MAX_SWEEP_SAMPLES}")
+        s0, s1, st, oc = deg_to_cdeg(start), deg_to_cdeg(stop), deg_to_cdeg(step), deg_to_cdeg(other)
+        n_points = (s1 - s0) // st + 1
+        for i in (0, n_points - 1):
+            pos = s0 + i * st
+            y, pt = (pos, oc) if ax == m.Axis.YAW else (oc, pos)
+            self.check_pose(cdeg_to_deg(y), cdeg_to_deg(pt))
+        per_point_s = (abs(st) / max(self.speed_cdeg_s, 1)) + settle_ms / 1000.0 + samples * 0.0005
+        done = 0  # points delivered so far
+        stalls = 0
+        self._abort_event.clear()
+        finished = False
+        try:
+            while done < n_points:
+                with self._lock:
+                    got, status = yield from self._sweep_attempt(ax, face, s0, st, oc, samples, settle_ms,
+                                                                 first_index, done, n_points, per_point_s)
+                if got:
+                    stalls = 0
+                done += got
+                if done >= n_points:
+                    break
+                if status in ("aborted", "abort-requested"):
+                    finished = status == "aborted"
+                    raise SweepAborted(f"{self.port}: sweep aborted at point {first_index + done}")
+                stalls += 1
+                if stalls > 2 * (self.retries + 1):
+                    raise DeviceTimeout(
+                        f"{self.port}: sweep stalled at point {first_index + done} after {stalls} restarts")
+                self.counters.sweep_restarts += 1
+                self._recover_sweep()
+            finished = True
+        finally:
+            if not finished and self.is_open:
+                # the caller stopped early (break, Ctrl-C, an error): stop the module and park it
+                try:
+                    self.abort()
+                except LinkError:
+                    pass
+
+    def request_abort(self) -> None:
+        """Ask a running sweep (in another thread) to stop after the current point. Thread-safe."""
+        self._abort_event.set()
+
+    def _sweep_attempt(self, ax, face, s0, st, oc, samples, settle_ms, first_index, done, n_points, per_point_s):
+        """One SWEEP request covering points done..n_points-1. Returns (points delivered, end status)."""
+        start_c = s0 + done * st
+        stop_c = s0 + (n_points - 1) * st
+        seq = self._next_seq()
+        self._reset_flag = False
+        expected = done
+        try:
+            self._send(m.Sweep(ax, face, start_c, stop_c, st, oc, samples, settle_ms, first_index + done), seq)
+            first_wait = abs(start_c - (self._pose_cdeg[0] if ax == m.Axis.YAW else self._pose_cdeg[1]))
+            deadline = time.monotonic() + self.timeout + per_point_s + first_wait / max(self.speed_cdeg_s, 1)
+            while True:
+                frame = self._poll(deadline)
+                if frame is None:
+                    self.counters.timeouts += 1
+                    return expected - done, "timeout"
+                if self._reset_flag:
+                    return expected - done, "reset"
+                if frame.seq != seq:
+                    self.counters.stale_frames += frame.seq != 0
+                    continue
+                msg = frame.msg
+                if isinstance(msg, m.Error):
+                    if msg.code == m.ErrorCode.BUSY:
+                        return expected - done, "busy"
+                    raise self._device_error(msg, "SWEEP")
+                if isinstance(msg, m.Sample):
+                    idx = msg.index - first_index
+                    if idx < expected:
+                        self.counters.duplicate_samples += 1
+                        continue
+                    if idx > expected:
+                        self.counters.lost_samples += idx - expected
+                        return expected - done, "gap"
+                    pose = (msg.yaw_cdeg, msg.pitch_cdeg)
+                    self._pose_cdeg = pose
+                    yield SweepPoint(msg.index, cdeg_to_deg(pose[0]), cdeg_to_deg(pose[1]), msg.face,
+                                     tuple(msg.samples), msg.uptime_ms)
+                    expected += 1
+                    if self._abort_event.is_set() and expected < n_points:
+                        return expected - done, "abort-requested"
+                    deadline = time.monotonic() + self.timeout + per_point_s
+                elif isinstance(msg, m.Done):
+                    status = "aborted" if msg.status == m.SweepStatus.ABORTED else "done"
+                    return expected - done, status if expected < n_points else "done"
+        except (serial.SerialException, OSError) as e:
+            if self.reconnect_s <= 0:
+                raise Disconnected(f"{self.port}: connection lost during sweep ({e})") from None
+            self._needs_reconnect = True
+            return expected - done, "disconnect"
+
+    def _recover_sweep(self) -> None:
+        """Bring the module back to idle after a broken stream: reconnect if needed, else ABORT."""
+        self._pose_cdeg = (0, 0)  # an abort parks, a reset boots at the park pose
+        if self._needs_reconnect:
+            self._needs_reconnect = False
+            self.reconnect()
+            return
+        if self._reset_flag:
+            self._reset_flag = False
+            self.hello()
+            self._restore_config()
+            return
+        self.request(m.Abort(), extra_s=1.0, reply=(m.Ack,))
