@@ -133,16 +133,19 @@ class LightPhysics:
 
 
 def detector_frame_offsets(
-    pose_yaw: np.ndarray | float, pose_pitch: np.ndarray | float, src_yaw: float, src_pitch: float
+    pose_yaw: np.ndarray | float, pose_pitch: np.ndarray | float,
+    src_yaw: np.ndarray | float, src_pitch: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Resolve the angle between the detector axis and the source into (yaw, pitch) components, degrees.
+
+    All four arguments broadcast against each other, so one call covers many poses and many sources.
 
     Azimuthal-equidistant about the detector axis: the total angle is exact and its direction is split
     along the detector's right and up vectors. For small offsets this equals ``source - pose``.
     """
     ty, tp = np.radians(pose_yaw), np.radians(pose_pitch)
-    sy, sp = math.radians(src_yaw), math.radians(src_pitch)
-    s = np.array([math.cos(sp) * math.cos(sy), math.cos(sp) * math.sin(sy), math.sin(sp)])
+    sy, sp = np.radians(src_yaw), np.radians(src_pitch)
+    s = (np.cos(sp) * np.cos(sy), np.cos(sp) * np.sin(sy), np.sin(sp))
     # detector frame: forward f, right r (toward +yaw), up u (toward +pitch)
     fx, fy, fz = np.cos(tp) * np.cos(ty), np.cos(tp) * np.sin(ty), np.sin(tp)
     rx, ry = -np.sin(ty), np.cos(ty)

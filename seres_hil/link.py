@@ -225,7 +225,7 @@ class Module:
                 self._ser = None
 
     def __enter__(self) -> "Module":
-        return self.open()
+        return self if self.is_open else self.open()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -247,7 +247,7 @@ class Module:
             elif "Permission denied" in reason or en == 13:
                 reason = "permission denied (is your user in the dialout group?)"
             elif "busy" in reason.lower() or "lock" in reason.lower():
-                reason = "busy (another program has it open)"
+                reason = f"busy (another program has it open: {reason})"
             raise port_error(self.port, reason) from None
         self._dec = p.Decoder()
         self._pending.clear()

@@ -1,0 +1,524 @@
+/* SeReS module reference firmware: protocol v1 dispatcher, MOVE / READ / SWEEP, optional EIM & Bayes. */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+#include <avr/wdt.h>
+#include <string.h>
+
+#include "adc.h"
+#include "bayes.h"
+#include "clock.h"
+#include "config.h"
+#include "eim.h"
+#include "link.h"
+#include "persist.h"
+#include "proto.h"
+#include "schema.h" /* SCHEMA_HASH, generated from protocol/vectors.json */
+#include "servo.h"
+
+static persist_t g_ee;
+static uint16_t cfg_speed = DEFAULT_SERVO_SPEED;
+static uint16_t cfg_settle = DEFAULT_SETTLE_MS;
+static uint8_t cfg_avg = DEFAULT_ADC_AVERAGING;
+
+static uint8_t rx_raw[MAX_RAW];
+static uint8_t tx_raw[MAX_RAW];
+static uint8_t body[MAX_BODY];
+
+/* duplicate suppression: the last executed request and the reply sent for it */
+static uint8_t cache_raw[MAX_RAW];
+static uint8_t cache_len;
+static uint8_t cache_type;
+static uint16_t cache_seq;
+static uint8_t last_type; /* last executed request (SWEEP included) */
+static uint16_t last_seq;
+
+/* the request being answered */
+static uint8_t cur_type;
+static uint16_t cur_seq;
+
+static struct {
+    uint8_t running;
+    uint16_t seq;
+    uint8_t abort;
+    uint16_t abort_seq;
+} sw;
+
+/* -------------------------------------------------------------------------------------------- */
+static void idle(void)
+{
+    /* Sleep until the next interrupt (1 ms tick or a received byte). SEI delays one instruction,
+     * so nothing can slip between it and SLEEP. */
+    wdt_reset();
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    cli();
+    if (link_rx_pending()) {
+        sei();
+        return;
+    }
+    sleep_enable();
+    sei();
+    sleep_cpu();
+    sleep_disable();
+}
+
+static void send_frame(uint8_t type, uint16_t seq, const uint8_t *b, uint8_t len)
+{
+    uint8_t n = link_build(tx_raw, type, seq, b, len);
+    link_send_raw(tx_raw, n);
+}
+
+/* A reply to an executed request: sent and remembered for duplicate suppression. */
+static void reply(uint8_t type, const uint8_t *b, uint8_t len)
+{
+    uint8_t n = link_build(tx_raw, type, cur_seq, b, len);
+    link_send_raw(tx_raw, n);
+    memcpy(cache_raw, tx_raw, n);
+    cache_len = n;
+    cache_type = cur_type;
+    cache_seq = cur_seq;
+    last_type = cur_type;
+    last_seq = cur_seq;
+}
+
+static uint8_t error_body(uint8_t *b, uint8_t code, int16_t detail)
+{
+    b[0] = code;
+    b[1] = cur_type;
+    put16(b + 2, cur_seq);
+    put16(b + 4, (uint16_t)detail);
+    return 6;
+}
+
+/* ERROR for a request that was executed (argument errors): cached like any reply. */
+static void reply_error(uint8_t code, int16_t detail)
+{
+    uint8_t b[6];
+    reply(T_ERROR, b, error_body(b, code, detail));
+}
+
+/* ERROR for a frame that was not executed (version, type, length, busy): not cached. */
+static void send_error(uint8_t code, int16_t detail)
+{
+    uint8_t b[6];
+    send_frame(T_ERROR, cur_seq, b, error_body(b, code, detail));
+}
+
+static void reply_ack(uint8_t acked)
+{
+    uint8_t b = acked;
+    reply(T_ACK, &b, 1);
+}
+
+static void send_hello(uint16_t seq, uint8_t cache)
+{
+    uint8_t *b = body;
+    b[0] = PROTOCOL_VERSION;
+    put32(b + 1, SCHEMA_HASH);
+    b[5] = FW_MAJOR;
+    b[6] = FW_MINOR;
+    b[7] = FW_PATCH;
+    put16(b + 8, g_ee.module_id);
+    b[10] = ADC_BITS;
+    put16(b + 11, (uint16_t)POSE_MIN_CDEG);
+    put16(b + 13, (uint16_t)POSE_MAX_CDEG);
+    put16(b + 15, (uint16_t)POSE_MIN_CDEG);
+    put16(b + 17, (uint16_t)POSE_MAX_CDEG);
+    b[19] = DOCK_FACES;
+    put16(b + 20, g_ee.boot_count);
+    if (cache) reply(T_HELLO, b, 22); /* 22 bytes as the golden vectors (SPEC 4.2 says 21) */
+    else send_frame(T_HELLO, seq, b, 22);
+}
+
+static uint8_t in_limits(int16_t cdeg) { return cdeg >= POSE_MIN_CDEG && cdeg <= POSE_MAX_CDEG; }
+
+static void mark(uint8_t on)
+{
+    if (on) MARK_PORT |= _BV(MARK_BIT);
+    else MARK_PORT &= (uint8_t)~_BV(MARK_BIT);
+}
+
+/* -------------------------------------------------------------------------------------------- */
+static void handle(uint8_t n, uint8_t busy);
+
+/* Serve the link while a sweep runs (HELLO_REQ, PING, STATUS_REQ, ABORT; BUSY for the rest). */
+static void service(void)
+{
+    uint8_t n;
+    wdt_reset();
+    while ((n = link_poll(rx_raw)) != 0) handle(n, 1);
+}
+
+static void wait_motion(uint8_t serve)
+{
+    while (servo_moving()) {
+        if (serve) {
+            service();
+            if (sw.abort) return;
+        }
+        idle();
+    }
+}
+
+static void wait_ms(uint16_t ms, uint8_t serve)
+{
+    uint32_t t0 = clock_ms();
+    while ((uint32_t)(clock_ms() - t0) < ms) {
+        if (serve) {
+            service();
+            if (sw.abort) return;
+        }
+        idle();
+    }
+}
+
+static void do_move(const uint8_t *b)
+{
+    int16_t yaw = (int16_t)get16(b), pitch = (int16_t)get16(b + 2);
+    if (!in_limits(yaw)) { reply_error(E_OUT_OF_RANGE, 0); return; }
+    if (!in_limits(pitch)) { reply_error(E_OUT_OF_RANGE, 1); return; }
+    servo_set_target(yaw, pitch);
+    wait_motion(0);
+    wait_ms(cfg_settle, 0);
+    put16(body, (uint16_t)servo_reported(AXIS_YAW));
+    put16(body + 2, (uint16_t)servo_reported(AXIS_PITCH));
+    put32(body + 4, clock_ms());
+    reply(T_MOVED, body, 8);
+}
+
+static void do_read(const uint8_t *b)
+{
+    uint8_t face = b[0];
+    uint16_t n = get16(b + 1);
+    if (face >= DOCK_FACES) { reply_error(E_BAD_ARGUMENT, 0); return; }
+    if (n == 0 || n > MAX_READ_N) { reply_error(E_BAD_ARGUMENT, 1); return; }
+    body[0] = face;
+    put32(body + 1, clock_ms());
+    if (n <= MAX_RAW_READ) {
+        for (uint8_t i = 0; i < n; i++) put16(body + 5 + 2 * i, adc_sample(face, cfg_avg));
+        reply(T_READING_RAW, body, (uint8_t)(5 + 2 * n));
+        return;
+    }
+    uint32_t sum = 0, sum_sq = 0;
+    uint16_t mn = 0xFFFF, mx = 0;
+    for (uint16_t i = 0; i < n; i++) {
+        uint16_t s = adc_sample(face, cfg_avg);
+        sum += s;
+        sum_sq += (uint32_t)s * s;
+        if (s < mn) mn = s;
+        if (s > mx) mx = s;
+    }
+    put16(body + 5, n);
+    put32(body + 7, sum);
+    put32(body + 11, sum_sq);
+    put16(body + 15, mn);
+    put16(body + 17, mx);
+    reply(T_READING_STATS, body, 19);
+}
+
+static void park_and_ack(void)
+{
+    servo_set_target(0, 0);
+    wait_motion(0);
+    reply_ack(T_ABORT);
+}
+
+static void do_sweep(const uint8_t *b, uint16_t seq)
+{
+    uint8_t axis = b[0], face = b[1];
+    int16_t start = (int16_t)get16(b + 2), stop = (int16_t)get16(b + 4), step = (int16_t)get16(b + 6);
+    int16_t other = (int16_t)get16(b + 8);
+    uint8_t samples = b[10];
+    uint16_t settle = get16(b + 11), first = get16(b + 13);
+    int32_t span = (int32_t)stop - start;
+
+    last_type = T_SWEEP; /* executed, never replayed */
+    last_seq = seq;
+    if (axis > 1) { send_error(E_BAD_ARGUMENT, 0); return; }
+    if (face >= DOCK_FACES) { send_error(E_BAD_ARGUMENT, 1); return; }
+    if (step == 0 || (span > 0 && step < 0) || (span < 0 && step > 0)) { send_error(E_BAD_ARGUMENT, 2); return; }
+    if (samples == 0 || samples > MAX_SWEEP_SAMPLES) { send_error(E_BAD_ARGUMENT, 6); return; }
+    uint16_t points = (uint16_t)(span / step + 1);
+    int16_t last = (int16_t)(start + (int32_t)(points - 1) * step);
+    if (!in_limits(start) || !in_limits(last)) { send_error(E_OUT_OF_RANGE, axis); return; }
+    if (!in_limits(other)) { send_error(E_OUT_OF_RANGE, (int16_t)(1 - axis)); return; }
+
+    sw.running = 1;
+    sw.seq = seq;
+    sw.abort = 0;
+    uint16_t sent = 0;
+    for (uint16_t i = 0; i < points && !sw.abort; i++) {
+        int16_t pose = (int16_t)(start + (int32_t)i * step);
+        if (axis == AXIS_YAW) servo_set_target(pose, other);
+        else servo_set_target(other, pose);
+        wait_motion(1);
+        if (sw.abort) break;
+        wait_ms(settle, 1);
+        if (sw.abort) break;
+        uint8_t *p = body;
+        put16(p, (uint16_t)(first + i));
+        put16(p + 2, (uint16_t)servo_reported(AXIS_YAW));
+        put16(p + 4, (uint16_t)servo_reported(AXIS_PITCH));
+        p[6] = face;
+        put32(p + 7, clock_ms());
+        for (uint8_t s = 0; s < samples; s++) {
+            put16(p + 11 + 2 * s, adc_sample(face, cfg_avg));
+            service(); /* an ABORT here lets this point finish */
+        }
+        send_frame(T_SAMPLE, seq, p, (uint8_t)(11 + 2 * samples));
+        sent++;
+    }
+    put16(body, points);
+    put16(body + 2, sent);
+    body[4] = sw.abort ? SWEEP_ABORTED : SWEEP_COMPLETE;
+    send_frame(T_DONE, seq, body, 5);
+    sw.running = 0;
+    if (sw.abort) {
+        sw.abort = 0;
+        cur_type = T_ABORT;
+        cur_seq = sw.abort_seq;
+        park_and_ack();
+    }
+}
+
+static void do_status(void)
+{
+    uint8_t *b = body;
+    put16(b, (uint16_t)servo_reported(AXIS_YAW));
+    put16(b + 2, (uint16_t)servo_reported(AXIS_PITCH));
+    b[4] = sw.running;
+    put32(b + 5, clock_ms());
+    put32(b + 9, g_link.frames_rx);
+    put32(b + 13, g_link.frames_tx);
+    put32(b + 17, g_link.crc_errors);
+    put32(b + 21, g_link.framing_errors);
+    put32(b + 25, link_overruns());
+    put32(b + 29, g_link.unknown_types);
+    reply(T_STATUS, b, 33);
+}
+
+static int32_t config_value(uint8_t key)
+{
+    switch (key) {
+    case K_SERVO_SPEED: return cfg_speed;
+    case K_SETTLE_MS: return cfg_settle;
+    default: return cfg_avg;
+    }
+}
+
+static void reply_config(uint8_t key)
+{
+    body[0] = key;
+    put32(body + 1, (uint32_t)config_value(key));
+    reply(T_CONFIG, body, 5);
+}
+
+static void do_config_set(const uint8_t *b)
+{
+    uint8_t key = b[0];
+    int32_t v = (int32_t)get32(b + 1);
+    switch (key) {
+    case K_SERVO_SPEED:
+        if (v < SERVO_SPEED_MIN || v > SERVO_SPEED_MAX) { reply_error(E_OUT_OF_RANGE, key); return; }
+        cfg_speed = (uint16_t)v;
+        servo_set_speed(cfg_speed);
+        break;
+    case K_SETTLE_MS:
+        if (v < 0 || v > SETTLE_MS_MAX) { reply_error(E_OUT_OF_RANGE, key); return; }
+        cfg_settle = (uint16_t)v;
+        break;
+    case K_ADC_AVERAGING:
+        if (v < 1 || v > ADC_AVERAGING_MAX) { reply_error(E_OUT_OF_RANGE, key); return; }
+        cfg_avg = (uint8_t)v;
+        break;
+    default: reply_error(E_BAD_ARGUMENT, key); return;
+    }
+    reply_config(key);
+}
+
+static void do_eim(const uint8_t *b)
+{
+    eim_result_t r;
+    int16_t in[EIM_READINGS][4];
+    for (uint8_t i = 0; i < EIM_READINGS; i++)
+        for (uint8_t j = 0; j < 4; j++) in[i][j] = (int16_t)get16(b + 8 * i + 2 * j);
+    for (uint8_t i = 0; i < EIM_READINGS; i++) {
+        if (in[i][2] <= 0 || in[i][3] <= 0) { reply_error(E_BAD_ARGUMENT, (int16_t)(i * 4 + (in[i][2] <= 0 ? 2 : 3))); return; }
+    }
+    uint32_t c0 = clock_cycles();
+    mark(1);
+    eim_solve(in, &r);
+    mark(0);
+    uint32_t cycles = clock_cycles() - c0;
+    put16(body, (uint16_t)r.yaw_cdeg);
+    put16(body + 2, (uint16_t)r.pitch_cdeg);
+    body[4] = r.points;
+    body[5] = r.kept;
+    body[6] = r.status;
+    put32(body + 7, cycles);
+    reply(T_EIM_RESULT, body, 11);
+}
+
+static void do_bayes_update(const uint8_t *b)
+{
+    bayes_result_t r;
+    int16_t h = (int16_t)get16(b), k = (int16_t)get16(b + 2);
+    uint16_t counts = get16(b + 4);
+    if (counts > 1023) { reply_error(E_OUT_OF_RANGE, 2); return; }
+    uint32_t c0 = clock_cycles();
+    mark(1);
+    bayes_update(h, k, counts, &r);
+    mark(0);
+    uint32_t cycles = clock_cycles() - c0;
+    body[0] = r.peak_i;
+    body[1] = r.peak_j;
+    put16(body + 2, r.peak_q16);
+    put16(body + 4, r.updates);
+    body[6] = r.status;
+    put32(body + 7, cycles);
+    reply(T_BAYES_RESULT, body, 11);
+}
+
+/* Body size of each request type; -1 unknown, -2 optional and not implemented. */
+static int8_t request_len(uint8_t t)
+{
+    switch (t) {
+    case T_HELLO_REQ: return 1;
+    case T_PING: return 4;
+    case T_MOVE: return 4;
+    case T_READ: return 3;
+    case T_SWEEP: return 15;
+    case T_ABORT: return 0;
+    case T_STATUS_REQ: return 0;
+    case T_CONFIG_GET: return 1;
+    case T_CONFIG_SET: return 5;
+    case T_EIM: return 24;
+    case T_BAYES_RESET: return 0;
+    case T_BAYES_MODEL: return BAYES_MODEL_LEN;
+    case T_BAYES_UPDATE: return 6;
+    case T_BAYES_GET: return 1;
+    case T_STALL: return 0;
+    default: return (t >= 0x10 && t <= 0x1F) ? -2 : -1;
+    }
+}
+
+static void handle(uint8_t n, uint8_t busy)
+{
+    uint8_t type = rx_raw[1];
+    uint16_t seq = get16(rx_raw + 2);
+    const uint8_t *b = rx_raw + HDR_SIZE;
+    uint8_t blen = (uint8_t)(n - HDR_SIZE - CRC_SIZE);
+    cur_type = type;
+    cur_seq = seq;
+
+    if (rx_raw[0] != PROTOCOL_VERSION) { send_error(E_BAD_VERSION, PROTOCOL_VERSION); return; }
+    int8_t want = (type & 0x80) ? -1 : request_len(type);
+    if (want == -1) {
+        g_link.unknown_types++;
+        send_error(E_UNKNOWN_TYPE, 0);
+        return;
+    }
+    if (want == -2) { send_error(E_NOT_SUPPORTED, 0); return; }
+    if (blen != (uint8_t)want) { send_error(E_BAD_LENGTH, want); return; }
+
+    if (type == T_SWEEP) {
+        if (sw.running) {
+            if (seq != sw.seq) send_error(E_BUSY, 0); /* the running sweep's own seq: ignored */
+            return;
+        }
+        if (last_type == T_SWEEP && last_seq == seq) return; /* a duplicate of the sweep just run */
+    } else if (cache_len && type == cache_type && seq == cache_seq) {
+        link_send_raw(cache_raw, cache_len); /* duplicate: re-send, do not execute again */
+        return;
+    }
+    if (busy) {
+        if (type == T_ABORT) {
+            if (!sw.abort) {
+                sw.abort = 1;
+                sw.abort_seq = seq;
+            }
+            return; /* DONE, park and ACK follow from the sweep loop */
+        }
+        if (type != T_HELLO_REQ && type != T_PING && type != T_STATUS_REQ) {
+            send_error(E_BUSY, 0);
+            return;
+        }
+    }
+
+    switch (type) {
+    case T_HELLO_REQ:
+        if (b[0] != PROTOCOL_VERSION) reply_error(E_BAD_VERSION, PROTOCOL_VERSION);
+        else send_hello(seq, 1);
+        break;
+    case T_PING:
+        memcpy(body, b, 4);
+        put32(body + 4, clock_ms());
+        reply(T_PONG, body, 8);
+        break;
+    case T_MOVE: do_move(b); break;
+    case T_READ: do_read(b); break;
+    case T_SWEEP: {
+        uint8_t args[15];
+        memcpy(args, b, sizeof args); /* rx_raw is reused while the sweep serves the link */
+        do_sweep(args, seq);
+        break;
+    }
+    case T_ABORT: park_and_ack(); break;
+    case T_STATUS_REQ: do_status(); break;
+    case T_CONFIG_GET:
+        if (b[0] < K_SERVO_SPEED || b[0] > K_ADC_AVERAGING) reply_error(E_BAD_ARGUMENT, b[0]);
+        else reply_config(b[0]);
+        break;
+    case T_CONFIG_SET: do_config_set(b); break;
+    case T_EIM: do_eim(b); break;
+    case T_BAYES_RESET:
+        bayes_reset();
+        reply_ack(T_BAYES_RESET);
+        break;
+    case T_BAYES_MODEL: {
+        int8_t bad = bayes_set_model(b);
+        if (bad >= 0) reply_error(E_OUT_OF_RANGE, bad);
+        else reply_ack(T_BAYES_MODEL);
+        break;
+    }
+    case T_BAYES_UPDATE: do_bayes_update(b); break;
+    case T_BAYES_GET:
+        if (b[0] >= BAYES_N) { reply_error(E_BAD_ARGUMENT, 0); break; }
+        body[0] = b[0];
+        bayes_get_row(b[0], body + 1);
+        reply(T_BAYES_ROW, body, 1 + 2 * BAYES_N);
+        break;
+    case T_STALL:
+        /* test hook: acknowledge, then stall the main loop so the watchdog resets the module */
+        reply_ack(T_STALL);
+        cli();
+        for (;;) {
+        }
+    }
+}
+
+/* -------------------------------------------------------------------------------------------- */
+int main(void)
+{
+    MCUCSR = 0; /* clear the reset cause */
+    wdt_enable(WDTO_500MS);
+
+    MARK_DDR |= _BV(MARK_BIT);
+    mark(0);
+    persist_boot(&g_ee);
+    servo_set_speed(cfg_speed);
+    servo_init(&g_ee.cal, 0, 0);
+    adc_init();
+    bayes_reset();
+    clock_init();
+    link_init();
+    sei();
+
+    send_hello(0, 0); /* boot announcement, seq 0 */
+
+    for (;;) {
+        uint8_t n = link_poll(rx_raw);
+        if (n) handle(n, 0);
+        else idle();
+    }
+}

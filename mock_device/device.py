@@ -1,0 +1,704 @@
+"""The firmware of the mock SeReS module: protocol v1 exactly as ``protocol/SPEC.md`` describes it.
+
+``MockModule`` is fed the bytes a host sends (``feed``) and writes its frames to whatever transport is
+attached (``attach(link)``; a link has ``write(bytes)`` and ``disconnect()``). One firmware thread runs the
+main loop of a real module:
+
+* bytes are split into delimited runs, passed through fault injection, decoded and counted at once (as an
+  interrupt-driven UART receiver would); frames that need an answer wait in a queue of ``RX_BUFFER_BYTES``
+  (bytes beyond it are lost and counted as ``overruns``);
+* requests are executed one at a time. MOVE and READ block the main loop for their (virtual) duration, so
+  requests sent meanwhile are answered afterwards, in order;
+* a SWEEP streams SAMPLE frames and a DONE. While it runs the module is *busy*: between and during points it
+  serves HELLO_REQ, PING, STATUS_REQ and ABORT and answers anything else with ERROR BUSY;
+* duplicate suppression (SPEC §2.3): a request with the seq and type of the last one executed is answered
+  with the cached reply and not executed again; a SWEEP is never replayed;
+* at boot (power-up, ``reset()``, fault ``reset_after``) settings, counters, pose and sweep are forgotten,
+  ``boot_count`` goes up, the servos are homed, and HELLO with seq 0 is sent once a link is attached.
+
+The truth (beacon, true servo pose, physics parameters) is never put on the wire; read it with ``truth()``
+and ``describe()``, and move the beacon with ``set_source()``.
+
+Units: angles in degrees in Python and centidegrees on the wire, times in virtual seconds (``clock.py``)
+and milliseconds on the wire, brightness in 10-bit ADC counts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+
+from protocol import (
+    BY_TYPE,
+    PROTOCOL_VERSION,
+    SCHEMA_HASH,
+    Decoder,
+    Frame,
+    FrameError,
+    Message,
+    encode,
+)
+from protocol.codec import MAX_ENCODED
+from protocol.messages import (
+    MAX_RAW_READ,
+    MAX_SWEEP_SAMPLES,
+    Abort,
+    Ack,
+    Config,
+    ConfigGet,
+    ConfigKey,
+    ConfigSet,
+    Done,
+    Error,
+    ErrorCode,
+    Hello,
+    HelloRequest,
+    Move,
+    Moved,
+    Ping,
+    Pong,
+    Read,
+    ReadingRaw,
+    ReadingStats,
+    Sample,
+    Status,
+    StatusRequest,
+    Sweep,
+    SweepStatus,
+)
+
+from .clock import Clock
+from .faults import FaultInjector, FaultSpec
+from .physics import LightPhysics, from_preset
+from .servo import SERVO_PRESETS, SETTLE_RANGE_MS, SPEED_RANGE_CDEG_S, ServoParams, Servos
+from .wire import Wire
+
+FW_VERSION = (0, 1, 0)  # the mock's "firmware" version, reported in HELLO
+ADC_BITS = 10
+DOCK_FACES = 4
+FACE_YAW_STEP_DEG = 90.0  # dock face k looks along yaw + 90°·k; face 0 is the docking detector
+ADC_CONVERSION_S = 0.0002  # one ADC conversion, virtual seconds (SPEC §7)
+MAX_READ = 4096
+DEFAULT_ADC_AVERAGING = 1
+AVERAGING_RANGE = (1, 64)
+RX_BUFFER_BYTES = 256  # UART receive buffer of the emulated firmware
+TX_BUFFER_BYTES = 256  # UART transmit buffer (see wire.py)
+BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE})
+OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPORTED here
+
+
+class Link(Protocol):
+    """A transport the module writes to. ``disconnect`` is the fault 'the cable goes away'."""
+
+    def write(self, data: bytes) -> None: ...
+
+    def disconnect(self) -> None: ...
+
+
+class _Reset(Exception):
+    """Unwinds the firmware loop to boot."""
+
+
+class _Stop(Exception):
+    """Unwinds the firmware loop to exit."""
+
+
+@dataclass
+class Counters:
+    """The link counters of STATUS, since boot."""
+
+    frames_rx: int = 0  # frames with a good CRC
+    frames_tx: int = 0
+    crc_errors: int = 0
+    framing_errors: int = 0  # COBS errors, short and oversize runs
+    overruns: int = 0  # bytes lost because the receive buffer was full
+    unknown_types: int = 0
+
+
+@dataclass
+class _Cached:
+    seq: int
+    type: int
+    reply: bytes | None  # None: a SWEEP, never replayed
+
+
+@dataclass
+class _SweepState:
+    seq: int
+    points: int
+    sent: int = 0
+    aborts: list[int] = field(default_factory=list)  # seqs of ABORTs received while running
+
+
+CONFIG_RANGES: dict[int, tuple[int, int]] = {
+    ConfigKey.SERVO_SPEED: SPEED_RANGE_CDEG_S,
+    ConfigKey.SETTLE_MS: SETTLE_RANGE_MS,
+    ConfigKey.ADC_AVERAGING: AVERAGING_RANGE,
+}
+
+
+class MockModule:
+    """An emulated SeReS module speaking protocol v1. Start it, attach a transport, feed it bytes."""
+
+    def __init__(
+        self,
+        preset: str = "bench",
+        *,
+        source: tuple[float, float] = (0.0, 0.0),
+        distance_cm: float = 30.0,
+        response_table: str | Path | None = None,
+        seed: int | None = None,
+        time_scale: float = 1.0,
+        baud: int = 0,
+        module_id: int = 1,
+        faults: FaultSpec | str | None = None,
+        physics: LightPhysics | None = None,
+        servo: ServoParams | None = None,
+    ) -> None:
+        """Build a module from a preset (``ideal`` | ``bench``); ``physics``/``servo`` override the preset.
+
+        ``source`` is the beacon (yaw, pitch) in degrees, ``distance_cm`` its distance. ``seed`` makes noise,
+        servo slop and faults reproducible (a random seed is drawn and reported when None). ``time_scale``:
+        real seconds per virtual second (0 = instant). ``baud``: emulated output wire rate, real time
+        (0 = none). ``module_id``: 0..65535, reported in HELLO.
+        """
+        if servo is None and preset not in SERVO_PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(SERVO_PRESETS)}")
+        if not 0 <= module_id <= 0xFFFF:
+            raise ValueError(f"module id must be 0..65535, got {module_id}")
+        self.preset = preset
+        self.module_id = int(module_id)
+        self._physics = physics or from_preset(preset, source, distance_cm, response_table)
+        self.seed = int(np.random.SeedSequence().entropy % 2**32) if seed is None else int(seed)
+        adc_ss, servo_ss, fault_ss = np.random.SeedSequence(self.seed).spawn(3)
+        self._adc_rng = np.random.default_rng(adc_ss)
+        self.clock = Clock(time_scale)
+        self.servos = Servos(servo or SERVO_PRESETS[preset], np.random.default_rng(servo_ss))
+        if isinstance(faults, str):
+            faults = FaultSpec.parse(faults)
+        self.faults = FaultInjector(faults or FaultSpec(), np.random.default_rng(fault_ss))
+        self._wire = Wire(self._deliver, baud=baud, buffer_bytes=TX_BUFFER_BYTES)
+
+        self._cond = threading.Condition()  # guards _rx, _link, _pending_bytes, _stopping, _reset_armed
+        self._rx = bytearray()
+        self._pending_bytes = 0
+        self._link: Link | None = None
+        self._stopping = False
+        self._reset_armed = False
+        self._thread: threading.Thread | None = None
+        self._hello_sent = threading.Event()  # set when the boot HELLO of the current boot has been sent
+
+        # firmware state (firmware thread only; read by describe())
+        self.boot_count = 0
+        self._boot_at = 0.0
+        self.counters = Counters()
+        self.averaging = DEFAULT_ADC_AVERAGING
+        self._decoder = Decoder()
+        self._split = bytearray()
+        self._pending: deque[tuple[Frame | FrameError, int]] = deque()
+        self._cache: _Cached | None = None
+        self._sweep: _SweepState | None = None
+        self._hello_pending = False
+        self.bytes_lost = 0  # output bytes written while no link was attached
+        self.watchdog_resets = 0  # internal errors (the firmware thread rebooted instead of dying)
+        self._handlers: dict[int, Callable[[int, Message], None]] = {
+            HelloRequest.TYPE: self._on_hello_req,
+            Ping.TYPE: self._on_ping,
+            Move.TYPE: self._on_move,
+            Read.TYPE: self._on_read,
+            Sweep.TYPE: self._on_sweep,
+            Abort.TYPE: self._on_abort,
+            StatusRequest.TYPE: self._on_status,
+            ConfigGet.TYPE: self._on_config_get,
+            ConfigSet.TYPE: self._on_config_set,
+        }
+
+    # ---- lifecycle --------------------------------------------------------------------------------------
+    def start(self) -> "MockModule":
+        """Power up: start the firmware thread (boots, then serves). Idempotent."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="mock-firmware", daemon=True)
+            self._thread.start()
+        return self
+
+    def wait_ready(self, timeout: float = 2.0) -> bool:
+        """Wait until the boot HELLO has been sent and has left the wire (real seconds). True if so."""
+        deadline = time.monotonic() + timeout
+        if not self._hello_sent.wait(timeout):
+            return False
+        while not self._wire.idle():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.001)
+        return True
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stop(self) -> None:
+        """Power down: stop the firmware and the wire threads."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        self._wire.close()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    def __enter__(self) -> "MockModule":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def attach(self, link: Link) -> None:
+        """Connect a transport: the module's output goes to ``link.write`` from now on."""
+        with self._cond:
+            self._link = link
+            self._cond.notify_all()
+
+    def detach(self, link: Link | None = None) -> None:
+        """Disconnect ``link`` (or whatever is attached); output is lost until the next ``attach``."""
+        with self._cond:
+            if link is None or self._link is link:
+                self._link = None
+
+    def feed(self, data: bytes) -> None:
+        """Bytes received from the host. Beyond the receive buffer they are lost (``overruns``)."""
+        if not data:
+            return
+        with self._cond:
+            room = RX_BUFFER_BYTES - len(self._rx) - self._pending_bytes
+            if len(data) > room:
+                self.counters.overruns += len(data) - max(room, 0)
+                data = data[: max(room, 0)]
+            self._rx += data
+            self._cond.notify_all()
+
+    def reset(self) -> None:
+        """Press the reset button: the module reboots as soon as the firmware notices (within a wait)."""
+        with self._cond:
+            self._reset_armed = True
+            self._cond.notify_all()
+
+    # ---- truth (Python only, never on the wire) ----------------------------------------------------------
+    @property
+    def physics(self) -> LightPhysics:
+        return self._physics
+
+    def set_source(self, yaw_deg: float, pitch_deg: float) -> None:
+        """Move the beacon to (yaw, pitch), degrees. Takes effect for the next ADC conversion."""
+        self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg))
+
+    def truth(self) -> dict:
+        """The simulated truth: beacon direction and distance, true detector pose, expected brightness."""
+        ph = self._physics
+        ty, tp = self.servos.true_pose(self.clock.now())
+        return {
+            "source_yaw_deg": ph.source_yaw,
+            "source_pitch_deg": ph.source_pitch,
+            "distance_cm": ph.distance_cm,
+            "true_yaw_deg": ty,
+            "true_pitch_deg": tp,
+            "expected_counts": float(ph.expected_counts_at(ty, tp)),
+        }
+
+    def describe(self) -> dict:
+        """Everything about the mock, JSON-ready: physics, beacon, servos, settings, counters, faults."""
+        ph = self._physics
+        return {
+            "module_id": self.module_id,
+            "preset": self.preset,
+            "seed": self.seed,
+            "time_scale": self.clock.time_scale,
+            "baud": self._wire.baud,
+            "firmware": ".".join(map(str, FW_VERSION)),
+            "protocol_version": PROTOCOL_VERSION,
+            "schema_hash": f"0x{SCHEMA_HASH:08X}",
+            "dock_faces": DOCK_FACES,
+            "face_yaw_step_deg": FACE_YAW_STEP_DEG,
+            "beacon": {"yaw_deg": ph.source_yaw, "pitch_deg": ph.source_pitch, "distance_cm": ph.distance_cm},
+            "physics": ph.describe(),
+            "servo": self.servos.describe(self.clock.now()),
+            "config": {k.name: v for k, v in self._config_values().items()},
+            "boot_count": self.boot_count,
+            "uptime_ms": self._uptime_ms() if self.boot_count else 0,
+            "busy": self._sweep is not None,
+            "counters": asdict(self.counters),
+            "bytes_lost": self.bytes_lost,
+            "watchdog_resets": self.watchdog_resets,
+            "faults": self.faults.describe(),
+            "truth": self.truth(),
+        }
+
+    # ---- firmware main loop -----------------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            try:
+                self._boot()
+                while True:
+                    self._idle_step()
+            except _Reset:
+                continue
+            except _Stop:
+                return
+            except Exception:  # noqa: BLE001 - a watchdog reboot, never a silently dead thread
+                self.watchdog_resets += 1
+                print("mock_device: internal error, rebooting:\n" + traceback.format_exc(), file=sys.stderr)
+
+    def _boot(self) -> None:
+        self.boot_count = (self.boot_count + 1) & 0xFFFF
+        self._boot_at = self.clock.now()
+        self.counters = Counters()
+        self.averaging = DEFAULT_ADC_AVERAGING
+        self.servos.reset_settings()
+        self._cache = None
+        self._sweep = None
+        self._wire.clear()
+        now = self.clock.now()
+        self._sleep(self.servos.command(0.0, 0.0, now) - now)  # home the servos; the UART is not up yet
+        with self._cond:
+            self._rx.clear()  # whatever arrived while booting is lost
+            self._pending_bytes = 0
+            self._reset_armed = False
+        self._decoder = Decoder()
+        self._split.clear()
+        self._pending.clear()
+        self._hello_pending = True
+        self._hello_sent.clear()
+
+    def _idle_step(self) -> None:
+        self._service(busy=False)
+        if self._hello_pending and self._link is not None:
+            self._hello_pending = False
+            self._send(self._hello(), 0)
+            self._hello_sent.set()
+            return
+        if self._pending:
+            self._dispatch(self._pop_pending(), busy=False)
+            return
+        with self._cond:
+            if not self._rx and not self._stopping and not self._reset_armed:
+                if not (self._hello_pending and self._link is not None):
+                    self._cond.wait(0.5)
+
+    def _service(self, busy: bool) -> None:
+        """Receive what has arrived; while busy, also answer it. Unwinds on stop or reset."""
+        with self._cond:
+            if self._stopping:
+                raise _Stop
+        self._pump()
+        with self._cond:
+            if self._reset_armed:
+                self._reset_armed = False
+                raise _Reset
+        if busy:
+            while self._pending:
+                self._dispatch(self._pop_pending(), busy=True)
+
+    def _wait(self, seconds: float, busy: bool) -> None:
+        """Let ``seconds`` of virtual time pass, receiving (and, if busy, serving) frames meanwhile."""
+        self._service(busy)
+        if seconds <= 0:
+            return
+        if self.clock.instant:
+            self.clock.advance(seconds)
+            self._service(busy)
+            return
+        end = self.clock.now() + seconds
+        while (remaining := end - self.clock.now()) > 0:
+            with self._cond:
+                if not self._rx and not self._stopping and not self._reset_armed:
+                    self._cond.wait(self.clock.real_seconds(remaining))
+            self._service(busy)
+
+    def _sleep(self, seconds: float) -> None:
+        """Let virtual time pass without receiving anything (the UART is off). Unwinds only on stop."""
+        if seconds <= 0:
+            return
+        if self.clock.instant:
+            self.clock.advance(seconds)
+            return
+        end = self.clock.now() + seconds
+        while (remaining := end - self.clock.now()) > 0:
+            with self._cond:
+                if self._stopping:
+                    raise _Stop
+                self._cond.wait(self.clock.real_seconds(remaining))
+
+    # ---- receive path -----------------------------------------------------------------------------------
+    def _pump(self) -> None:
+        with self._cond:
+            if not self._rx:
+                return
+            data = bytes(self._rx)
+            self._rx.clear()
+        self._split += data
+        while (end := self._split.find(0)) >= 0:
+            run = bytes(self._split[: end + 1])
+            del self._split[: end + 1]
+            for r in self.faults.on_rx(run):
+                for item in self._decoder.feed(r):
+                    self._receive(item, len(r))
+        if len(self._split) > MAX_ENCODED:  # no delimiter in sight: let the decoder drop it as oversize
+            for item in self._decoder.feed(bytes(self._split)):
+                self._receive(item, 0)
+            self._split.clear()
+
+    def _receive(self, item: Frame | FrameError, nbytes: int) -> None:
+        """Count a decoded item (the ISR's job) and queue it if it needs an answer."""
+        if isinstance(item, FrameError) and item.reason in ("cobs", "short", "oversize"):
+            self.counters.framing_errors += 1
+            return
+        if isinstance(item, FrameError) and item.reason == "crc":
+            self.counters.crc_errors += 1
+            return
+        self.counters.frames_rx += 1
+        with self._cond:
+            self._pending_bytes += nbytes
+        self._pending.append((item, nbytes))
+        for event in self.faults.on_frame_received():
+            if event == "reset":
+                with self._cond:
+                    self._reset_armed = True
+            elif event == "disconnect":
+                link = self._link
+                if link is not None:
+                    link.disconnect()
+
+    def _pop_pending(self) -> Frame | FrameError:
+        item, nbytes = self._pending.popleft()
+        with self._cond:
+            self._pending_bytes = max(0, self._pending_bytes - nbytes)
+        return item
+
+    # ---- transmit path ----------------------------------------------------------------------------------
+    def _deliver(self, data: bytes) -> None:
+        link = self._link
+        if link is None:
+            self.bytes_lost += len(data)
+            return
+        link.write(data)
+
+    def _transmit(self, frame: bytes) -> None:
+        self.counters.frames_tx += 1
+        data = self.faults.on_tx(frame)
+        if data:
+            self._wire.send(data, self.faults.latency_s())
+
+    def _send(self, msg: Message, seq: int) -> bytes:
+        frame = encode(msg, seq)
+        self._transmit(frame)
+        return frame
+
+    def _reply(self, seq: int, req_type: int, msg: Message) -> None:
+        """Send the reply to an executed request and remember it for duplicate suppression."""
+        self._cache = _Cached(seq, req_type, self._send(msg, seq))
+
+    def _refuse(self, seq: int, req_type: int, code: ErrorCode, detail: int = 0) -> None:
+        """Answer an executed request with ERROR (cached like any reply)."""
+        self._reply(seq, req_type, Error(code=code, ref_type=req_type, ref_seq=seq, detail=detail))
+
+    def _error(self, code: ErrorCode, ref_type: int, ref_seq: int, detail: int = 0) -> None:
+        """ERROR for a frame that was not executed (not cached)."""
+        self._send(Error(code=code, ref_type=ref_type, ref_seq=ref_seq, detail=detail), ref_seq)
+
+    # ---- dispatch ---------------------------------------------------------------------------------------
+    def _dispatch(self, item: Frame | FrameError, busy: bool) -> None:
+        if isinstance(item, FrameError):
+            self._answer_bad_frame(item)
+            return
+        seq, msg = item.seq, item.msg
+        t = msg.TYPE
+        if t >= 0x80:
+            self.counters.unknown_types += 1
+            self._error(ErrorCode.UNKNOWN_TYPE, t, seq)
+            return
+        sweep = self._sweep
+        if sweep is not None and ((t == Sweep.TYPE and seq == sweep.seq) or (t == Abort.TYPE and seq in sweep.aborts)):
+            return  # a duplicate of the running sweep or of an ABORT already taken: ignored
+        cached = self._cache
+        if cached is not None and cached.seq == seq and cached.type == t:
+            if cached.reply is not None:
+                self._transmit(cached.reply)
+            return
+        if busy and t not in BUSY_OK:
+            self._error(ErrorCode.BUSY, t, seq)
+            return
+        self._handlers[t](seq, msg)
+
+    def _answer_bad_frame(self, e: FrameError) -> None:
+        t, seq = e.type or 0, e.seq or 0
+        if e.reason == "version":
+            self._error(ErrorCode.BAD_VERSION, t, seq, PROTOCOL_VERSION)
+        elif e.reason == "unknown_type" and t in OPTIONAL_TYPES:
+            self._error(ErrorCode.NOT_SUPPORTED, t, seq)
+        elif e.reason == "unknown_type" or (e.reason == "length" and t >= 0x80):
+            self.counters.unknown_types += 1
+            self._error(ErrorCode.UNKNOWN_TYPE, t, seq)
+        elif e.reason == "length":
+            self._error(ErrorCode.BAD_LENGTH, t, seq, BY_TYPE[t].struct().size)
+
+    # ---- requests ---------------------------------------------------------------------------------------
+    def _uptime_ms(self) -> int:
+        return int((self.clock.now() - self._boot_at) * 1000.0 + 1e-6) & 0xFFFFFFFF
+
+    def _hello(self) -> Hello:
+        lo, hi = self.servos.limits_cdeg
+        major, minor, patch = FW_VERSION
+        return Hello(
+            protocol_version=PROTOCOL_VERSION, schema_hash=SCHEMA_HASH,
+            fw_major=major, fw_minor=minor, fw_patch=patch, module_id=self.module_id, adc_bits=ADC_BITS,
+            yaw_min_cdeg=lo, yaw_max_cdeg=hi, pitch_min_cdeg=lo, pitch_max_cdeg=hi,
+            dock_faces=DOCK_FACES, boot_count=self.boot_count,
+        )  # fmt: skip
+
+    def _on_hello_req(self, seq: int, msg: HelloRequest) -> None:
+        if msg.host_version != PROTOCOL_VERSION:
+            self._refuse(seq, msg.TYPE, ErrorCode.BAD_VERSION, PROTOCOL_VERSION)
+        else:
+            self._reply(seq, msg.TYPE, self._hello())
+
+    def _on_ping(self, seq: int, msg: Ping) -> None:
+        self._reply(seq, msg.TYPE, Pong(token=msg.token, uptime_ms=self._uptime_ms()))
+
+    def _move_to(self, yaw_cdeg: int, pitch_cdeg: int, settle_ms: int, busy: bool) -> None:
+        now = self.clock.now()
+        arrive = self.servos.command(yaw_cdeg / 100.0, pitch_cdeg / 100.0, now)
+        self._wait(arrive - now + settle_ms / 1000.0, busy)
+
+    def _on_move(self, seq: int, msg: Move) -> None:
+        axis = self.servos.out_of_range(msg.yaw_cdeg, msg.pitch_cdeg)
+        if axis is not None:
+            self._refuse(seq, msg.TYPE, ErrorCode.OUT_OF_RANGE, axis)
+            return
+        self._move_to(msg.yaw_cdeg, msg.pitch_cdeg, self.servos.settle_ms, busy=False)
+        yaw, pitch = self.servos.reported_cdeg(self.clock.now())
+        self._reply(seq, msg.TYPE, Moved(yaw_cdeg=yaw, pitch_cdeg=pitch, uptime_ms=self._uptime_ms()))
+
+    def _sample(self, face: int, n: int, busy: bool) -> list[int]:
+        """``n`` samples from a dock face, each the rounded mean of ``averaging`` conversions (counts)."""
+        k = self.averaging
+        yaw, pitch = self.servos.true_pose(self.clock.now())
+        raw = self._physics.sample_counts_at(yaw + FACE_YAW_STEP_DEG * face, pitch, n * k, self._adc_rng)
+        values = (raw.reshape(n, k).sum(axis=1) + k // 2) // k
+        self._wait(n * k * ADC_CONVERSION_S, busy)
+        return [int(v) for v in values]
+
+    def _on_read(self, seq: int, msg: Read) -> None:
+        if msg.face >= DOCK_FACES:
+            self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 0)
+            return
+        if not 1 <= msg.n <= MAX_READ:
+            self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 1)
+            return
+        t_ms = self._uptime_ms()
+        s = self._sample(msg.face, msg.n, busy=False)
+        if msg.n <= MAX_RAW_READ:
+            reply: Message = ReadingRaw(face=msg.face, uptime_ms=t_ms, samples=tuple(s))
+        else:
+            a = np.asarray(s, dtype=np.int64)
+            reply = ReadingStats(
+                face=msg.face, uptime_ms=t_ms, count=len(s), sum=int(a.sum()), sum_sq=int((a * a).sum()),
+                min=int(a.min()), max=int(a.max()),
+            )  # fmt: skip
+        self._reply(seq, msg.TYPE, reply)
+
+    def _on_sweep(self, seq: int, msg: Sweep) -> None:
+        span = msg.stop_cdeg - msg.start_cdeg
+        if msg.axis not in (0, 1):
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 0)
+        if msg.face >= DOCK_FACES:
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 1)
+        if msg.step_cdeg == 0 or (span != 0 and (span > 0) != (msg.step_cdeg > 0)):
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 2)
+        if not 1 <= msg.samples <= MAX_SWEEP_SAMPLES:
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, 6)
+        points = span // msg.step_cdeg + 1
+        last = msg.start_cdeg + (points - 1) * msg.step_cdeg
+        for pos in (msg.start_cdeg, last):
+            pose = (pos, msg.other_cdeg) if msg.axis == 0 else (msg.other_cdeg, pos)
+            axis = self.servos.out_of_range(*pose)
+            if axis is not None:
+                return self._refuse(seq, msg.TYPE, ErrorCode.OUT_OF_RANGE, axis)
+        self._run_sweep(seq, msg, points)
+
+    def _run_sweep(self, seq: int, msg: Sweep, points: int) -> None:
+        sweep = self._sweep = _SweepState(seq=seq, points=points)
+        self._cache = _Cached(seq, Sweep.TYPE, None)
+        for i in range(points):
+            pos = msg.start_cdeg + i * msg.step_cdeg
+            yaw, pitch = (pos, msg.other_cdeg) if msg.axis == 0 else (msg.other_cdeg, pos)
+            self._move_to(yaw, pitch, msg.settle_ms, busy=True)
+            now = self.clock.now()
+            t_ms = self._uptime_ms()
+            rep_yaw, rep_pitch = self.servos.reported_cdeg(now)
+            s = self._sample(msg.face, msg.samples, busy=True)
+            self._send(Sample(index=(msg.first_index + i) & 0xFFFF, yaw_cdeg=rep_yaw, pitch_cdeg=rep_pitch,
+                              face=msg.face, uptime_ms=t_ms, samples=tuple(s)), seq)  # fmt: skip
+            sweep.sent += 1
+            self._service(busy=True)
+            if sweep.aborts:
+                break
+        aborted = bool(sweep.aborts) and sweep.sent < points
+        status = SweepStatus.ABORTED if aborted else SweepStatus.COMPLETE
+        self._send(Done(points=points, sent=sweep.sent, status=status), seq)
+        self._sweep = None
+        if sweep.aborts:
+            self._park_and_ack(sweep.aborts)
+
+    def _park_and_ack(self, abort_seqs: list[int]) -> None:
+        self._move_to(0, 0, 0, busy=False)
+        for s in abort_seqs:
+            self._reply(s, Abort.TYPE, Ack(acked_type=Abort.TYPE))
+
+    def _on_abort(self, seq: int, msg: Abort) -> None:
+        if self._sweep is not None:
+            self._sweep.aborts.append(seq)  # the sweep stops after the current point, then parks and ACKs
+        else:
+            self._park_and_ack([seq])
+
+    def _on_status(self, seq: int, msg: StatusRequest) -> None:
+        yaw, pitch = self.servos.reported_cdeg(self.clock.now())
+        c = self.counters
+        self._reply(seq, msg.TYPE, Status(
+            yaw_cdeg=yaw, pitch_cdeg=pitch, busy=int(self._sweep is not None), uptime_ms=self._uptime_ms(),
+            frames_rx=c.frames_rx, frames_tx=c.frames_tx, crc_errors=c.crc_errors,
+            framing_errors=c.framing_errors, overruns=c.overruns, unknown_types=c.unknown_types,
+        ))  # fmt: skip
+
+    def _config_values(self) -> dict[ConfigKey, int]:
+        return {
+            ConfigKey.SERVO_SPEED: self.servos.speed_cdeg_s,
+            ConfigKey.SETTLE_MS: self.servos.settle_ms,
+            ConfigKey.ADC_AVERAGING: self.averaging,
+        }
+
+    def _on_config_get(self, seq: int, msg: ConfigGet) -> None:
+        values = self._config_values()
+        if msg.key not in values:
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, msg.key)
+        self._reply(seq, msg.TYPE, Config(key=msg.key, value=values[ConfigKey(msg.key)]))
+
+    def _on_config_set(self, seq: int, msg: ConfigSet) -> None:
+        if msg.key not in CONFIG_RANGES:
+            return self._refuse(seq, msg.TYPE, ErrorCode.BAD_ARGUMENT, msg.key)
+        lo, hi = CONFIG_RANGES[msg.key]
+        if not lo <= msg.value <= hi:
+            return self._refuse(seq, msg.TYPE, ErrorCode.OUT_OF_RANGE, msg.key)
+        if msg.key == ConfigKey.SERVO_SPEED:
+            self.servos.speed_cdeg_s = msg.value
+        elif msg.key == ConfigKey.SETTLE_MS:
+            self.servos.settle_ms = msg.value
+        else:
+            self.averaging = msg.value
+        self._reply(seq, msg.TYPE, Config(key=msg.key, value=self._config_values()[ConfigKey(msg.key)]))

@@ -1,0 +1,173 @@
+"""Serve a ``MockModule`` on a pseudo-terminal, as a USB-serial adapter would appear.
+
+The slave path (``/dev/pts/N``) is what a host opens with pyserial. The server
+
+* puts both sides in raw mode (a fresh pty is cooked, and would echo and translate bytes);
+* keeps a slave fd open itself, so the master never sees EIO when a client closes: any number of clients
+  may open and close the port in turn (each open flushes what the mock sent in between, as pyserial does);
+* never blocks the module for long: if nobody reads and the pty buffer (~20 KB) is full, output is dropped
+  after ``write_timeout_s``, like bytes sent down a cable with nothing at the other end;
+* on the fault ``disconnect`` replaces the pty by a new one (the old master is closed, so a client sees the
+  port vanish: pyserial raises ``SerialException``), calls ``on_path`` with the new path, and keeps the
+  optional symlink ``link_path`` pointing at the current pty, like ``/dev/serial/by-id/...``.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+from pathlib import Path
+from typing import Callable
+
+from .device import MockModule
+
+
+class PtyServer:
+    """A pty transport for one module. ``start()`` returns the slave path; ``stop()`` closes everything."""
+
+    def __init__(
+        self,
+        device: MockModule,
+        link_path: str | Path | None = None,
+        on_path: Callable[[str], None] | None = None,
+        write_timeout_s: float = 0.5,
+    ) -> None:
+        self.device = device
+        self.link_path = Path(link_path) if link_path is not None else None
+        self.on_path = on_path
+        self.write_timeout_s = write_timeout_s
+        self._lock = threading.Lock()  # guards _master/_slave against the reader's reopen
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.path = ""
+        self.paths: list[str] = []  # every pty served, oldest first
+        self.bytes_dropped = 0
+        self._stop = threading.Event()
+        self._reopen_requested = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        self._thread: threading.Thread | None = None
+
+    # ---- lifecycle --------------------------------------------------------------------------------------
+    def start(self) -> str:
+        """Open the first pty, attach the module (starting it if needed), serve. Returns the slave path.
+
+        The path is announced (``on_path``) only once the module's boot HELLO is out, so every client opens
+        the port after it (and pyserial's flush on open discards it: hosts start with HELLO_REQ).
+        """
+        self._open_new(announce=False)
+        self.device.attach(self)
+        self.device.start()
+        self.device.wait_ready()
+        if self.on_path is not None:
+            self.on_path(self.path)
+        self._thread = threading.Thread(target=self._run, name="mock-pty", daemon=True)
+        self._thread.start()
+        return self.path
+
+    def stop(self) -> None:
+        """Stop serving: detach the module, close the pty, remove the symlink if it is ours."""
+        self._stop.set()
+        os.write(self._wake_w, b"x")
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.device.detach(self)
+        with self._lock:
+            self._close_fds(self._master, self._slave)
+            self._master = self._slave = None
+        if self.link_path is not None and self.link_path.is_symlink():
+            try:
+                if os.readlink(self.link_path) == self.path:
+                    self.link_path.unlink()
+            except OSError:
+                pass
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    # ---- Link interface ---------------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        """Send bytes to the client; dropped if the pty stays full for ``write_timeout_s``."""
+        with self._lock:
+            fd = self._master
+            if fd is None:
+                self.bytes_dropped += len(data)
+                return
+            view = memoryview(data)
+            deadline = time.monotonic() + self.write_timeout_s
+            while view:
+                try:
+                    view = view[os.write(fd, view):]
+                except BlockingIOError:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    select.select([], [fd], [], remaining)
+                except OSError:
+                    break
+            self.bytes_dropped += len(view)
+
+    def disconnect(self) -> None:
+        """Fault: the port goes away and comes back as a new pty (done by the reader thread)."""
+        self._reopen_requested.set()
+        os.write(self._wake_w, b"x")
+
+    # ---- internals --------------------------------------------------------------------------------------
+    def _open_new(self, announce: bool = True) -> None:
+        master, slave = os.openpty()
+        for fd in (master, slave):
+            tty.setraw(fd)
+        os.set_blocking(master, False)
+        path = os.ttyname(slave)
+        with self._lock:
+            old = (self._master, self._slave)
+            self._master, self._slave = master, slave  # the new pty exists before the old one closes,
+            self.path = path  # so its number always differs
+            self._close_fds(*old)
+        self.paths.append(path)
+        if self.link_path is not None:
+            tmp = self.link_path.with_name(f".{self.link_path.name}.{os.getpid()}.tmp")
+            tmp.unlink(missing_ok=True)
+            os.symlink(path, tmp)
+            os.replace(tmp, self.link_path)
+        if announce and self.on_path is not None:
+            self.on_path(path)
+
+    @staticmethod
+    def _close_fds(*fds: int | None) -> None:
+        for fd in fds:
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._reopen_requested.is_set():
+                self._reopen_requested.clear()
+                self._open_new()
+                continue
+            fd = self._master
+            if fd is None:
+                return
+            try:
+                readable, _, _ = select.select([fd, self._wake_r], [], [], 0.5)
+            except (OSError, ValueError):
+                continue
+            if self._wake_r in readable:
+                os.read(self._wake_r, 64)
+            if fd in readable:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:  # EIO: no slave open at all (cannot happen while we hold one); start over
+                    self._open_new()
+                    continue
+                if data:
+                    self.device.feed(data)

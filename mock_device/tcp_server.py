@@ -1,0 +1,118 @@
+"""Serve a ``MockModule`` on a TCP port, for hosts that open ``socket://127.0.0.1:PORT`` with pyserial.
+
+One client at a time: a new connection replaces the current one, and when a client goes away the next one
+is accepted. Output while no client is connected is lost. The fault ``disconnect`` drops the current
+client (pyserial raises ``SerialException``); the host reconnects to the same URL.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+
+from .device import MockModule
+
+
+class TcpServer:
+    """A TCP transport for one module, listening on ``host:port`` (port 0 picks a free one)."""
+
+    def __init__(self, device: MockModule, port: int = 0, host: str = "127.0.0.1", write_timeout_s: float = 0.5) -> None:
+        self.device = device
+        self.host = host
+        self.write_timeout_s = write_timeout_s
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((host, port))
+        self.port = self._sock.getsockname()[1]
+        self._lock = threading.Lock()
+        self._conn: socket.socket | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.clients = 0
+        self.bytes_dropped = 0
+
+    @property
+    def url(self) -> str:
+        """The pyserial URL of this server."""
+        return f"socket://{self.host}:{self.port}"
+
+    def start(self) -> str:
+        """Listen, attach the module (starting it if needed), accept clients. Returns the URL."""
+        self._sock.listen(4)
+        self._sock.settimeout(0.2)
+        self.device.attach(self)
+        self.device.start()
+        self.device.wait_ready()  # the boot HELLO goes nowhere: no client yet
+        self._thread = threading.Thread(target=self._accept_loop, name="mock-tcp", daemon=True)
+        self._thread.start()
+        return self.url
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.device.detach(self)
+        self._drop_client()
+        self._sock.close()
+
+    # ---- Link interface ---------------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        with self._lock:
+            conn = self._conn
+            if conn is None:
+                self.bytes_dropped += len(data)
+                return
+            try:
+                conn.sendall(data)
+            except OSError:
+                self.bytes_dropped += len(data)
+
+    def disconnect(self) -> None:
+        """Fault: drop the current client."""
+        self._drop_client()
+
+    # ---- internals --------------------------------------------------------------------------------------
+    def _drop_client(self) -> None:
+        with self._lock:
+            conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            conn.close()
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except (socket.timeout, BlockingIOError):
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn.settimeout(self.write_timeout_s)
+            self._drop_client()
+            with self._lock:
+                self._conn = conn
+            self.clients += 1
+            threading.Thread(target=self._read_loop, args=(conn,), name="mock-tcp-client", daemon=True).start()
+
+    def _read_loop(self, conn: socket.socket) -> None:
+        while not self._stop.is_set():
+            try:
+                data = conn.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            if not data:
+                break
+            self.device.feed(data)
+        with self._lock:
+            if self._conn is conn:
+                self._conn = None
+        try:
+            conn.close()
+        except OSError:
+            pass

@@ -1,0 +1,256 @@
+"""The sweep runner: executes a ``SweepPlan`` on a ``Module`` and emits one stream of records.
+
+Records are plain dicts (JSON-ready): ``start`` (metadata and provenance), ``point`` (one per plan point,
+in index order, exactly once), ``stop`` (exit status). Every consumer — the file writer, the progress bar,
+the dashboard — subscribes to the same stream, so they cannot disagree.
+
+Control: ``pause()`` / ``resume()`` hold between points at the current pose; ``abort()`` stops after the
+current point and parks the servos; Ctrl-C does the same and the stop record says ``interrupted``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+from . import __version__
+from .link import LinkError, Module, SweepAborted
+from .plans import LineSegment, PlannedPoint, PointSegment, SweepPlan
+
+Subscriber = Callable[[dict], None]
+
+
+@dataclass
+class RunSetup:
+    """What the operator tells us about the bench (goes into the start record)."""
+
+    beacon: tuple[float, float] = (0.0, 0.0)  # reference direction of the beacon, degrees
+    distance_cm: float = 30.0
+    module_id: int | None = None
+    operator: str = ""
+    notes: str = ""
+    seed: int | None = None  # the mock's seed, when known from the URL
+
+
+def provenance(mod: Module, setup: RunSetup) -> dict:
+    ident = mod.identity
+    return {
+        "tool_version": __version__,
+        "protocol_version": ident.protocol_version if ident else None,
+        "schema_hash": f"0x{ident.schema_hash:08X}" if ident else None,
+        "firmware": ident.firmware if ident else None,
+        "module_id": ident.module_id if ident else setup.module_id,
+        "port": mod.port,
+        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "seed": setup.seed,
+    }
+
+
+def seed_from_port(port: str) -> int | None:
+    """The mock's seed if the port is a ``mock://`` URL that names one."""
+    from urllib.parse import parse_qs, urlparse
+
+    if not port.startswith("mock://"):
+        return None
+    q = parse_qs(urlparse(port).query)
+    try:
+        return int(q["seed"][0])
+    except (KeyError, ValueError):
+        return None
+
+
+@dataclass
+class SweepRunner:
+    module: Module
+    plan: SweepPlan
+    setup: RunSetup = field(default_factory=RunSetup)
+    subscribers: list[Subscriber] = field(default_factory=list)
+    done_indices: set[int] = field(default_factory=set)  # points already recorded (resume)
+
+    def __post_init__(self) -> None:
+        self._pause = threading.Event()
+        self._pause.set()  # set = running
+        self._abort = threading.Event()
+        self.status = "idle"
+
+    # -- control (thread-safe) -----------------------------------------------------------------------------
+    def pause(self) -> None:
+        self._pause.clear()
+
+    def resume(self) -> None:
+        self._pause.set()
+
+    def abort(self) -> None:
+        self._abort.set()
+        self._pause.set()
+        self.module.request_abort()
+
+    # -- records ------------------------------------------------------------------------------------------
+    def _emit(self, rec: dict) -> None:
+        for sub in self.subscribers:
+            sub(rec)
+
+    def start_record(self) -> dict:
+        return {
+            "record": "start",
+            "kind": "sweep",
+            "schema": 1,
+            "axis": self.plan.axis,
+            "beacon": list(self.setup.beacon),
+            "distance_cm": self.setup.distance_cm,
+            "module_id": self.module.identity.module_id if self.module.identity else self.setup.module_id,
+            "operator": self.setup.operator,
+            "notes": self.setup.notes,
+            "plan": self.plan.to_dict(),
+            "n_points": self.plan.n_points,
+            "provenance": provenance(self.module, self.setup),
+        }
+
+    def _point_record(self, pt: PlannedPoint, yaw: float, pitch: float, face: int, samples: Iterable[int],
+                      device_ms: int) -> dict:
+        by, bp = self.setup.beacon
+        return {
+            "record": "point",
+            "index": pt.index,
+            "repeat": pt.repeat,
+            "direction": pt.direction,
+            "cmd_yaw": pt.cmd_yaw,
+            "cmd_pitch": pt.cmd_pitch,
+            "yaw": yaw,
+            "pitch": pitch,
+            "yaw_offset": round(by - yaw, 4),
+            "pitch_offset": round(bp - pitch, 4),
+            "face": face,
+            "samples": list(samples),
+            "host_time": round(time.time(), 4),
+            "device_time_ms": device_ms,
+        }
+
+    # -- execution ----------------------------------------------------------------------------------------
+    def run(self, write_start: bool = True) -> str:
+        """Execute the plan; returns the exit status: complete | aborted | interrupted | error."""
+        self.plan.check_limits(*self._limits())
+        if write_start:
+            self._emit(self.start_record())
+        self.status = "running"
+        status, error = "complete", None
+        try:
+            for seg in self.plan.segments():
+                todo = [p for p in seg.points if p.index not in self.done_indices]
+                if not todo:
+                    continue
+                self._pause.wait()
+                if self._abort.is_set():
+                    status = "aborted"
+                    break
+                if isinstance(seg, LineSegment):
+                    self._run_line(seg, todo)
+                else:
+                    self._run_point(seg.points[0])
+        except SweepAborted:
+            status = "aborted"
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except LinkError as e:
+            status, error = "error", str(e)
+        if status != "complete":
+            try:
+                self.module.abort()  # parks the servos
+            except LinkError:
+                pass
+        stop = {"record": "stop", "status": status, "points": len(self.done_indices),
+                "n_points": self.plan.n_points, "link": self.module.counters.to_dict(),
+                "host_time": round(time.time(), 4)}
+        if error:
+            stop["error"] = error
+        self._emit(stop)
+        self.status = status
+        if status == "interrupted":
+            raise KeyboardInterrupt
+        return status
+
+    def _limits(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        ident = self.module.identity
+        if ident is None:
+            return (-50.0, 50.0), (-50.0, 50.0)
+        return ident.yaw_limits, ident.pitch_limits
+
+    def _run_line(self, seg: LineSegment, todo: list[PlannedPoint]) -> None:
+        """One on-board SWEEP over the points of ``seg`` not yet recorded (a suffix: points come in order).
+
+        Pausing mid-line stops the on-board sweep (the module parks); resuming re-issues it from the next
+        point, so the data continue at the same pose.
+        """
+        while todo:
+            first = todo[0]
+            offset = seg.points.index(first)
+            start = seg.start + offset * seg.step
+            stop = seg.start + (len(seg.points) - 1) * seg.step
+            by_index = {p.index: p for p in todo}
+            stream = self.module.sweep(seg.axis, start, stop, seg.step, other=seg.other, samples=self.plan.samples,
+                                       face=self.plan.face, settle_ms=self.plan.settle_ms, first_index=first.index)
+            try:
+                for sp in stream:
+                    pt = by_index.get(sp.index)
+                    if pt is None:
+                        raise LinkError(
+                            f"{self.module.port}: module sent point {sp.index}, not in this segment of the plan")
+                    self._record(self._point_record(pt, sp.yaw, sp.pitch, sp.face, sp.samples, sp.device_time_ms))
+                    if not self._pause.is_set():
+                        self.module.request_abort()
+            except SweepAborted:
+                if self._abort.is_set():
+                    raise
+                self._pause.wait()
+                if self._abort.is_set():
+                    raise
+            todo = [p for p in todo if p.index not in self.done_indices]
+
+    def _run_point(self, pt: PlannedPoint) -> None:
+        pose = self.module.move(pt.cmd_yaw, pt.cmd_pitch)
+        reading = self.module.read(self.plan.samples, face=self.plan.face)
+        assert reading.samples is not None
+        self._record(self._point_record(pt, pose.yaw, pose.pitch, reading.face, reading.samples,
+                                        reading.device_time_ms))
+
+    def _record(self, rec: dict) -> None:
+        if rec["index"] in self.done_indices:
+            raise LinkError(f"{self.module.port}: point {rec['index']} arrived twice")
+        self.done_indices.add(rec["index"])
+        self._emit(rec)
+
+
+class Progress:
+    """A one-line progress bar with an ETA on a text stream (stderr), as a record subscriber."""
+
+    def __init__(self, total: int, stream=None, every_s: float = 0.2):
+        import sys
+
+        self.total = total
+        self.stream = stream or sys.stderr
+        self.every_s = every_s
+        self.n = 0
+        self.t0 = time.monotonic()
+        self._last = 0.0
+
+    def __call__(self, rec: dict) -> None:
+        if rec["record"] == "point":
+            self.n += 1
+            now = time.monotonic()
+            if now - self._last >= self.every_s or self.n == self.total:
+                self._last = now
+                self._draw(now)
+        elif rec["record"] == "stop":
+            self.stream.write(f"\n{rec['status']}: {rec['points']}/{rec['n_points']} points\n")
+            self.stream.flush()
+
+    def _draw(self, now: float) -> None:
+        frac = self.n / max(self.total, 1)
+        el = now - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac)
+        self.stream.write(f"\r[{bar:30s}] {self.n}/{self.total} {100 * frac:5.1f}%  ETA {eta:6.1f} s")
+        self.stream.flush()

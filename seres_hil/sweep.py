@@ -1,0 +1,222 @@
+"""``seres-hil sweep`` and ``seres-hil export``: run a calibration sweep into a JSON Lines file, or convert one.
+
+The file is written as the sweep runs, flushed after every point; Ctrl-C parks the servos and leaves a
+valid file whose stop record says ``interrupted``; ``--resume`` continues it from the first missing point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import signal
+import sys
+from pathlib import Path
+
+from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
+from .link import LinkError, Module
+from .plans import SweepPlan
+from .runner import Progress, RunSetup, SweepRunner, seed_from_port
+
+
+def _pose(text: str) -> tuple[float, float]:
+    try:
+        y, p = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
+    if not (math.isfinite(y) and math.isfinite(p)):
+        raise argparse.ArgumentTypeError(f"beacon direction must be finite, got {text!r}")
+    return y, p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="seres-hil sweep",
+        description="Sweep the detector past the beacon and record raw ADC samples at every pose. "
+        "1D sweeps (yaw or pitch) run on board and stream; a raster visits the 24 × 24 cell centres.",
+        epilog="Example: seres-hil sweep --port mock://?preset=bench --axis yaw --out yaw.jsonl. "
+        "Place the beacon at --beacon (default 0,0) and --distance (default 30 cm) first.",
+    )
+    ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or URL (default $SERES_PORT)")
+    ap.add_argument("--axis", choices=("yaw", "pitch", "raster"), required=True, help="what to sweep")
+    ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
+    ap.add_argument("--beacon", type=_pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
+    ap.add_argument("--distance", type=float, default=30.0, help="beacon distance, cm (default 30)")
+    ap.add_argument("--start", type=float, default=-50.0, help="1D sweep start, deg (default −50)")
+    ap.add_argument("--stop", type=float, default=50.0, help="1D sweep stop, deg (default +50)")
+    ap.add_argument("--step", type=float, default=1.0, help="1D sweep step, deg (default 1)")
+    ap.add_argument("--cells", type=int, default=24, help="raster cells per axis (default 24)")
+    ap.add_argument("--cell-deg", type=float, default=4.2, help="raster cell size, deg (default 4.2)")
+    ap.add_argument("--samples", type=int, default=8, help="ADC samples per point, 1..24 (default 8)")
+    ap.add_argument("--settle-ms", type=int, default=20, help="settle time per point, ms (default 20)")
+    ap.add_argument("--repeats", type=int, default=1, help="whole passes (default 1)")
+    ap.add_argument("--both-directions", action="store_true", help="add a backward pass (hysteresis)")
+    ap.add_argument("--face", type=int, default=0, help="dock face (default 0)")
+    ap.add_argument("--module-id", type=int, help="expected module id (checked against HELLO)")
+    ap.add_argument("--operator", default=os.environ.get("USER", ""), help="your name, for the file header")
+    ap.add_argument("--notes", default="", help="free text for the file header")
+    ap.add_argument("--resume", nargs="?", const=True, default=None, metavar="FILE",
+                    help="continue an interrupted sweep file (the --out file, or FILE) from its first missing point")
+    ap.add_argument("--dry-run", action="store_true", help="print points and expected duration; move nothing")
+    ap.add_argument("--csv", action="store_true", help="also write FILE.csv for spreadsheets")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    ap.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+    ap.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s")
+    ap.add_argument("--reconnect-s", type=float, default=10.0, help="wait this long for a lost port to return")
+    return ap
+
+
+def plan_from_args(a: argparse.Namespace) -> SweepPlan:
+    return SweepPlan(axis=a.axis, start=a.start, stop=a.stop, step=a.step, reference=a.beacon, samples=a.samples,
+                     settle_ms=a.settle_ms, repeats=a.repeats, both_directions=a.both_directions, face=a.face,
+                     n_cells=a.cells, cell_deg=a.cell_deg)
+
+
+def main(argv: list[str]) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        return _run(a)
+    except (ValueError, LinkError) as e:  # DataFileError is a ValueError
+        print(f"seres-hil sweep: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(a: argparse.Namespace) -> int:
+    out = a.out
+    if isinstance(a.resume, str):
+        out = a.resume
+    if not out:
+        raise ValueError("--out FILE is required")
+    out_path = Path(out)
+    done: set[int] = set()
+    resume_note = None
+    if a.resume:
+        if not out_path.exists():
+            raise ValueError(f"{out_path}: nothing to resume (file does not exist)")
+        res = read_file(out_path, kind="sweep", tolerate_partial=True)
+        start = res.records[0]
+        try:
+            plan = SweepPlan.from_dict(start["plan"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise DataFileError(f"{out_path}:1: start record has no usable plan ({e})") from None
+        if start.get("axis") != a.axis:
+            raise ValueError(f"{out_path}: is a {start.get('axis')} sweep, not {a.axis}")
+        check_fields(out_path, res.records, "point", {"index": int, "samples": list})
+        done = {r["index"] for r in res.records if r["record"] == "point"}
+        setup = RunSetup(beacon=tuple(start["beacon"]), distance_cm=start["distance_cm"],
+                         module_id=start.get("module_id"), operator=start.get("operator", ""),
+                         notes=start.get("notes", ""), seed=seed_from_port(a.port or ""))
+        resume_note = (f"resuming {out_path}: {len(done)}/{plan.n_points} points recorded"
+                       + (f"; {res.warnings[0]}" if res.warnings else ""))
+    else:
+        plan = plan_from_args(a)
+        setup = RunSetup(beacon=a.beacon, distance_cm=a.distance, module_id=a.module_id, operator=a.operator,
+                         notes=a.notes, seed=seed_from_port(a.port or ""))
+
+    if a.dry_run:
+        return _dry_run(a, plan)
+    if not a.port:
+        raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
+    if not a.resume and out_path.exists() and out_path.stat().st_size:
+        raise ValueError(f"{out_path}: exists; pass --resume to continue it or choose another --out")
+    if resume_note:
+        print(resume_note, file=sys.stderr)
+    if len(done) >= plan.n_points:
+        print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
+        return 0
+
+    with Module(a.port, timeout=a.timeout, reconnect_s=a.reconnect_s) as mod:
+        if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
+            raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
+        ident = mod.identity
+        assert ident is not None
+        plan.check_limits(ident.yaw_limits, ident.pitch_limits)
+        with RecordWriter(out_path, append=bool(a.resume)) as writer:
+            subs = [writer.write]
+            if not a.no_progress and not a.json:
+                subs.append(Progress(plan.n_points - len(done)))
+            runner = SweepRunner(mod, plan, setup, subs, done_indices=set(done))
+            old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+            try:
+                status = runner.run(write_start=not a.resume)
+            except KeyboardInterrupt:
+                status = "interrupted"
+            finally:
+                signal.signal(signal.SIGTERM, old)
+        counters = mod.counters.to_dict()
+    if a.csv:
+        export_csv(out_path, out_path.with_suffix(".csv"))
+    summary = {"file": str(out_path), "status": status, "points": len(runner.done_indices),
+               "n_points": plan.n_points, "link": counters}
+    if a.json:
+        print(json.dumps(summary))
+    elif status != "complete":
+        print(f"{out_path}: {status}; continue with: seres-hil sweep --axis {plan.axis} --resume {out_path} "
+              f"--port {a.port}", file=sys.stderr)
+    return 0 if status == "complete" else 1
+
+
+def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
+    speed, settle, limits = 200.0, None, ((-50.0, 50.0), (-50.0, 50.0))
+    source = "defaults (no --port)"
+    if a.port:
+        with Module(a.port, timeout=a.timeout) as mod:
+            assert mod.identity is not None
+            speed = mod.speed_cdeg_s / 100.0
+            limits = (mod.identity.yaw_limits, mod.identity.pitch_limits)
+            source = f"module on {a.port}"
+    plan.check_limits(*limits)
+    est = plan.estimate_s(speed, settle)
+    d = {"points": plan.n_points, "expected_s": round(est, 2), "servo_speed_deg_s": speed,
+         "settle_ms": plan.settle_ms, "samples": plan.samples, "limits": [list(limits[0]), list(limits[1])],
+         "config_from": source}
+    if a.json:
+        print(json.dumps(d))
+    else:
+        print(f"{plan.axis} sweep: {plan.n_points} points, expected {est:.1f} s at {speed:.0f}°/s, "
+              f"settle {plan.settle_ms} ms, {plan.samples} samples per point ({source}); all poses within limits")
+    return 0
+
+
+CSV_COLUMNS = ("index", "repeat", "direction", "cmd_yaw", "cmd_pitch", "yaw", "pitch", "yaw_offset",
+               "pitch_offset", "face", "n", "mean", "std", "samples", "host_time", "device_time_ms")
+
+
+def export_csv(src: Path, dst: Path) -> int:
+    """Write the point records of a sweep file as CSV (samples space-separated). Returns the row count."""
+    recs = read_records(src, kind="sweep", tolerate_partial=True)
+    rows = 0
+    with open(dst, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for r in recs:
+            if r["record"] != "point":
+                continue
+            s = r["samples"]
+            n = len(s)
+            mean = sum(s) / n if n else float("nan")
+            std = math.sqrt(sum((x - mean) ** 2 for x in s) / n) if n else float("nan")
+            w.writerow([r["index"], r.get("repeat", 0), r.get("direction", 1), r["cmd_yaw"], r["cmd_pitch"],
+                        r["yaw"], r["pitch"], r["yaw_offset"], r["pitch_offset"], r["face"], n, round(mean, 4),
+                        round(std, 4), " ".join(map(str, s)), r["host_time"], r["device_time_ms"]])
+            rows += 1
+    return rows
+
+
+def export_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="seres-hil export", description="Convert a sweep JSONL file to CSV.")
+    ap.add_argument("file", help="sweep JSON Lines file")
+    ap.add_argument("-o", "--out", help="CSV file (default: FILE with .csv)")
+    ap.add_argument("--json", action="store_true", help="print one JSON summary object")
+    a = ap.parse_args(argv)
+    src = Path(a.file)
+    dst = Path(a.out) if a.out else src.with_suffix(".csv")
+    try:
+        n = export_csv(src, dst)
+    except ValueError as e:
+        print(f"seres-hil export: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
+    return 0

@@ -1,0 +1,617 @@
+"""The dashboard's single session-wide run state: one module, one job at a time, behind one lock.
+
+Everything a browser can ask for (connect, sweep, fit, trial, step, abort) goes through a ``Session``. A
+request returns at once: the work runs on the session's worker thread, never on viser's callback threads,
+and a second request while a job runs is refused with a message naming the running job — so two browsers
+cannot start two sweeps on one module; both see the one run.
+
+The session talks to the module only through ``seres_hil.link.Module`` (the wire) and knows nothing of a
+mock's truth. Views subscribe with ``on(listener)`` and get ``(event, data)`` calls on the worker thread:
+
+    "run"       the run state changed (``data``: the state dict, see ``run_state``)
+    "connected" / "disconnected"
+    "pose"      ``{"yaw", "pitch"}`` degrees, the reported pose
+    "record"    a sweep record (start / point / stop), the same dicts the file writer gets
+    "fit"       a new model was fitted (``{"stats": ...}``)
+    "model"     a model was loaded or fitted
+    "trial"     the live trial changed (a reading was taken; ``self.trial`` holds the readings and results)
+    "trials"    a trial finished and joined ``self.history``
+    "prompt"    an operator prompt is waiting (``{"text"}``) / "prompt-done"
+    "message"   ``{"level": "info"|"warning"|"error", "text"}``
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..grid import Grid
+from ..link import LinkError, Module
+from ..plans import SweepPlan
+from ..runner import RunSetup, SweepRunner, seed_from_port
+
+Listener = Callable[[str, dict], None]
+WORKSPACE_LIMIT_DEG = 50.0
+PLANS = {
+    "paper": "paper: cells (12,12), (5,12), (14,6), (14,14)",
+    "triangle": "EIM triangle only (3 cells)",
+    "grid3x3": "3 × 3 cells across the workspace",
+}
+
+
+class Aborted(Exception):
+    """The operator aborted the running job."""
+
+
+@dataclass
+class LiveTrial:
+    """A trial in progress (or just finished): the plan and what has been measured so far."""
+
+    number: int
+    poses: list[tuple[float, float]]
+    samples: int
+    methods: list[str]
+    truth: tuple[float, float] | None
+    plan: str
+    commanded: list[tuple[float, float]] = field(default_factory=list)
+    reported: list[tuple[float, float]] = field(default_factory=list)
+    readings: list[list[int]] = field(default_factory=list)
+    results: dict[str, Any] = field(default_factory=dict)  # method -> EIMResult | GridResult (all methods)
+    errors: dict[str, str] = field(default_factory=dict)  # method -> why it failed
+    started: float = field(default_factory=time.time)
+
+    @property
+    def done(self) -> bool:
+        return len(self.readings) >= len(self.poses)
+
+
+def parse_truth(text: str) -> tuple[tuple[float, float] | None, str | None]:
+    """The operator's truth entry ``"YAW, PITCH"`` (degrees) -> (truth or None, error message or None).
+
+    Empty means "not measured". Outside the ±50° workspace, or not two numbers, is refused.
+    """
+    t = (text or "").strip()
+    if not t:
+        return None, None
+    parts = [s for s in t.replace(";", ",").replace("°", "").split(",")]
+    if len(parts) != 2:
+        parts = t.replace("°", "").split()
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        y, p = float(parts[0]), float(parts[1])
+    except ValueError:
+        return None, f"Truth {t!r} refused: enter YAW, PITCH in degrees, e.g. 17, -3."
+    if not (math.isfinite(y) and math.isfinite(p)):
+        return None, f"Truth {t!r} refused: angles must be finite numbers."
+    if abs(y) > WORKSPACE_LIMIT_DEG or abs(p) > WORKSPACE_LIMIT_DEG:
+        return None, (f"Truth ({y:g}°, {p:g}°) refused: outside the ±{WORKSPACE_LIMIT_DEG:g}° workspace. "
+                      "Measure the beacon direction again.")
+    return (y, p), None
+
+
+def plan_poses(name: str, grid: Grid) -> list[tuple[float, float]]:
+    """Poses (degrees) of a named trial plan (see ``PLANS``)."""
+    from ..trials import paper_plan
+
+    if name == "paper":
+        return paper_plan(grid)
+    if name == "triangle":
+        from ..localize import EIM_TRIANGLE_CELLS
+
+        return [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in EIM_TRIANGLE_CELLS]
+    if name == "grid3x3":
+        cells = [(i, j) for j in (5, 12, 19) for i in (5, 12, 19)]
+        return [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in cells]
+    raise ValueError(f"unknown plan {name!r}; choose one of {', '.join(PLANS)}")
+
+
+def fit_sweeps(points: dict[str, list[dict]], provenance: dict | None = None) -> Any:
+    """Fit a ``SensorModel`` from sweep point records per axis (``yaw``, ``pitch``, optional ``raster``).
+
+    Returns ``calibration.CalibrationResult``. Point records are the runner's (``yaw_offset``,
+    ``pitch_offset`` degrees, ``samples`` counts), the same the sweep files hold.
+    """
+    from calibration import PointSet, calibrate
+
+    def ps(recs: list[dict]) -> "PointSet":
+        return PointSet.from_samples([r["yaw_offset"] for r in recs], [r["pitch_offset"] for r in recs],
+                                     [r["samples"] for r in recs])
+
+    missing = [a for a in ("yaw", "pitch") if not points.get(a)]
+    if missing:
+        raise ValueError(f"need a yaw and a pitch sweep to fit; missing {' and '.join(missing)}")
+    raster = ps(points["raster"]) if points.get("raster") else None
+    return calibrate(ps(points["yaw"]), ps(points["pitch"]), raster, provenance=provenance or {})
+
+
+class Session:
+    """One module, one job at a time. Thread-safe; see the module docstring for events."""
+
+    def __init__(self, grid: Grid | None = None, data_dir: str | Path | None = None, auto_prompts: bool = False,
+                 max_history: int = 200):
+        self.grid = grid or Grid()
+        self.data_dir = Path(data_dir) if data_dir else None
+        self.auto_prompts = auto_prompts  # skip operator prompts (the mock needs nobody to move a beacon)
+        self.max_history = max_history
+        self._lock = threading.RLock()
+        self._listeners: list[Listener] = []
+        self.module: Module | None = None
+        self.port: str | None = None
+        self.identity: dict | None = None
+        self.pose: tuple[float, float] = (0.0, 0.0)
+        # the run state
+        self._thread: threading.Thread | None = None
+        self.job: str = "idle"
+        self.job_client: Any = None
+        self.job_started: float = 0.0
+        self.progress: tuple[int, int] | None = None
+        self.eta_s: float | None = None
+        self.last_status: str = ""
+        self._abort = threading.Event()
+        self._runner: SweepRunner | None = None
+        self._paused = False
+        # operator prompt
+        self.prompt_text: str | None = None
+        self._prompt_event = threading.Event()
+        self._prompt_ok = False
+        # calibration
+        self.cal_points: dict[str, list[dict]] = {"yaw": [], "pitch": [], "raster": []}
+        self.cal_axis: str | None = None  # axis of the sweep running now
+        self.calibration: Any = None  # calibration.CalibrationResult of the last fit
+        self.model: Any = None
+        self.model_source: str = ""
+        # trials
+        self.trial: LiveTrial | None = None
+        self.history: list[dict] = []
+        self._trial_count = 0
+
+    # -- events ---------------------------------------------------------------------------------------------
+    def on(self, listener: Listener) -> None:
+        self._listeners.append(listener)
+
+    def emit(self, event: str, **data: Any) -> None:
+        for fn in list(self._listeners):
+            try:
+                fn(event, data)
+            except Exception:  # a broken view must not kill the worker; say so loudly
+                traceback.print_exc()
+
+    def message(self, text: str, level: str = "info") -> None:
+        self.emit("message", level=level, text=text)
+
+    # -- run state ------------------------------------------------------------------------------------------
+    @property
+    def busy(self) -> bool:
+        t = self._thread
+        return t is not None and t.is_alive()
+
+    def run_state(self) -> dict:
+        with self._lock:
+            return {"job": self.job if self.busy else "idle", "busy": self.busy, "client": self.job_client,
+                    "elapsed_s": time.monotonic() - self.job_started if self.busy else 0.0,
+                    "progress": self.progress, "eta_s": self.eta_s, "paused": self._paused,
+                    "last_status": self.last_status, "port": self.port, "connected": self.module is not None,
+                    "prompt": self.prompt_text}
+
+    def _set_progress(self, done: int, total: int, eta_s: float | None) -> None:
+        self.progress = (done, total)
+        self.eta_s = eta_s
+        self.emit("run", **self.run_state())
+
+    def submit(self, name: str, fn: Callable[[], str | None], client: Any = None) -> str | None:
+        """Start ``fn`` on the worker thread as job ``name``. Returns None, or why it was refused."""
+        with self._lock:
+            if self.busy:
+                ago = time.monotonic() - self.job_started
+                return f"Busy: {self.job} is running (started {ago:.0f} s ago); wait for it or press Abort."
+            self._abort.clear()
+            self.job, self.job_client, self.job_started = name, client, time.monotonic()
+            self.progress, self.eta_s, self._paused = None, None, False
+            self._thread = threading.Thread(target=self._run_job, args=(name, fn), name=f"seres-ui-{name}",
+                                            daemon=True)
+            self._thread.start()
+        self.emit("run", **self.run_state())
+        return None
+
+    def _run_job(self, name: str, fn: Callable[[], str | None]) -> None:
+        status = "done"
+        try:
+            status = fn() or "done"
+        except Aborted:
+            status = "aborted"
+        except (LinkError, ValueError, OSError) as e:
+            status = "error"
+            self.message(f"{name}: {e}", "error")
+        except Exception as e:  # never die silently
+            status = "error"
+            traceback.print_exc()
+            self.message(f"{name}: internal error: {type(e).__name__}: {e}", "error")
+        if status in ("aborted", "error") and self.module is not None:
+            self._park()
+        with self._lock:
+            self.last_status = f"{name}: {status}"
+            self._runner = None
+            self.prompt_text = None
+            self._thread = None
+        self.emit("run", **self.run_state())
+
+    def _park(self) -> None:
+        try:
+            assert self.module is not None
+            self.module.abort()
+            self._set_pose(0.0, 0.0)
+        except LinkError as e:
+            self.message(f"could not park the servos: {e}", "error")
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for the running job to end; True if idle."""
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+        return not self.busy
+
+    def check_abort(self) -> None:
+        if self._abort.is_set():
+            raise Aborted()
+
+    def abort(self) -> None:
+        """Stop whatever runs and park the servos (now, if nothing runs). Thread-safe, returns at once."""
+        self._abort.set()
+        with self._lock:
+            runner = self._runner
+        if runner is not None:
+            runner.abort()
+        if self.module is not None:
+            self.module.request_abort()
+        self._prompt_ok = False
+        self._prompt_event.set()
+        if not self.busy and self.module is not None:
+            self.submit("park", lambda: self._park() or "parked")
+
+    def pause(self) -> None:
+        with self._lock:
+            if self._runner is not None:
+                self._runner.pause()
+                self._paused = True
+        self.emit("run", **self.run_state())
+
+    def resume(self) -> None:
+        with self._lock:
+            if self._runner is not None:
+                self._runner.resume()
+            self._paused = False
+        self.emit("run", **self.run_state())
+
+    # -- operator prompts -------------------------------------------------------------------------------------
+    def operator_prompt(self, text: str) -> None:
+        """Ask the operator to do something on the bench and wait for Continue (Cancel aborts the job)."""
+        if self.auto_prompts:
+            self.message(f"(skipped on the mock) {text}")
+            return
+        self._prompt_event.clear()
+        self._prompt_ok = False
+        with self._lock:
+            self.prompt_text = text
+        self.emit("prompt", text=text)
+        self.emit("run", **self.run_state())
+        try:
+            while not self._prompt_event.wait(0.1):
+                self.check_abort()
+            self.check_abort()
+            if not self._prompt_ok:
+                raise Aborted()
+        finally:
+            with self._lock:
+                self.prompt_text = None
+            self.emit("prompt-done")
+
+    def answer_prompt(self, ok: bool) -> None:
+        self._prompt_ok = ok
+        self._prompt_event.set()
+
+    # -- connection -------------------------------------------------------------------------------------------
+    def connect(self, port: str, client: Any = None) -> str | None:
+        port = (port or "").strip()
+        if not port:
+            return "Enter a port: a device path such as /dev/ttyUSB0 or a URL (socket://, mock://...)."
+
+        def job() -> str:
+            self._close()
+            mod = Module(port, reconnect_s=0.0)
+            mod.open()
+            with self._lock:
+                self.module, self.port = mod, port
+                self.identity = mod.identity.to_dict() if mod.identity else None
+            self._set_pose(*self._status_pose())
+            self.emit("connected", identity=self.identity, port=port)
+            return "connected"
+
+        return self.submit("connect", job, client)
+
+    def _status_pose(self) -> tuple[float, float]:
+        try:
+            assert self.module is not None
+            st = self.module.status()
+            return float(st["yaw"]), float(st["pitch"])
+        except (LinkError, KeyError):
+            return self.pose
+
+    def disconnect(self, client: Any = None) -> str | None:
+        def job() -> str:
+            self._close()
+            return "disconnected"
+
+        return self.submit("disconnect", job, client)
+
+    def _close(self) -> None:
+        with self._lock:
+            mod, self.module, self.port, self.identity = self.module, None, None, None
+        if mod is not None:
+            try:
+                mod.close()
+            finally:
+                self.emit("disconnected")
+
+    def close(self) -> None:
+        """Abort, wait, close the port (for shutdown)."""
+        if self.busy:
+            self.abort()
+            self.wait(5.0)
+        self._close()
+
+    def _need_module(self) -> Module:
+        if self.module is None:
+            raise ValueError("not connected: choose a port in the Connection panel and press Connect")
+        return self.module
+
+    def _set_pose(self, yaw: float, pitch: float) -> None:
+        self.pose = (float(yaw), float(pitch))
+        self.emit("pose", yaw=self.pose[0], pitch=self.pose[1])
+
+    # -- calibration --------------------------------------------------------------------------------------------
+    def calibrate(self, axes: list[str], step_deg: float = 2.0, samples: int = 8, settle_ms: int = 20,
+                  fit: bool = True, client: Any = None) -> str | None:
+        """Sweep each axis in ``axes`` (``yaw``, ``pitch``, ``raster``) past the beacon at (0°, 0°), then fit."""
+        if self.module is None:
+            return "Not connected: connect to a module first."
+        try:
+            plans = [SweepPlan(axis=a, start=-50.0, stop=50.0, step=step_deg, samples=samples, settle_ms=settle_ms,
+                               n_cells=self.grid.n_yaw, cell_deg=self.grid.cell_deg) for a in axes]
+        except ValueError as e:
+            return f"Sweep refused: {e}"
+
+        def job() -> str:
+            self.operator_prompt("Place the beacon at 0°, 0° (straight ahead of the detector) at 30 cm, "
+                                 "then press Continue.")
+            status = "complete"
+            for plan in plans:
+                self.check_abort()
+                status = self._run_sweep(plan)
+                if status != "complete":
+                    return f"sweep {plan.axis} {status}"
+            if fit and self.cal_points["yaw"] and self.cal_points["pitch"]:
+                self._fit()
+            return status
+
+        return self.submit("calibrate " + "+".join(axes), job, client)
+
+    def _run_sweep(self, plan: SweepPlan) -> str:
+        mod = self._need_module()
+        setup = RunSetup(beacon=(0.0, 0.0), distance_cm=30.0, seed=seed_from_port(self.port or ""))
+        self.cal_points[plan.axis] = []
+        self.cal_axis = plan.axis
+        subscribers: list[Callable[[dict], None]] = [self._on_record]
+        writer = None
+        if self.data_dir is not None:
+            from ..datafile import RecordWriter
+
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            writer = RecordWriter(self.data_dir / f"sweep-{plan.axis}-{stamp}.jsonl")
+            subscribers.insert(0, writer.write)
+        runner = SweepRunner(mod, plan, setup, subscribers)
+        with self._lock:
+            self._runner = runner
+        t0 = time.monotonic()
+        est = plan.estimate_s(max(mod.speed_cdeg_s, 1) / 100.0)
+        self._sweep_t0, self._sweep_total, self._sweep_est = t0, plan.n_points, est
+        self._set_progress(0, plan.n_points, est)
+        try:
+            status = runner.run()
+        finally:
+            if writer is not None:
+                writer.close()
+            with self._lock:
+                self._runner = None
+            self.cal_axis = None
+        if writer is not None:
+            self.message(f"sweep {plan.axis}: {status}; data in {writer.path}")
+        return status
+
+    def _on_record(self, rec: dict) -> None:
+        kind = rec.get("record")
+        if kind == "point":
+            axis = self.cal_axis or "yaw"
+            self.cal_points[axis].append(rec)
+            n = len(self.cal_points[axis])
+            el = time.monotonic() - self._sweep_t0
+            eta = el / n * (self._sweep_total - n) if n else self._sweep_est
+            self.progress, self.eta_s = (n, self._sweep_total), eta
+            self.pose = (float(rec["yaw"]), float(rec["pitch"]))
+        self.emit("record", record=rec, axis=self.cal_axis)
+
+    def fit(self, client: Any = None) -> str | None:
+        if not (self.cal_points["yaw"] and self.cal_points["pitch"]):
+            return "Nothing to fit yet: run a yaw and a pitch sweep first."
+        return self.submit("fit", lambda: self._fit() or "fitted", client)
+
+    def _fit(self) -> None:
+        prov = {"port": self.port, "module_id": (self.identity or {}).get("module_id"), "distance_cm": 30.0,
+                "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "source": "seres-hil ui"}
+        res = fit_sweeps(self.cal_points, prov)
+        with self._lock:
+            self.calibration = res
+            self.model = res.model
+            self.model_source = "fitted in this session"
+        self.emit("fit", stats=res.summary_dict())
+        self.emit("model", source=self.model_source)
+
+    def save_model(self, path: str) -> str:
+        """Write the current model (JSON). Returns a message for the operator."""
+        if self.model is None:
+            return "No model to save: calibrate first."
+        p = Path(path).expanduser()
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            self.model.save(p)
+        except OSError as e:
+            return f"Could not save {p}: {e.strerror or e}"
+        return f"Saved the model to {p.resolve()}"
+
+    def load_model(self, path: str) -> str:
+        from calibration import load_model
+
+        try:
+            m = load_model(Path(path).expanduser())
+        except (OSError, ValueError) as e:
+            return f"Could not load {path}: {e}"
+        with self._lock:
+            self.model, self.calibration, self.model_source = m, None, str(path)
+        self.emit("model", source=self.model_source)
+        return f"Loaded the model from {path}"
+
+    def set_model(self, model: Any, source: str, calibration: Any = None) -> None:
+        with self._lock:
+            self.model, self.calibration, self.model_source = model, calibration, source
+        self.emit("model", source=source)
+
+    # -- trials ----------------------------------------------------------------------------------------------------
+    def start_trial(self, methods: list[str], plan: str, samples: int, truth_text: str, step: bool = False,
+                    client: Any = None) -> str | None:
+        """Run (``step`` False) or take the next reading of (``step`` True) a trial. Returns a refusal or None."""
+        truth, err = parse_truth(truth_text)
+        if err:
+            return err
+        if self.module is None:
+            return "Not connected: connect to a module first."
+        if self.model is None:
+            return "No sensor model: calibrate (or load a model) before a trial."
+        if not 1 <= int(samples) <= 28:
+            return f"Samples per point {samples} refused: choose 1..28."
+        try:
+            poses = plan_poses(plan, self.grid)
+        except (ValueError, ImportError) as e:
+            return str(e)
+        cur = self.trial
+        resume = cur is not None and not cur.done and cur.plan == plan and cur.samples == int(samples)
+        if not resume:
+            self._trial_count += 1
+            cur = LiveTrial(self._trial_count, poses, int(samples), list(methods), truth, plan)
+        else:
+            cur.methods, cur.truth = list(methods), truth
+
+        def job() -> str:
+            with self._lock:
+                self.trial = cur
+            self.emit("trial", trial=cur)
+            if not cur.readings:
+                self.operator_prompt("Place the beacon for this trial, measure its direction (yaw, pitch) and "
+                                     "enter it as the truth; then press Continue.")
+            while not cur.done:
+                self.check_abort()
+                self._trial_step(cur)
+                if step:
+                    break
+            if cur.done:
+                self._finish_trial(cur)
+                return "trial complete"
+            return f"reading {len(cur.readings)}/{len(cur.poses)}"
+
+        return self.submit("trial" if not step else "trial step", job, client)
+
+    def _trial_step(self, tr: LiveTrial) -> None:
+        from ..trials import TrialReadings, measure
+
+        mod = self._need_module()
+        i = len(tr.readings)
+        self._set_progress(i, len(tr.poses), None)
+        r = measure(mod, [tr.poses[i]], tr.samples)
+        tr.commanded.append(tuple(map(float, r.commanded[0])))
+        tr.reported.append(tuple(map(float, r.reported[0])))
+        tr.readings.append(list(r.samples[0]))
+        self._set_pose(*tr.reported[-1])
+        readings = TrialReadings(np.array(tr.commanded, float), np.array(tr.reported, float), list(tr.readings))
+        tr.results, tr.errors = self._localize(readings)
+        self.progress = (len(tr.readings), len(tr.poses))
+        self.emit("trial", trial=tr)
+
+    def _localize(self, readings: Any) -> tuple[dict[str, Any], dict[str, str]]:
+        """Every method on the readings so far (the view shows any of them); failures are reported, not raised."""
+        from ..trials import METHOD_NAMES, apply_methods
+
+        results, errors = {}, {}
+        for name in METHOD_NAMES:
+            try:
+                results.update(apply_methods(readings, self.model, [name], self.grid))
+            except Exception as e:  # one broken method must not hide the others
+                errors[name] = f"{type(e).__name__}: {e}"
+        return results, errors
+
+    def _finish_trial(self, tr: LiveTrial) -> None:
+        from ..trials import TrialReadings, summarize
+
+        readings = TrialReadings(np.array(tr.commanded, float), np.array(tr.reported, float), list(tr.readings))
+        methods = {}
+        for name in tr.methods:
+            if name in tr.results:
+                methods[name] = summarize(name, tr.results[name], self.grid, tr.truth)
+            else:
+                methods[name] = {"status": "error", "error": tr.errors.get(name, "not run"), "estimate_deg": None,
+                                 "error_deg": None, "error_cells": None}
+        rec = {"record": "trial", "name": f"#{tr.number}", "number": tr.number, "host_time": round(time.time(), 3),
+               "port": self.port, "module_id": (self.identity or {}).get("module_id"), "plan_name": tr.plan,
+               "plan": [list(p) for p in tr.poses], "samples": tr.samples,
+               "truth_deg": list(tr.truth) if tr.truth else None,
+               "truth_cell": [int(v) for v in self.grid.deg_to_cell(*tr.truth)] if tr.truth else None,
+               "readings": readings.to_dict(), "methods": methods}
+        with self._lock:
+            self.history.append(rec)
+            del self.history[:-self.max_history]
+        if self.data_dir is not None:
+            self._log_trial(rec, tr)
+        self.emit("trials", record=rec)
+
+    def _log_trial(self, rec: dict, tr: LiveTrial) -> None:
+        from ..datafile import RecordWriter
+        from ..trials import detail
+
+        assert self.data_dir is not None
+        log = self.data_dir / "trials.jsonl"
+        try:
+            new = not log.exists() or log.stat().st_size == 0
+            with RecordWriter(log, append=not new) as w:
+                if new:
+                    w.write({"record": "start", "kind": "trials", "schema": 1, "model": self.model_source,
+                             "host_time": round(time.time(), 3)})
+                details = {n: detail(n, r) for n, r in tr.results.items() if n in tr.methods}
+                w.write({**rec, "details": details})
+        except (OSError, ValueError) as e:
+            self.message(f"could not log the trial to {log}: {e}", "warning")
+
+    # -- headless helpers (the demo) --------------------------------------------------------------------------------
+    def run_sync(self, start: Callable[[], str | None], timeout: float = 120.0) -> str:
+        """Start a job and wait for it; raises RuntimeError if refused or still running after ``timeout``."""
+        refused = start()
+        if refused:
+            raise RuntimeError(refused)
+        if not self.wait(timeout):
+            self.abort()
+            raise RuntimeError(f"{self.job} still running after {timeout:.0f} s; aborted")
+        return self.last_status

@@ -1,0 +1,84 @@
+"""JSON Lines data files: writing as we go, precise errors, tolerated partial last lines."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from seres_hil.datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
+
+START = {"record": "start", "kind": "sweep", "schema": 1}
+
+
+def write(path, recs):
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+
+
+def test_writer_flushes_each_record(tmp_path):
+    p = tmp_path / "a.jsonl"
+    w = RecordWriter(p)
+    w.write(START)
+    w.write({"record": "point", "index": 0})
+    # readable while still open: nothing waits for close()
+    assert [r["record"] for r in read_records(p)] == ["start", "point"]
+    w.close()
+
+
+def test_writer_refuses_to_overwrite(tmp_path):
+    p = tmp_path / "a.jsonl"
+    write(p, [START])
+    with pytest.raises(DataFileError, match="exists"):
+        RecordWriter(p)
+
+
+def test_partial_last_line_is_reported_or_tolerated(tmp_path):
+    p = tmp_path / "a.jsonl"
+    p.write_text(json.dumps(START) + "\n" + '{"record": "point", "ind')
+    with pytest.raises(DataFileError, match=r"a\.jsonl:2: partial last line"):
+        read_records(p)
+    res = read_file(p, tolerate_partial=True)
+    assert res.partial_line == 2 and len(res.records) == 1 and "partial" in res.warnings[0]
+
+
+def test_append_truncates_partial_line(tmp_path):
+    p = tmp_path / "a.jsonl"
+    p.write_text(json.dumps(START) + "\n" + '{"record": "po')
+    with RecordWriter(p, append=True) as w:
+        w.write({"record": "point", "index": 0})
+    assert [r["record"] for r in read_records(p)] == ["start", "point"]
+
+
+def test_corrupt_middle_line_names_file_and_line(tmp_path):
+    p = tmp_path / "b.jsonl"
+    p.write_text(json.dumps(START) + "\nnot json\n" + json.dumps({"record": "stop"}) + "\n")
+    with pytest.raises(DataFileError, match=r"b\.jsonl:2: invalid JSON"):
+        read_records(p, tolerate_partial=True)
+
+
+@pytest.mark.parametrize("first,msg", [
+    ({"record": "point"}, "expected 'start'"),
+    ({"record": "start", "kind": "sweep", "schema": 9}, "schema 9"),
+    ({"record": "start", "kind": "trials", "schema": 1}, "expected a 'sweep' file"),
+])
+def test_wrong_header(tmp_path, first, msg):
+    p = tmp_path / "c.jsonl"
+    write(p, [first])
+    with pytest.raises(DataFileError, match=msg):
+        read_records(p, kind="sweep")
+
+
+def test_wrong_field_type_names_line(tmp_path):
+    p = tmp_path / "d.jsonl"
+    recs = [START, {"record": "point", "index": 0, "samples": [1]}, {"record": "point", "index": "1", "samples": [1]}]
+    write(p, recs)
+    with pytest.raises(DataFileError, match=r"d\.jsonl:3: field 'index' is '1', expected int"):
+        check_fields(p, read_records(p), "point", {"index": int, "samples": list})
+
+
+def test_missing_and_empty_files(tmp_path):
+    with pytest.raises(DataFileError, match="cannot read"):
+        read_records(tmp_path / "nope.jsonl")
+    (tmp_path / "e.jsonl").write_text("")
+    with pytest.raises(DataFileError, match="empty"):
+        read_records(tmp_path / "e.jsonl")
