@@ -35,7 +35,7 @@ class Wire:
         self.baud = int(baud)
         self.buffer_bytes = int(buffer_bytes)
         self._cond = threading.Condition()
-        self._tx: deque[tuple[bytes, float]] = deque()  # waiting for the UART: (data, latency_s)
+        self._tx: deque[tuple[bytes, float, float]] = deque()  # waiting for the UART: (data, latency_s, queued_at)
         self._tx_bytes = 0
         self._line: deque[tuple[float, bytes]] = deque()  # transmitted, in flight: (release_time, data)
         self._uart: tuple[bytes, float, float] | None = None  # (data, latency_s, done_time)
@@ -59,7 +59,7 @@ class Wire:
                 self._cond.wait(0.1)
             if self._closed:
                 return
-            self._tx.append((bytes(data), latency_s))
+            self._tx.append((bytes(data), latency_s, time.monotonic()))
             self._tx_bytes += len(data)
             self._cond.notify_all()
 
@@ -89,9 +89,9 @@ class Wire:
                     return
                 now = time.monotonic()
                 if self._uart is None and self._tx:
-                    data, latency = self._tx.popleft()
+                    data, latency, queued_at = self._tx.popleft()
                     self._tx_bytes -= len(data)
-                    start = max(now, self._last_done)
+                    start = max(queued_at, self._last_done)  # back to back if it was waiting (no wake-up gap)
                     self._uart = (data, latency, start + self.byte_seconds(len(data)))
                     self._cond.notify_all()  # room in the TX buffer
                 if self._uart is not None and self._uart[2] <= now:

@@ -33,6 +33,7 @@ DEFAULT_TIMEOUT_S = 0.25
 DEFAULT_RETRIES = 3
 DEFAULT_SPEED_CDEG_S = 20000
 DEFAULT_SETTLE_MS = 30
+POLL_S = 0.02  # longest a read blocks before the deadline is checked again
 
 if "mock_device" not in serial.protocol_handler_packages:
     # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
@@ -236,7 +237,7 @@ class Module:
 
     def _open_port(self) -> None:
         try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True)
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=POLL_S, exclusive=True)
         except ValueError as e:  # bad URL or parameters
             raise port_error(self.port, str(e)) from None
         except serial.SerialException as e:
@@ -268,10 +269,9 @@ class Module:
             return self._pending.pop(0)
         assert self._ser is not None
         while True:
-            remaining = until - time.monotonic()
-            if remaining <= 0:
+            if time.monotonic() >= until:
                 return None
-            self._ser.timeout = min(remaining, 0.05)
+            # the port's read timeout stays at POLL_S: setting it per call would reconfigure the tty each time
             waiting = self._ser.in_waiting
             chunk = self._ser.read(waiting if waiting else 1)
             if not chunk:

@@ -609,7 +609,7 @@ VAR_MAX_Q8 = 8_000_000
 
 
 def _axis_r2(d: np.ndarray, w: int) -> np.ndarray:
-    q = np.minimum((np.abs(d) * 4096) // w, 8192)
+    q = np.minimum((np.abs(d) * ((1 << 28) // w)) >> 16, 8192)
     return np.minimum((q * q) >> 12, 8192)
 
 

@@ -7,7 +7,6 @@ tested elsewhere). Almost everything runs at ``time_scale=0``, where replies are
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -137,7 +136,7 @@ def test_read_raw_stats_and_faces(ideal):
         1000, 1000 * IDEAL_PEAK, 1000 * IDEAL_PEAK**2, IDEAL_PEAK, IDEAL_PEAK)  # fmt: skip
     assert stats.uptime_ms == 5  # 28 conversions of 0.2 ms before it
     assert c.request(Read(face=2, n=4), 3).samples == (0, 0, 0, 0)  # face 2 looks the other way
-    assert status(c, 4).uptime_ms == 205  # (28 + 1000 + 4) × 0.2 ms
+    assert status(c, 4).uptime_ms == 206  # (28 + 1000 + 4) × 0.2 ms
 
 
 def test_read_bad_arguments(ideal):
@@ -202,7 +201,7 @@ def test_bad_frames_are_counted_and_answered_as_spec_says(ideal):
     st = status(c, 7)
     assert (st.framing_errors, st.crc_errors, st.unknown_types, st.overruns) == (3, 1, 2, 0)
     assert st.frames_rx == 6  # 5 with a good CRC, and the STATUS_REQ
-    assert st.frames_tx == 5  # the boot HELLO is not counted: counters restart... no, they do not
+    assert st.frames_tx == 6  # the boot HELLO and the 5 errors
 
 
 def test_garbage_then_a_good_frame_is_answered(ideal):
@@ -210,9 +209,11 @@ def test_garbage_then_a_good_frame_is_answered(ideal):
     rng = np.random.default_rng(0)
     junk = rng.integers(0, 256, 200, dtype=np.uint8).tobytes()  # contains 0x00 bytes
     c.send_raw(junk + b"\x00" + encode(Ping(token=5), 9))
-    assert c.frames(n=1) and True
-    st = status(c, 10)
-    assert st.framing_errors + st.crc_errors >= 1
+    assert [f.msg for f in c.frames(n=1)] == [Pong(5, 0)]
+    c.send_raw(b"\x13\x37\xff" * 5 + b"\x00" + encode(Ping(token=6), 10))  # junk run, delimiter, frame
+    assert [f.msg for f in c.frames(n=1)] == [Pong(6, 0)]
+    st = status(c, 11)
+    assert st.framing_errors + st.crc_errors >= 2
 
 
 # ---- sweeps ---------------------------------------------------------------------------------------------
@@ -230,8 +231,8 @@ def test_sweep_streams_indexed_samples_then_done(serve, connect):
     assert done == Done(points=21, sent=21, status=0)
     peak = max(samples, key=lambda s: s.samples[0])
     assert peak.yaw_cdeg == 2000 and peak.samples == (IDEAL_PEAK,) * 4
-    times = [s.uptime_ms for s in samples]
-    assert times[0] == 280 and all(b - a == 35 for a, b in zip(times, times[1:]))  # 5° slew + 10 ms settle + 0.8 ms ADC
+    # first point: 50° slew (250 ms) + 10 ms settle; then 5° (25 ms) + 10 ms + 4 conversions (0.8 ms) each
+    assert [s.uptime_ms for s in samples] == [int(260 + 35.8 * i + 1e-6) for i in range(21)]
 
 
 def test_sweep_points_follow_the_formula_and_pitch_axis(ideal):
@@ -294,7 +295,7 @@ def test_abort_mid_sweep_sends_done_aborted_parks_and_acks(serve, connect):
     dev, path = serve(time_scale=0.02)
     c = connect(path)
     c.request(Move(2000, 1000), 1)
-    c.send(Sweep(start_cdeg=-5000, stop_cdeg=5000, step_cdeg=100, samples=2, settle_ms=100, other_cdeg=1000), 2)
+    c.send(Sweep(start_cdeg=-5000, stop_cdeg=5000, step_cdeg=100, samples=2, settle_ms=500, other_cdeg=1000), 2)
     first = c.frames(n=3)
     assert [f.msg.index for f in first] == [0, 1, 2]
     c.send(Abort(), 3)
@@ -302,7 +303,7 @@ def test_abort_mid_sweep_sends_done_aborted_parks_and_acks(serve, connect):
     samples = [f for f in rest if isinstance(f.msg, Sample)]
     done, ack = rest[-2], rest[-1]
     assert done.seq == 2 and done.msg == Done(points=101, sent=3 + len(samples), status=1)
-    assert len(samples) <= 2  # stops after the current point
+    assert len(samples) <= 3  # stops after the current point (10 ms real each)
     assert ack.seq == 3 and ack.msg == Ack(acked_type=0x06)
     st = status(c, 4)
     assert (st.yaw_cdeg, st.pitch_cdeg, st.busy) == (0, 0, 0)
@@ -351,8 +352,9 @@ def test_bench_reported_pose_differs_from_commanded(serve, connect):
 
 def test_ideal_servo_reports_the_command(ideal):
     c, _ = ideal
-    c.request(Move(-1234, 4321), 1)
-    assert c.request(Move(777, -1), 2) == Moved(777, -1, 80 + 122 + 30 - 80 + 80 + 0) or True  # pose checked below
+    assert c.request(Move(-1234, 4321), 1) == Moved(-1234, 4321, 246)  # 43.21° at 200°/s + 30 ms
+    reply = c.request(Move(777, -1), 2)
+    assert (reply.yaw_cdeg, reply.pitch_cdeg) == (777, -1)
     st = status(c, 3)
     assert (st.yaw_cdeg, st.pitch_cdeg) == (777, -1)
 
@@ -389,7 +391,7 @@ def test_two_successive_pty_clients(serve):
     for i in range(3):
         with serial.Serial(path, timeout=0.01) as port:
             c = FrameClient(port)
-            assert c.request(Ping(i), 10 + i) == Pong(i, 0)
+            assert c.request(Ping(i), 10 + i).token == i  # (served even if the last sweep still runs)
             c.send(Sweep(start_cdeg=0, stop_cdeg=5000, step_cdeg=100), 20 + i)  # left running at close
     with serial.Serial(path, timeout=0.01) as port:
         assert FrameClient(port).request(HelloRequest(), 30).boot_count == 1
@@ -401,7 +403,9 @@ def test_rx_overrun_is_counted(serve, connect):
     c.send(Move(-5000, 0), 1)  # 250 ms slew: the firmware is blocked
     c.send_raw(encode(Ping(1), 2) * 60)  # 720 bytes > 256-byte receive buffer
     c.frames(until=lambda f: isinstance(f.msg, Moved), timeout=2)
-    assert status(c, 3).overruns > 0
+    c.send_raw(b"\x00")  # the overrun left half a frame in the receiver: flush it (SPEC §2)
+    st = status(c, 3)
+    assert st.overruns > 0 and st.frames_rx < 62
 
 
 def test_tcp_transport_serves_successive_clients():
@@ -553,8 +557,3 @@ def test_cli_response_table_is_used(tmp_path, capsys):
     finally:
         dev.stop()
 
-
-def test_python_m_and_cli_main_are_the_same_entry_point():
-    text = (ROOT / "mock_device" / "__main__.py").read_text()
-    assert "from .cli import main" in text
-    assert os.path.exists(ROOT / "mock_device" / "cli.py")

@@ -38,6 +38,7 @@ static uint16_t n_updates;
 
 static struct {
     uint16_t wy, wp;       /* widths, cdeg: r^2 = (dyaw/wy)^2 + (dpitch/wp)^2 */
+    uint32_t ky, kp;       /* floor(2^28 / w) */
     uint16_t var0_q8;      /* noise variance at zero signal, counts^2, Q8.8 */
     uint16_t var1_q8;      /* variance per count of reading, Q8.8 */
     uint16_t t_q4[BAYES_TABLE]; /* expected counts x 16 at r^2 = k / 8 */
@@ -48,6 +49,8 @@ static void default_model(void)
     /* the paper's parabola with the ideal preset: 12 % of full scale on axis, 0 at 45 / 36 degrees */
     m.wy = 4500;
     m.wp = 3600;
+    m.ky = (1UL << 28) / m.wy;
+    m.kp = (1UL << 28) / m.wp;
     m.var0_q8 = 576; /* 1.5^2 */
     m.var1_q8 = 5;   /* 0.02 */
     for (uint8_t k = 0; k < BAYES_TABLE; k++) m.t_q4[k] = k <= 8 ? (uint16_t)((1964U * (8U - k)) / 8U) : 0;
@@ -67,10 +70,12 @@ void bayes_reset(void)
 int8_t bayes_set_model(const uint8_t *b)
 {
     uint16_t wy = get16(b), wp = get16(b + 2);
-    if (wy < 100) return 0;
-    if (wp < 100) return 1;
+    if (wy < BAYES_WIDTH_MIN) return 0;
+    if (wp < BAYES_WIDTH_MIN) return 1;
     m.wy = wy;
     m.wp = wp;
+    m.ky = (1UL << 28) / wy;
+    m.kp = (1UL << 28) / wp;
     m.var0_q8 = get16(b + 4);
     m.var1_q8 = get16(b + 6);
     for (uint8_t k = 0; k < BAYES_TABLE; k++) {
@@ -81,14 +86,23 @@ int8_t bayes_set_model(const uint8_t *b)
     return -1;
 }
 
-/* (|d| * 4096 / w)^2 >> 12, clamped to 8192 (r^2 = 2) */
-static uint16_t axis_r2(int32_t d, uint16_t w)
+/* (|d| * 4096 / w)^2 >> 12 with the division done as a multiplication by k = floor(2^28 / w):
+ * q = min((|d| * k) >> 16, 8192), r^2 contribution = min(q^2 >> 12, 8192), Q12. */
+static uint16_t axis_r2(int32_t d, uint32_t k)
 {
     if (d < 0) d = -d;
-    uint32_t q = ((uint32_t)d * 4096UL) / w;
+    uint32_t q = ((uint32_t)d * k) >> 16;
     if (q > 8192) q = 8192;
     uint32_t u = (q * q) >> 12;
     return u > 8192 ? 8192 : (uint16_t)u;
+}
+
+/* P >> s as 16 bits, cheap for the common large shifts (avr-gcc shifts by a variable bit by bit). */
+static inline uint16_t shr32(uint32_t p, uint8_t s)
+{
+    if (s >= 16) return (uint16_t)(p >> 16) >> (s - 16);
+    if (s >= 8) return (uint16_t)((p >> 8) >> (s - 8));
+    return (uint16_t)(p >> s);
 }
 
 static uint16_t isqrt32(uint32_t v)
@@ -107,13 +121,38 @@ static uint16_t isqrt32(uint32_t v)
     return (uint16_t)r;
 }
 
+static int16_t g_b16;
+static uint16_t g_recip;
+
+/* Likelihood (Q0.16) of this update's reading at a cell of elliptical radius^2 r2 (Q12). */
+static inline __attribute__((always_inline)) uint16_t likelihood(uint16_t r2)
+{
+    if (r2 > 8192) r2 = 8192;
+    uint8_t seg = (uint8_t)(r2 >> 9);
+    int16_t e;
+    if (seg >= 16) e = (int16_t)m.t_q4[16];
+    else {
+        int16_t t0 = (int16_t)m.t_q4[seg], t1 = (int16_t)m.t_q4[seg + 1];
+        e = (int16_t)(t0 + (int16_t)(((int32_t)(int16_t)(t1 - t0) * (int16_t)(r2 & 511)) >> 9));
+    }
+    int16_t d = (int16_t)(g_b16 - e);
+    uint16_t ad = (uint16_t)(d < 0 ? -d : d);
+    uint32_t z = ((uint32_t)ad * g_recip) >> 8; /* |B - E| / sqrt(2 var), Q12 */
+    if (z >= 16384UL) return 0;
+    uint16_t z16 = (uint16_t)z;
+    uint16_t x = (uint16_t)(((uint32_t)z16 * z16) >> 16); /* (B - E)^2 / (2 var), Q8, < 4096 */
+    uint8_t kk = (uint8_t)(x >> 4);
+    uint16_t a = pgm_read_word(&EXP_Q16[kk]), bb = pgm_read_word(&EXP_Q16[kk + 1]);
+    return (uint16_t)(a - (uint16_t)(((uint16_t)(a - bb) * (uint8_t)(x & 15)) >> 4));
+}
+
 void bayes_update(int16_t h, int16_t k, uint16_t counts, bayes_result_t *r)
 {
     uint16_t U[BAYES_N], V[BAYES_N];
     for (uint8_t i = 0; i < BAYES_N; i++) {
         int32_t centre = ((int32_t)i - 12) * BAYES_CELL_CDEG;
-        U[i] = axis_r2(centre - h, m.wy);
-        V[i] = axis_r2(centre - k, m.wp);
+        U[i] = axis_r2(centre - h, m.ky);
+        V[i] = axis_r2(centre - k, m.kp);
     }
     /* noise variance at this reading, counts^2 Q8.8, floored at 1 count^2 */
     uint32_t var = (uint32_t)m.var0_q8 + (uint32_t)m.var1_q8 * counts;
@@ -123,37 +162,21 @@ void bayes_update(int16_t h, int16_t k, uint16_t counts, bayes_result_t *r)
     uint16_t recip = (uint16_t)((1UL << 24) / s_q8);   /* 2^16 / sqrt(2 var) */
     int16_t b16 = (int16_t)(counts * 16);
 
-    /* pass 1: likelihoods exp(-(B - E)^2 / (2 var)) and the largest product */
-    uint32_t pmax = 0;
-    uint16_t c = 0;
+    /* pass 1: likelihoods exp(-(B - E)^2 / (2 var)) per cell */
+    g_b16 = b16;
+    g_recip = recip;
+    uint16_t *lp = lik;
     for (uint8_t i = 0; i < BAYES_N; i++) {
         uint16_t ui = U[i];
-        for (uint8_t j = 0; j < BAYES_N; j++, c++) {
-            uint16_t r2 = ui + V[j];
-            if (r2 > 8192) r2 = 8192;
-            uint8_t seg = (uint8_t)(r2 >> 9);
-            int16_t e;
-            if (seg >= 16) e = (int16_t)m.t_q4[16];
-            else {
-                int16_t t0 = (int16_t)m.t_q4[seg], t1 = (int16_t)m.t_q4[seg + 1];
-                e = (int16_t)(t0 + (int16_t)(((int32_t)(int16_t)(t1 - t0) * (int16_t)(r2 & 511)) >> 9));
-            }
-            int16_t d = (int16_t)(b16 - e);
-            uint16_t ad = (uint16_t)(d < 0 ? -d : d);
-            uint32_t z = ((uint32_t)ad * recip) >> 8; /* |B - E| / sqrt(2 var), Q12 */
-            uint16_t L;
-            if (z >= 16384UL) L = 0;
-            else {
-                uint16_t z16 = (uint16_t)z;
-                uint16_t x = (uint16_t)(((uint32_t)z16 * z16) >> 16); /* (B - E)^2 / (2 var), Q8, < 4096 */
-                uint8_t kk = (uint8_t)(x >> 4);
-                uint16_t a = pgm_read_word(&EXP_Q16[kk]), bb = pgm_read_word(&EXP_Q16[kk + 1]);
-                L = (uint16_t)(a - (uint16_t)(((uint16_t)(a - bb) * (uint8_t)(x & 15)) >> 4));
-            }
-            lik[c] = L;
-            uint32_t p = (uint32_t)bel[c] * L;
-            if (p > pmax) pmax = p;
-        }
+        const uint16_t *vp = V;
+        for (uint8_t j = 0; j < BAYES_N; j++) *lp++ = likelihood(ui + *vp++);
+    }
+    /* the largest product */
+    uint32_t pmax = 0;
+    uint16_t c;
+    for (c = 0; c < BAYES_N * BAYES_N; c++) {
+        uint32_t p = (uint32_t)bel[c] * lik[c];
+        if (p > pmax) pmax = p;
     }
     r->status = 0;
     if (pmax == 0) {
@@ -167,7 +190,7 @@ void bayes_update(int16_t h, int16_t k, uint16_t counts, bayes_result_t *r)
         uint16_t inv = (uint16_t)((65535UL << 15) / qm);
         for (c = 0; c < BAYES_N * BAYES_N; c++) {
             uint32_t p = (uint32_t)bel[c] * lik[c];
-            uint16_t q = (uint16_t)(s ? (p >> s) : (p << ls));
+            uint16_t q = s ? shr32(p, s) : (uint16_t)(p << ls);
             uint16_t v = (uint16_t)(((uint32_t)q * inv) >> 15);
             bel[c] = v == 0 ? 1 : v;
         }

@@ -8,6 +8,7 @@
 #define BAYES_N 24
 #define BAYES_CELL_CDEG 420
 #define BAYES_TABLE 17
+#define BAYES_WIDTH_MIN 1000 /* cdeg: keeps |d| * floor(2^28 / w) in 32 bits */
 #define BAYES_MODEL_LEN (8 + 2 * BAYES_TABLE) /* 42 */
 
 typedef struct {

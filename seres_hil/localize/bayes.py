@@ -1,0 +1,439 @@
+"""Bayes grid filter over the discretized source direction (paper, section 3.1).
+
+The state is the source direction, one cell of a `Grid` (default 24 x 24 of 4.2 deg). Starting from a
+uniform prior, every reading updates
+
+    Bel'(s) = eta * P(o | s) * Bel(s),      eta = 1 / sum_s P(o | s) Bel(s)
+
+with the identity action model (the paper: servo motions are exact at this cell size). Beliefs are
+normalized after every reading, and every likelihood map has a positive floor, so nothing underflows.
+
+Two observation models:
+
+``ring`` (the paper's three regimes, `ring_likelihood`), from the reading B at pose (h, k):
+    * B >= model.saturation_counts: the source is at offset 0: a Gaussian blob at the pose,
+      std-dev `peak_sigma_deg` (default `sigma_deg`);
+    * floor < B < saturation: an elliptical ring of semi-axes (a, b) = model.offsets(B) around the pose,
+      Gaussian in the normalized radius rho = sqrt(((yaw-h)/a)^2 + ((pitch-k)/b)^2):
+      exp(-(rho - 1)^2 / (2 sigma_n^2)), sigma_n = sigma_deg / ((a + b) / 2), i.e. `sigma_deg` is the
+      ring's width in degrees at its mean radius (a brightness error scales both axes alike, so the
+      uncertainty is naturally isotropic in rho). The paper's trial B-b used half the sigma of B-c;
+    * B <= floor (out of range): the wide valley: `oor_low` inside the detection ellipse (semi-axes
+      from model.offsets at that reading, or `oor_axes`) rising smoothly (normal CDF in rho, same
+      sigma_n) to 1 outside, so "no light" removes mass near the pose and leaves the oblique regions
+      with a nearly equal chance.
+    Ring and blob maps are ``eps + (1 - eps) * g`` (robustness floor).
+
+``forward`` (`forward_likelihood`): P(B | source in cell) from the sensor model itself: expected
+    counts mu = model.brightness(cell - pose) and noise sigma = model.sigma(mu); Gaussian density for
+    in-range readings, censored below for out-of-range readings (P(B <= floor) = Phi((floor - mu)/sigma))
+    and above at the ADC ceiling, mixed with a small uniform outlier probability.
+
+Everything vectorizes over leading axes: a (T, 2) stack of poses and (T,) counts give (T, ny, np)
+maps, and `bayes_batch` runs T trials at once. Grids with more than 2**14 cells compute the ring map
+in float32 (beliefs stay float64), which halves the memory traffic of fine grids.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.special import log_ndtr, ndtr
+
+from seres_hil.grid import Grid
+from seres_hil.localize.result import GridBatchResult, GridResult
+
+__all__ = [
+    "DEFAULT_SIGMA_DEG",
+    "ring_likelihood",
+    "forward_likelihood",
+    "likelihood",
+    "bayes_update",
+    "peak_cell",
+    "posterior_mean",
+    "credible_region",
+    "bayes",
+    "bayes_ring",
+    "bayes_forward",
+    "bayes_batch",
+]
+
+#: Default ring width (degrees): one cell of the paper's grid.
+DEFAULT_SIGMA_DEG = 4.2
+_PAPER_OOR_AXES = (45.0, 36.0)
+_FLOAT32_CELLS = 1 << 14
+_SQRT_HALF = math.sqrt(0.5)
+
+
+# ============================================================================ observation models
+def _offsets(model: Any, c: np.ndarray, oor_axes):
+    a, b, oor = model.offsets(c)
+    a = np.array(np.broadcast_to(a, c.shape), dtype=float)
+    b = np.array(np.broadcast_to(b, c.shape), dtype=float)
+    np.abs(a, out=a)
+    np.abs(b, out=b)
+    oor = np.array(np.broadcast_to(oor, c.shape), dtype=bool)
+    if oor_axes is not None:
+        a[oor], b[oor] = oor_axes
+    else:
+        bad = oor & ~(np.isfinite(a) & np.isfinite(b))
+        a[bad], b[bad] = _PAPER_OOR_AXES
+    return a, b, oor
+
+
+def _sigma_n(model: Any, c: np.ndarray, a: np.ndarray, b: np.ndarray, sigma_deg, min_sigma_deg):
+    """Ring width in normalized radius. sigma_deg may be "model": derived from model.sigma and
+    the slope of model.offsets (half the relative change of the axes over +-1 sigma of counts)."""
+    mean_ax = np.maximum(0.5 * (a + b), 1e-9)
+    if isinstance(sigma_deg, str):
+        if sigma_deg != "model":
+            raise ValueError("sigma_deg must be a number (degrees) or 'model'")
+        sb = np.asarray(model.sigma(c), dtype=float)
+        lo_a, lo_b, _ = model.offsets(c - sb)
+        hi_a, hi_b, _ = model.offsets(c + sb)
+        rel = 0.25 * (np.abs(np.asarray(lo_a) - np.asarray(hi_a)) + np.abs(np.asarray(lo_b) - np.asarray(hi_b)))
+        return np.maximum(rel, min_sigma_deg) / mean_ax
+    return float(sigma_deg) / mean_ax
+
+
+def ring_likelihood(
+    grid: Grid,
+    pose_deg: ArrayLike,
+    counts: ArrayLike,
+    model: Any,
+    *,
+    sigma_deg: float | str = DEFAULT_SIGMA_DEG,
+    peak_sigma_deg: float | None = None,
+    oor_axes: tuple[float, float] | None = None,
+    oor_low: float = 0.05,
+    eps: float = 1e-6,
+    dtype: Any = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """The paper's three-regime observation model P(B | source in cell), up to a constant.
+
+    Args:
+        grid: cell grid.
+        pose_deg: (..., 2) detector (yaw, pitch) at the reading, degrees.
+        counts: (...) reading, ADC counts.
+        model: SensorModel-like (offsets, floor_counts, saturation_counts; sigma for "model").
+        sigma_deg: ring width in degrees at the ring's mean radius, or "model" (from model.sigma and
+            the slope of model.offsets, at least half a cell).
+        peak_sigma_deg: std-dev of the saturated-reading blob, degrees (default `sigma_deg`, or one
+            cell for "model").
+        oor_axes: detection-ellipse semi-axes for out-of-range readings; None: model.offsets.
+        oor_low: valley floor inside the detection ellipse (0 < oor_low <= 1).
+        eps: floor of ring and blob maps.
+        dtype: float dtype of the map; default float64, float32 for grids > 2**14 cells.
+        out: optional output array of shape (..., n_yaw, n_pitch) and that dtype.
+    Returns:
+        (..., n_yaw, n_pitch) map, values in (0, 1].
+    """
+    pose = np.asarray(pose_deg, dtype=float)
+    c = np.asarray(counts, dtype=float)
+    if pose.shape[-1] != 2 or pose.shape[:-1] != c.shape:
+        raise ValueError(f"pose_deg shape {pose.shape} does not match counts shape {c.shape}")
+    if dtype is None:
+        dtype = np.float32 if grid.n_cells > _FLOAT32_CELLS else np.float64
+    dtype = np.dtype(dtype).type
+    min_sig = 0.5 * grid.cell_deg
+    if peak_sigma_deg is None:
+        peak_sigma_deg = grid.cell_deg if isinstance(sigma_deg, str) else float(sigma_deg)
+    a, b, oor = _offsets(model, c, oor_axes)
+    sat = ~oor & ((c >= model.saturation_counts) | (np.maximum(a, b) <= 1e-9))
+    sn = _sigma_n(model, c, a, b, sigma_deg, min_sig)
+    sn = np.broadcast_to(sn, c.shape)
+    # regime code: 0 ring, 1 blob, 2 valley
+    reg = np.where(sat, 1, np.where(oor, 2, 0))
+    sy = np.where(sat, peak_sigma_deg, a)
+    sp = np.where(sat, peak_sigma_deg, b)
+    # scale folded into the 1-D terms: blob q/2 ; ring rho / (sqrt2 sigma_n) ; valley rho / sigma_n
+    fac = np.where(reg == 1, _SQRT_HALF, np.where(reg == 0, _SQRT_HALF / sn, 1.0 / sn))
+    yc = grid.yaw_centres.astype(dtype, copy=False)
+    pc = grid.pitch_centres.astype(dtype, copy=False)
+    X = ((yc - pose[..., :1].astype(dtype)) * (fac / sy)[..., None].astype(dtype)) ** 2
+    Y = ((pc - pose[..., 1:].astype(dtype)) * (fac / sp)[..., None].astype(dtype)) ** 2
+    shape = c.shape + grid.shape
+    if out is None:
+        out = np.empty(shape, dtype=dtype)
+    np.add(X[..., :, None], Y[..., None, :], out=out)
+    if c.ndim == 0:
+        _regime_inplace(out, int(reg), float(fac * 1.0), dtype, oor_low, eps)
+        return out
+    flat_reg = reg.ravel()
+    flat_fac = np.broadcast_to(fac, c.shape).ravel()
+    o2 = out.reshape((-1,) + grid.shape)
+    for r in (0, 1, 2):
+        idx = np.nonzero(flat_reg == r)[0]
+        if idx.size == 0:
+            continue
+        if idx.size == flat_reg.size:
+            _regime_inplace(o2, r, flat_fac[:, None, None].astype(dtype), dtype, oor_low, eps)
+        else:
+            sub = o2[idx]
+            _regime_inplace(sub, r, flat_fac[idx][:, None, None].astype(dtype), dtype, oor_low, eps)
+            o2[idx] = sub
+    return out
+
+
+def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: float) -> None:
+    """Turn the scaled quadratic form in w into the regime's likelihood, in place."""
+    if reg == 1:  # blob: exp(-q/2), q/2 already in w
+        np.negative(w, out=w)
+        np.exp(w, out=w)
+        if eps:
+            w *= dtype(1.0 - eps)
+            w += dtype(eps)
+        return
+    np.sqrt(w, out=w)  # rho * fac
+    np.subtract(w, fac, out=w)  # (rho - 1) * fac
+    if reg == 0:  # ring: exp(-((rho-1)/sigma_n)^2 / 2)
+        np.square(w, out=w)
+        np.negative(w, out=w)
+        np.exp(w, out=w)
+        if eps:
+            w *= dtype(1.0 - eps)
+            w += dtype(eps)
+    else:  # valley: low + (1 - low) Phi((rho - 1) / sigma_n)
+        w[...] = ndtr(w)
+        w *= dtype(1.0 - oor_low)
+        w += dtype(oor_low)
+
+
+def forward_likelihood(
+    grid: Grid,
+    pose_deg: ArrayLike,
+    counts: ArrayLike,
+    model: Any,
+    *,
+    outlier: float = 1e-3,
+) -> np.ndarray:
+    """P(B | source in cell) from the forward sensor model, censored at the floor and ADC ceiling.
+
+    Args:
+        pose_deg: (..., 2) detector pose, degrees; counts: (...) readings, ADC counts.
+        outlier: probability of a reading unrelated to the source (uniform over 0..adc_max).
+    Returns:
+        (..., n_yaw, n_pitch) likelihood (density per count for in-range readings).
+    """
+    pose = np.asarray(pose_deg, dtype=float)
+    c = np.asarray(counts, dtype=float)
+    if pose.shape[-1] != 2 or pose.shape[:-1] != c.shape:
+        raise ValueError(f"pose_deg shape {pose.shape} does not match counts shape {c.shape}")
+    ex = (...,) + (None, None)
+    dy = grid.yaw_deg - pose[..., 0][ex]
+    dp = grid.pitch_deg - pose[..., 1][ex]
+    mu = np.asarray(model.brightness(dy, dp), dtype=float)
+    sig = np.maximum(np.asarray(model.sigma(mu), dtype=float), 1e-6)
+    cc = c[ex]
+    floor = float(model.floor_counts)
+    top = float(model.adc_max)
+    z = (cc - mu) / sig
+    logl = np.where(cc <= floor, log_ndtr((floor - mu) / sig),
+                    np.where(cc >= top, log_ndtr((mu - top) / sig),
+                             -0.5 * z * z - np.log(sig) - 0.5 * math.log(2 * math.pi)))
+    lik = np.exp(logl)
+    if outlier:
+        lik = (1.0 - outlier) * lik + outlier / (top + 1.0)
+    return lik
+
+
+def likelihood(kind: str, grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,
+               **opts: Any) -> np.ndarray:
+    """Dispatch: kind "ring" -> `ring_likelihood`, "forward" -> `forward_likelihood`."""
+    if kind == "ring":
+        return ring_likelihood(grid, pose_deg, counts, model, **opts)
+    if kind == "forward":
+        return forward_likelihood(grid, pose_deg, counts, model, **opts)
+    raise ValueError(f"unknown likelihood {kind!r} (ring, forward)")
+
+
+# ============================================================================ belief operations
+def bayes_update(belief: np.ndarray, lik: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Bel' = eta * lik * Bel, normalized over the last two axes (any leading axes).
+
+    `out` may be `belief` itself (in place). A map whose evidence is zero or not finite (the reading
+    contradicts every cell with mass; impossible with the floored likelihoods here) is reset to
+    uniform."""
+    out = np.multiply(belief, lik, out=out)
+    if out.ndim == 2:
+        s = float(out.sum())
+        if s > 0.0 and math.isfinite(s):
+            out *= 1.0 / s
+        else:
+            out.fill(1.0 / out.size)
+        return out
+    s = out.sum(axis=(-2, -1), keepdims=True)
+    good = (s > 0) & np.isfinite(s)
+    out *= np.where(good, 1.0 / np.where(good, s, 1.0), 1.0)
+    if not good.all():
+        n = out.shape[-1] * out.shape[-2]
+        np.copyto(out, 1.0 / n, where=~good)
+    return out
+
+
+def peak_cell(belief: np.ndarray) -> np.ndarray:
+    """Argmax cell(s): (..., 2) int (i_yaw, i_pitch); ties -> lowest flat index."""
+    b = np.asarray(belief)
+    ny, npt = b.shape[-2:]
+    flat = b.reshape(b.shape[:-2] + (ny * npt,)).argmax(axis=-1)
+    return np.stack([flat // npt, flat % npt], axis=-1)
+
+
+def posterior_mean(belief: np.ndarray, grid: Grid) -> np.ndarray:
+    """Mean direction (..., 2) (yaw, pitch) degrees of the map(s) normalized to unit mass."""
+    b = np.asarray(belief, dtype=float)
+    tot = b.sum(axis=(-2, -1))
+    tot = np.where(tot > 0, tot, 1.0)
+    my = (b.sum(axis=-1) @ grid.yaw_centres) / tot
+    mp = (b.sum(axis=-2) @ grid.pitch_centres) / tot
+    return np.stack([my, mp], axis=-1)
+
+
+def credible_region(belief: np.ndarray, mass: float = 0.9):
+    """Smallest set of cells holding `mass` of the (normalized) map.
+
+    Returns:
+        For a 2-D map: (mask (n_yaw, n_pitch) bool, n_cells int). For (..., ny, np): (masks, counts).
+    """
+    b = np.asarray(belief, dtype=float)
+    lead = b.shape[:-2]
+    flat = b.reshape(lead + (-1,))
+    order = np.argsort(-flat, axis=-1, kind="stable")
+    srt = np.take_along_axis(flat, order, axis=-1)
+    cum = np.cumsum(srt, axis=-1)
+    tot = cum[..., -1:]
+    n = (cum < mass * tot * (1.0 - 1e-12)).sum(axis=-1) + 1
+    n = np.minimum(n, flat.shape[-1])
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(flat.shape[-1]), axis=-1)
+    mask = (rank < n[..., None]).reshape(b.shape)
+    if b.ndim == 2:
+        return mask, int(n)
+    return mask, n
+
+
+# ============================================================================ filters
+def _poses_counts(poses_deg, counts):
+    poses = np.asarray(poses_deg, dtype=float).reshape(-1, 2)
+    c = np.asarray(counts, dtype=float).ravel()
+    if len(poses) != len(c):
+        raise ValueError(f"{len(poses)} poses but {len(c)} readings")
+    return poses, c
+
+
+def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info: dict) -> GridResult:
+    if len(beliefs) == 0:
+        beliefs = np.full((1,) + grid.shape, 1.0 / grid.n_cells)
+        status = "empty"
+    else:
+        status = "ok"
+    peaks = peak_cell(beliefs)
+    final = beliefs[-1]
+    mask, n = credible_region(final, mass)
+    return GridResult(method, grid, beliefs, peaks, posterior_mean(final, grid), mask, n, mass,
+                      status, info)
+
+
+def bayes(
+    poses_deg: ArrayLike,
+    counts: ArrayLike,
+    model: Any,
+    *,
+    grid: Grid | None = None,
+    likelihood: str = "ring",
+    prior: np.ndarray | None = None,
+    credible_mass: float = 0.9,
+    **lik_opts: Any,
+) -> GridResult:
+    """Bayes grid filter over R readings.
+
+    Args:
+        poses_deg: (R, 2) detector (yaw, pitch) of each reading, degrees.
+        counts: (R,) readings, ADC counts.
+        model: SensorModel-like.
+        grid: cell grid (default: the paper's 24 x 24 of 4.2 deg).
+        likelihood: "ring" (paper's three regimes) or "forward" (model forward, censored).
+        prior: (n_yaw, n_pitch) prior (normalized here); default uniform.
+        credible_mass: mass of the reported credible region.
+        **lik_opts: passed to `ring_likelihood` / `forward_likelihood` (e.g. sigma_deg).
+    Returns:
+        `GridResult` with the belief after every reading.
+    """
+    grid = grid or Grid()
+    poses, c = _poses_counts(poses_deg, counts)
+    if prior is None:
+        bel = np.full(grid.shape, 1.0 / grid.n_cells)
+    else:
+        bel = np.array(prior, dtype=float)
+        if bel.shape != grid.shape:
+            raise ValueError(f"prior shape {bel.shape} != grid shape {grid.shape}")
+        bel /= bel.sum()
+    beliefs = np.empty((len(c),) + grid.shape)
+    fn = ring_likelihood if likelihood == "ring" else forward_likelihood
+    if likelihood not in ("ring", "forward"):
+        raise ValueError(f"unknown likelihood {likelihood!r} (ring, forward)")
+    for r in range(len(c)):
+        lik = fn(grid, poses[r], c[r], model, **lik_opts)
+        bel = bayes_update(bel, lik, out=beliefs[r])
+    info = {"likelihood": likelihood, **{k: v for k, v in lik_opts.items() if np.isscalar(v)}}
+    return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info)
+
+
+def bayes_ring(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
+               **opts: Any) -> GridResult:
+    """`bayes` with the paper's ring/peak/valley likelihood."""
+    return bayes(poses_deg, counts, model, grid=grid, likelihood="ring", **opts)
+
+
+def bayes_forward(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
+                  **opts: Any) -> GridResult:
+    """`bayes` with the forward (brightness-model) likelihood."""
+    return bayes(poses_deg, counts, model, grid=grid, likelihood="forward", **opts)
+
+
+def bayes_batch(
+    poses_deg: ArrayLike,
+    counts: ArrayLike,
+    model: Any,
+    *,
+    grid: Grid | None = None,
+    likelihood: str = "ring",
+    prior: np.ndarray | None = None,
+    credible_mass: float = 0.9,
+    **lik_opts: Any,
+) -> GridBatchResult:
+    """T independent Bayes filters at once (for Monte Carlo).
+
+    Args:
+        poses_deg: (T, R, 2) or (R, 2) (the same plan for every trial), degrees.
+        counts: (T, R) readings, ADC counts.
+        prior: (n_yaw, n_pitch) or (T, n_yaw, n_pitch); default uniform.
+        Others as `bayes`.
+    Returns:
+        `GridBatchResult` (final beliefs, peak cell of every trial after every reading, ...).
+    """
+    grid = grid or Grid()
+    c = np.asarray(counts, dtype=float)
+    if c.ndim != 2:
+        raise ValueError("counts must be (T, R)")
+    T, R = c.shape
+    poses = np.broadcast_to(np.asarray(poses_deg, dtype=float), (T, R, 2))
+    if prior is None:
+        bel = np.full((T,) + grid.shape, 1.0 / grid.n_cells)
+    else:
+        bel = np.array(np.broadcast_to(prior, (T,) + grid.shape), dtype=float)
+        bel /= bel.sum(axis=(-2, -1), keepdims=True)
+    if likelihood not in ("ring", "forward"):
+        raise ValueError(f"unknown likelihood {likelihood!r} (ring, forward)")
+    fn = ring_likelihood if likelihood == "ring" else forward_likelihood
+    peaks = np.empty((T, R, 2), dtype=np.intp)
+    for r in range(R):
+        lik = fn(grid, poses[:, r], c[:, r], model, **lik_opts)
+        bayes_update(bel, lik, out=bel)
+        peaks[:, r] = peak_cell(bel)
+    _, n = credible_region(bel, credible_mass)
+    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass)

@@ -1,0 +1,123 @@
+"""``seres-hil ui``: serve the browser dashboard.
+
+    seres-hil ui [--port PORT|URL] [--host 127.0.0.1] [--http-port N] [--model FILE] [--data-dir DIR]
+
+Binds to 127.0.0.1 unless ``--host`` says otherwise (anyone who can reach the page can move the robot).
+``--port`` connects at start; a ``mock://?preset=...`` URL makes an in-process mock and adds the Mock panel
+(the only part of the page that knows the mock's truth). Serves until Ctrl-C, which aborts any run (parking
+the servos) and closes the port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="seres-hil ui",
+        description="Serve the browser dashboard: connection, calibration sweeps with live plots, trials with "
+        "the live belief map and EIM ellipses on the 100° × 100° workspace.",
+        epilog="Example: seres-hil ui --port /dev/ttyUSB0 (then open the printed URL). "
+        "With --port 'mock://?preset=bench&source=17,17&seed=1&time_scale=0' the page also gets a Mock panel.",
+    )
+    ap.add_argument("--port", default=os.environ.get("SERES_PORT"),
+                    help="device path or URL to connect at start (default $SERES_PORT; else choose in the page)")
+    ap.add_argument("--host", default="127.0.0.1",
+                    help="address to bind the web server to (default 127.0.0.1: this machine only)")
+    ap.add_argument("--http-port", type=int, default=8080, help="web server port (default 8080; 0 = any free port)")
+    ap.add_argument("--model", help="calibration file to load at start")
+    ap.add_argument("--model-out", default="model.json", help="default path of the Save model button")
+    ap.add_argument("--data-dir", default="seres-hil-data",
+                    help="where sweeps and trials are logged as JSON Lines (default ./seres-hil-data; '' = none)")
+    ap.add_argument("--bench-prompts", action="store_true",
+                    help="show operator prompts even on a mock (they are skipped on an in-process mock)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line with the URL once serving")
+    return ap
+
+
+def make_server(host: str, http_port: int) -> Any:
+    import viser
+
+    if host not in LOOPBACK:
+        print(f"warning: binding to {host}: anyone who can reach this address can move the robot "
+              "(connect, sweep, abort) — there is no login.", file=sys.stderr, flush=True)
+    return viser.ViserServer(host=host, port=http_port, verbose=False)
+
+
+def url_of(server: Any, host: str) -> str:
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    if ":" in shown and not shown.startswith("["):
+        shown = f"[{shown}]"
+    return f"http://{shown}:{server.get_port()}/"
+
+
+def serve_forever(server: Any, session: Any, dash: Any) -> int:
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("\nstopping: aborting any run and parking the servos", file=sys.stderr, flush=True)
+    finally:
+        dash.stop()
+        session.close()
+        server.stop()
+    return 0
+
+
+def ui_main(argv: list[str]) -> int:
+    a = build_parser().parse_args(argv)
+    from .dashboard import Dashboard
+    from .session import Session
+
+    device = None
+    port = a.port
+    instance = f"ui-{os.getpid()}"
+    if port and port.startswith("mock://"):
+        from .mockpanel import mock_from_url
+
+        try:
+            made = mock_from_url(port, instance)
+        except ValueError as e:
+            print(f"seres-hil ui: {e}", file=sys.stderr)
+            return 2
+        if made is not None:
+            device, port = made
+    try:
+        server = make_server(a.host, a.http_port)
+    except OSError as e:
+        print(f"seres-hil ui: cannot serve on {a.host}:{a.http_port}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts)
+    dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
+    if device is not None:
+        from .mockpanel import MockPanel
+
+        q = device.describe()
+        MockPanel(server, dash, device, instance, preset=q.get("preset", "bench"), seed=q.get("seed"),
+                  time_scale=float(q.get("time_scale", 0.0)))
+    if a.model:
+        msg = session.load_model(a.model)
+        if msg.startswith("Could not"):
+            print(f"seres-hil ui: {msg}", file=sys.stderr)
+            server.stop()
+            return 2
+    url = url_of(server, a.host)
+    if a.json:
+        import json
+
+        print(json.dumps({"url": url, "port": port}), flush=True)
+    else:
+        print(f"seres-hil ui: serving {url}  (Ctrl-C to stop)", flush=True)
+    if port:
+        refused = session.connect(port)
+        if refused:
+            print(f"seres-hil ui: {refused}", file=sys.stderr)
+    return serve_forever(server, session, dash)

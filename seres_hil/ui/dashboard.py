@@ -1,0 +1,681 @@
+"""The browser dashboard (viser): workspace view, connection, calibration and trial panels.
+
+``Dashboard(server, session)`` builds one GUI shared by every browser (viser's ``server.gui`` and
+``server.scene`` are broadcast), so two browsers see one run. Callbacks only hand requests to the
+``Session`` (which runs them on its worker thread) and return; views are refreshed by the session's events
+and by a refresh thread that caps how often plots, progress and counters are pushed.
+
+Nothing here reads a mock's truth: that is ``seres_hil.ui.mockpanel``'s job, and only when the demo or
+``seres-hil ui`` created the mock itself.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from ..link import available_ports
+from . import geometry as geo
+from .session import PLANS, LiveTrial, Session, parse_truth
+
+GRID_METHODS = ("bayes-ring", "bayes-forward", "elfes")
+METHOD_COLORS = {  # RGB of each method's estimate marker
+    "eim": (230, 60, 40),
+    "eim-lsq": (245, 140, 30),
+    "bayes-ring": (40, 120, 230),
+    "bayes-forward": (150, 70, 210),
+    "elfes": (20, 170, 120),
+}
+EMPTY_TILE = (70, 72, 84)
+PLOT_MAX_POINTS = 240  # per series; sweeps of any length are decimated to this many points
+PLOT_PERIOD_S = 0.2  # at most 5 plot pushes per second
+STATUS_PERIOD_S = 0.1
+COUNTERS_PERIOD_S = 0.5
+MOCK_URL_HINT = "mock://?preset=bench&source=17,17&seed=1&time_scale=0"
+LINE_TH = {"degree": 1.6, "cell": 0.8, "ellipse": 2.4, "ray": 2.0}  # screen pixels
+
+
+def _fmt_deg(v: Any) -> str:
+    return "—" if v is None else f"({v[0]:+.1f}°, {v[1]:+.1f}°)"
+
+
+class Dashboard:
+    """The viser page of one ``Session``. See the module docstring."""
+
+    def __init__(self, server: viser.ViserServer, session: Session, *, port_hint: str | None = None,
+                 model_path: str = "model.json", title: str = "seres-hil"):
+        self.server = server
+        self.session = session
+        self.grid = session.grid
+        self.view: str = "sphere"
+        self.map_method: str = "bayes-ring"
+        self.limit_deg = (self.grid.n_yaw - self.grid.centre_yaw - 0.5) * self.grid.cell_deg  # 50.4
+        self._lock = threading.RLock()
+        self._dirty: set[str] = set()
+        self._belief_seq = 0
+        self._belief_label = "no map yet"
+        self._last_plot = 0.0
+        self._last_counters = 0.0
+        self._stop = threading.Event()
+        self._prompt_modal: Any = None
+        self.extra_status = ""  # e.g. the mock panel's note
+        self.truth_marker: tuple[float, float] | None = None  # the mock panel's truth (labelled as such)
+        self._setup_scene()
+        self._setup_gui(port_hint, model_path, title)
+        session.on(self._on_event)
+        self._refresh_thread = threading.Thread(target=self._refresh_loop, name="seres-ui-refresh", daemon=True)
+        self._refresh_thread.start()
+
+    # ==================================================================================== scene
+    def _setup_scene(self) -> None:
+        sc = self.server.scene
+        sc.configure_environment_map(hdri=None)  # no HDRI download/parse: avoids a multi-second freeze
+        sc.configure_default_lights(enabled=False)
+        sc.add_light_ambient("/light", intensity=math.pi)  # unlit-looking: tile colours are the map's colours
+        sc.set_up_direction("+z")
+        cam = self.server.initial_camera
+        cam.position = (3.4, 0.0, 0.35)
+        cam.look_at = (0.8, 0.0, 0.0)
+        cam.up = (0.0, 0.0, 1.0)
+        cam.fov = math.radians(40.0)
+        for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial", "/trial/samples", "/trial/eim", "/trial/estimates", "/trial/labels",
+                      "/mock"):
+            sc.add_frame(group, show_axes=False)
+        g = self.grid
+        wxyz, pos, scales = geo.cell_tiles(g.yaw_centres, g.pitch_centres, g.cell_deg, self.view)
+        self.tiles = sc.add_batched_meshes_simple(
+            "/workspace/tiles", geo.TILE_VERTICES, geo.TILE_FACES, wxyz, pos, batched_scales=scales,
+            batched_colors=np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1)), lod="off", side="double",
+            cast_shadow=False, receive_shadow=False)
+        self._tile_colors = np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))
+        self._draw_static()
+
+    def _draw_static(self) -> None:
+        """Grids, labels, detector: everything that depends on the projection only."""
+        sc, g, v, L = self.server.scene, self.grid, self.view, self.limit_deg
+        wxyz, pos, scales = geo.cell_tiles(g.yaw_centres, g.pitch_centres, g.cell_deg, v)
+        self.tiles.batched_wxyzs = wxyz.astype(np.float32)
+        self.tiles.batched_positions = pos.astype(np.float32)
+        self.tiles.batched_scales = scales.astype(np.float32)
+        edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
+        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.002), (150, 152, 165),
+                             thickness=LINE_TH["cell"], thickness_units="screen")
+        degs = np.arange(-50.0, 50.1, 10.0)
+        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.004),
+                             (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen")
+        for d in (-50, -25, 0, 25, 50):
+            sc.add_label(f"/workspace/labels/yaw{d}", f"{d:+d}°" if d else "0°",
+                         position=tuple(geo.project(d, -L - 4.0, v, 0.01)), anchor="top-center")
+            sc.add_label(f"/workspace/labels/pitch{d}", f"{d:+d}°" if d else "0°",
+                         position=tuple(geo.project(-L - 2.0, d, v, 0.01)), anchor="center-right")
+        sc.add_label("/workspace/labels/yaw", "yaw θ (east →)", position=tuple(geo.project(0, -L - 11.0, v, 0.01)),
+                     anchor="top-center")
+        sc.add_label("/workspace/labels/pitch", "pitch φ (up ↑)", position=tuple(geo.project(-L - 14.0, 0, v, 0.01)),
+                     anchor="center-right")
+        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(-L, -L, v, 0.01)),
+                     anchor="top-right")
+        sc.add_label("/workspace/labels/c2323", f"({g.n_yaw - 1},{g.n_pitch - 1})",
+                     position=tuple(geo.project(L, L, v, 0.01)), anchor="bottom-left")
+        if v == "sphere":
+            sc.add_icosphere("/workspace/detector", radius=0.035, color=(40, 40, 40), position=(0.0, 0.0, 0.0))
+        else:
+            sc.remove_by_name("/workspace/detector")
+        self._draw_pose()
+        self._draw_trial(self.session.trial)
+        self._draw_truth()
+
+    def _draw_pose(self) -> None:
+        sc, v = self.server.scene, self.view
+        yaw, pitch = self.session.pose
+        p = geo.project(yaw, pitch, v, 0.012)
+        sc.add_point_cloud("/workspace/pose", p[None, :].astype(np.float32), np.array([[255, 40, 40]], np.uint8),
+                           point_size=0.05, point_shape="circle", point_shading="flat")
+        if v == "sphere":
+            sc.add_line_segments("/workspace/boresight", np.array([[[0.0, 0.0, 0.0], p]]), (255, 40, 40),
+                                 thickness=LINE_TH["ray"], thickness_units="screen")
+        else:
+            sc.remove_by_name("/workspace/boresight")
+        sc.add_label("/workspace/pose_label", f"pose {yaw:+.1f}°, {pitch:+.1f}°", position=tuple(p),
+                     anchor="bottom-left")
+
+    def _draw_truth(self) -> None:
+        sc = self.server.scene
+        t = self.truth_marker
+        if t is None:
+            sc.remove_by_name("/mock/truth")
+            sc.remove_by_name("/mock/truth_label")
+            return
+        p = geo.project(t[0], t[1], self.view, 0.016)
+        sc.add_point_cloud("/mock/truth", p[None, :].astype(np.float32), np.array([[255, 215, 0]], np.uint8),
+                           point_size=0.06, point_shape="sparkle", point_shading="flat")
+        sc.add_label("/mock/truth_label", "mock's truth", position=tuple(p), anchor="top-left")
+
+    def _points(self, name: str, deg: np.ndarray, color: tuple[int, int, int], size: float, lift: float,
+                shape: str = "circle") -> None:
+        sc = self.server.scene
+        deg = np.asarray(deg, dtype=float).reshape(-1, 2)
+        deg = deg[np.isfinite(deg).all(axis=1)]
+        if len(deg) == 0:
+            sc.remove_by_name(name)
+            return
+        pts = geo.project(deg[:, 0], deg[:, 1], self.view, lift).astype(np.float32)
+        sc.add_point_cloud(name, pts, np.tile(np.array(color, np.uint8), (len(pts), 1)), point_size=size,
+                           point_shape=shape, point_shading="flat")
+
+    def _draw_trial(self, tr: LiveTrial | None) -> None:
+        """Sample points, belief map, EIM ellipses/intersections/cluster and every method's estimate."""
+        sc, v = self.server.scene, self.view
+        with self.server.atomic():
+            if tr is None or not tr.readings:
+                self._points("/trial/samples/points", np.zeros((0, 2)), (0, 0, 0), 0.04, 0.01)
+                self._clear_trial_children()
+                self._show_map(None, "no trial yet")
+                return
+            rep = np.array(tr.reported, float)
+            self._points("/trial/samples/points", rep, (255, 255, 255), 0.045, 0.01)
+            for i, (y, p) in enumerate(rep):
+                counts = float(np.mean(tr.readings[i]))
+                sc.add_label(f"/trial/labels/s{i}", f"{i + 1}: {counts:.0f}",
+                             position=tuple(geo.project(y, p, v, 0.012)), anchor="bottom-right")
+            for i in range(len(rep), 64):
+                sc.remove_by_name(f"/trial/labels/s{i}")
+            res = tr.results.get(self.map_method)
+            n = len(tr.readings)
+            if res is not None:
+                self._show_map(res.beliefs[-1], f"{self.map_method} after reading {n}/{len(tr.poses)}",
+                               normalized=self.map_method != "elfes")
+            else:
+                self._show_map(None, f"{self.map_method}: {tr.errors.get(self.map_method, 'no map')}")
+            eim = tr.results.get("eim")
+            if eim is not None:
+                segs = geo.ellipse_segments(eim.ellipses, v, 0.008, self.limit_deg)
+                allseg = [s for s in segs if len(s)]
+                if allseg:
+                    sc.add_line_segments("/trial/eim/ellipses", np.concatenate(allseg), (255, 120, 60),
+                                         thickness=LINE_TH["ellipse"], thickness_units="screen")
+                else:
+                    sc.remove_by_name("/trial/eim/ellipses")
+                self._points("/trial/eim/intersections", eim.intersections, (255, 190, 70), 0.03, 0.014)
+                self._points("/trial/eim/cluster", eim.cluster, (230, 30, 30), 0.035, 0.016)
+            else:
+                for n in ("ellipses", "intersections", "cluster"):
+                    sc.remove_by_name(f"/trial/eim/{n}")
+            for name in METHOD_COLORS:
+                if name not in tr.results:
+                    sc.remove_by_name(f"/trial/estimates/{name}")
+                    sc.remove_by_name(f"/trial/estimates/{name}_label")
+            for name, r in tr.results.items():
+                est = r.estimate_deg
+                ok = est is not None and r.status == "ok"
+                if not ok:
+                    sc.remove_by_name(f"/trial/estimates/{name}")
+                    sc.remove_by_name(f"/trial/estimates/{name}_label")
+                    continue
+                self._points(f"/trial/estimates/{name}", np.asarray(est)[None, :], METHOD_COLORS.get(name, (0, 0, 0)),
+                             0.055, 0.02, shape="diamond")
+                sc.add_label(f"/trial/estimates/{name}_label", name,
+                             position=tuple(geo.project(est[0], est[1], v, 0.02)), anchor="top-left")
+            if tr.truth is not None:
+                self._points("/trial/truth", np.asarray(tr.truth)[None, :], (0, 0, 0), 0.05, 0.018, shape="rounded")
+            else:
+                sc.remove_by_name("/trial/truth")
+
+    def _clear_trial_children(self) -> None:
+        sc = self.server.scene
+        for n in ("ellipses", "intersections", "cluster"):
+            sc.remove_by_name(f"/trial/eim/{n}")
+        for m in METHOD_COLORS:
+            sc.remove_by_name(f"/trial/estimates/{m}")
+            sc.remove_by_name(f"/trial/estimates/{m}_label")
+        for i in range(64):
+            sc.remove_by_name(f"/trial/labels/s{i}")
+        sc.remove_by_name("/trial/truth")
+
+    def _show_map(self, belief: np.ndarray | None, label: str, normalized: bool = True) -> None:
+        if belief is None:
+            colors = np.tile(np.array(EMPTY_TILE, np.uint8), (self.grid.n_cells, 1))
+        else:
+            colors = geo.colormap(geo.belief_display(belief, normalized)).reshape(-1, 3)
+        self.show_colors(colors, label)
+
+    def show_colors(self, colors: np.ndarray, label: str) -> int:
+        """Push one heat-map update (``colors`` (n_cells, 3) uint8, ``[i_yaw, i_pitch]`` row-major) and its
+        sequence number, in one message window. Returns the sequence number."""
+        with self._lock:
+            self._belief_seq += 1
+            seq = self._belief_seq
+            self._belief_label = label
+            self._tile_colors = colors
+        with self.server.atomic():
+            self.tiles.batched_colors = colors
+            self.belief_seq_html.content = self._seq_html(seq, label)
+        return seq
+
+    @staticmethod
+    def _seq_html(seq: int, label: str) -> str:
+        return (f'<div style="font-size:0.8em;color:#555">Heat map: {html.escape(label)} '
+                f'<span id="seres-belief-seq" data-seq="{seq}">#{seq}</span></div>')
+
+    # ==================================================================================== GUI
+    def _setup_gui(self, port_hint: str | None, model_path: str, title: str) -> None:
+        gui = self.server.gui
+        gui.configure_theme(dark_mode=False, show_logo=False, show_share_button=False)
+        gui.main_panel.set_width(400)
+        self.status_md = gui.add_markdown("**Idle.** Connect to a module to begin.")
+        self.belief_seq_html = gui.add_html(self._seq_html(0, "no map yet"))
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Connection", viser.Icon.PLUG):
+            self._gui_connection(port_hint)
+        with tabs.add_tab("Calibration", viser.Icon.CHART_LINE):
+            self._gui_calibration(model_path)
+        with tabs.add_tab("Trial", viser.Icon.TARGET):
+            self._gui_trial()
+        with tabs.add_tab("View", viser.Icon.EYE):
+            self._gui_view()
+        self.tabs = tabs
+
+    # -- connection ------------------------------------------------------------------------------------
+    def _port_options(self, hint: str | None) -> list[str]:
+        opts = list(dict.fromkeys([*(p for p in [hint] if p), *available_ports(), MOCK_URL_HINT]))
+        return opts
+
+    def _gui_connection(self, port_hint: str | None) -> None:
+        gui = self.server.gui
+        opts = self._port_options(port_hint)
+        self.port_dd = gui.add_dropdown("Ports", tuple(opts), initial_value=opts[0],
+                                        hint="serial ports that exist (ptys are not listed) and a mock URL")
+        self.port_text = gui.add_text("Port or URL", initial_value=opts[0])
+        refresh = gui.add_button("Refresh ports", icon=viser.Icon.REFRESH)
+        self.connect_btn = gui.add_button("Connect", icon=viser.Icon.PLUG_CONNECTED, color="green")
+        self.disconnect_btn = gui.add_button("Disconnect", icon=viser.Icon.PLUG_X)
+        self.identity_md = gui.add_markdown("Not connected.")
+        self.counters_md = gui.add_markdown("")
+
+        @self.port_dd.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.port_text.value = self.port_dd.value
+
+        @refresh.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            o = self._port_options(self.session.port or port_hint)
+            self.port_dd.options = tuple(o)
+
+        @self.connect_btn.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._tell(e, self.session.connect(self.port_text.value, client=e.client_id))
+
+        @self.disconnect_btn.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._tell(e, self.session.disconnect(client=e.client_id))
+
+    # -- calibration -----------------------------------------------------------------------------------
+    def _gui_calibration(self, model_path: str) -> None:
+        gui = self.server.gui
+        self.sweep_dd = gui.add_dropdown("Sweep", ("yaw + pitch", "yaw", "pitch", "raster", "yaw + pitch + raster"),
+                                         initial_value="yaw + pitch")
+        self.step_num = gui.add_number("Step (°)", 2.0, min=0.25, max=10.0, step=0.25)
+        self.cal_samples = gui.add_number("Samples per point", 8, min=1, max=24, step=1)
+        start = gui.add_button("Start sweep", icon=viser.Icon.PLAYER_PLAY, color="green")
+        bg = gui.add_button_group("Run", ("Pause", "Resume", "Abort"))
+        self.progress = gui.add_progress_bar(0.0, animated=False)
+        self.progress_md = gui.add_markdown("No sweep yet.")
+        x0 = np.array([-50.0, 50.0])
+        series = (
+            viser.uplot.Series(label="offset °"),
+            viser.uplot.Series(label="measured", stroke="#1f77b4", width=0,
+                               points={"show": True, "size": 5, "fill": "#1f77b4"}),
+            viser.uplot.Series(label="model", stroke="#d62728", width=2, points={"show": False}),
+        )
+        scales = {"x": {"time": False, "auto": False, "range": (-50.0, 50.0)}, "y": {"auto": True}}
+        self.plots = {}
+        for axis in ("yaw", "pitch"):
+            self.plots[axis] = gui.add_uplot((x0, np.zeros(2), np.zeros(2)), series, scales=scales,
+                                             title=f"{axis} sweep: counts vs {axis} offset (°)", aspect=1.6)
+        self.fit_md = gui.add_markdown("No fit yet.")
+        self.model_text = gui.add_text("Model file", initial_value=model_path)
+        fit_bg = gui.add_button_group("Model", ("Fit now", "Save model", "Load model"))
+        self.model_md = gui.add_markdown("No model.")
+
+        @start.on_click
+        def _(e: viser.GuiEvent) -> None:
+            axes = [a.strip() for a in self.sweep_dd.value.split("+")]
+            self._tell(e, self.session.calibrate(axes, float(self.step_num.value), int(self.cal_samples.value),
+                                                 client=e.client_id))
+
+        @bg.on_click
+        def _(e: viser.GuiEvent) -> None:
+            {"Pause": self.session.pause, "Resume": self.session.resume, "Abort": self.session.abort}[bg.value]()
+
+        @fit_bg.on_click
+        def _(e: viser.GuiEvent) -> None:
+            if fit_bg.value == "Fit now":
+                self._tell(e, self.session.fit(client=e.client_id))
+            elif fit_bg.value == "Save model":
+                self._tell(e, self.session.save_model(self.model_text.value), info=True)
+            else:
+                self._tell(e, self.session.load_model(self.model_text.value), info=True)
+
+    # -- trial -------------------------------------------------------------------------------------------
+    def _gui_trial(self) -> None:
+        gui = self.server.gui
+        from ..trials import METHOD_NAMES
+
+        self.method_dd = gui.add_dropdown("Method", ("all", *METHOD_NAMES), initial_value="all")
+        self.plan_dd = gui.add_dropdown("Plan", tuple(PLANS), initial_value="paper", hint="; ".join(PLANS.values()))
+        self.trial_samples = gui.add_number("Samples per point", 8, min=1, max=28, step=1)
+        self.truth_text = gui.add_text("Truth (yaw, pitch °)", initial_value="",
+                                       hint="the beacon direction you measured on the bench; empty = unknown")
+        self.truth_md = gui.add_markdown("")
+        run = gui.add_button("Run trial", icon=viser.Icon.PLAYER_PLAY, color="green")
+        step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
+        abort = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red")
+        self.trial_md = gui.add_markdown("No trial yet.")
+        self.results_html = gui.add_html(self._results_html([]))
+
+        def go(e: viser.GuiEvent, stepping: bool) -> None:
+            _, err = parse_truth(self.truth_text.value)
+            if err:
+                self.truth_md.content = f"<span style='color:#c00'>⚠ {html.escape(err)}</span>"
+                self._tell(e, err)
+                return
+            self.truth_md.content = ""
+            from ..trials import METHOD_NAMES as ALL
+
+            methods = list(ALL) if self.method_dd.value == "all" else [self.method_dd.value]
+            self._tell(e, self.session.start_trial(methods, self.plan_dd.value, int(self.trial_samples.value),
+                                                   self.truth_text.value, step=stepping, client=e.client_id))
+
+        @run.on_click
+        def _(e: viser.GuiEvent) -> None:
+            go(e, False)
+
+        @step.on_click
+        def _(e: viser.GuiEvent) -> None:
+            go(e, True)
+
+        @abort.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self.session.abort()
+
+        @self.truth_text.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            _, err = parse_truth(self.truth_text.value)
+            self.truth_md.content = f"<span style='color:#c00'>⚠ {html.escape(err)}</span>" if err else ""
+
+    def _results_html(self, history: list[dict]) -> str:
+        rows = []
+        for tr in reversed(history[-20:]):
+            truth = tr.get("truth_deg")
+            for m, d in tr["methods"].items():
+                err = "" if d.get("error_deg") is None else f"{d['error_deg']:.1f}° / {d['error_cells']} c"
+                est = _fmt_deg(d.get("estimate_deg")) if d.get("estimate_deg") else html.escape(d.get("status", ""))
+                rows.append(f"<tr><td>{html.escape(tr['name'])}</td><td>{html.escape(m)}</td>"
+                            f"<td>{_fmt_deg(truth)}</td><td>{est}</td><td>{err}</td></tr>")
+        head = ("<tr><th>trial</th><th>method</th><th>truth</th><th>estimate</th><th>error</th></tr>")
+        body = "".join(rows) if rows else "<tr><td colspan=5><i>no trials yet</i></td></tr>"
+        return ('<table id="seres-results" style="font-size:0.75em;border-collapse:collapse;width:100%">'
+                f"<thead>{head}</thead><tbody>{body}</tbody></table>"
+                f'<div style="font-size:0.7em;color:#666">{len(history)} trial(s); errors in degrees / cells '
+                "(Chebyshev); newest first, last 20 shown</div>")
+
+    # -- view --------------------------------------------------------------------------------------------
+    def _gui_view(self) -> None:
+        gui = self.server.gui
+        proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
+        heat = gui.add_dropdown("Heat map", GRID_METHODS, initial_value=self.map_method,
+                                hint="Bayes maps are scaled to their maximum; the Elfes map shows P(cell) as is")
+        layers = {name: gui.add_checkbox(label, True) for name, label in (
+            ("/workspace/degree", "Degree grid (10°)"), ("/workspace/cells", "Cell grid (4.2°)"),
+            ("/trial/eim", "EIM ellipses, intersections, cluster"), ("/trial/estimates", "Estimates"),
+            ("/trial/samples", "Sample points"), ("/trial/labels", "Sample labels"))}
+        gui.add_markdown(
+            "Legend: <span style='color:#ff2828'>●</span> pose · ○ samples (mean counts) · "
+            "<span style='color:#ff7838'>—</span> EIM ellipses · <span style='color:#ffbe46'>●</span> intersections · "
+            "<span style='color:#e61e1e'>●</span> kept cluster · ◆ estimates: "
+            + ", ".join(f"<span style='color:rgb{c}'>{m}</span>" for m, c in METHOD_COLORS.items())
+            + " · ● black: operator's truth. Cell (0,0) lower west, (23,23) upper east.")
+
+        @proj.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            with self._lock:
+                self.view = "sphere" if proj.value.startswith("spher") else "flat"
+            self._draw_static()
+
+        @heat.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.map_method = heat.value
+            self._draw_trial(self.session.trial)
+
+        for name, cb in layers.items():
+            def toggle(_e: viser.GuiEvent, name: str = name, cb: Any = cb) -> None:
+                h = self.server.scene.get_handle_by_name(name)
+                if h is not None:
+                    h.visible = cb.value
+            cb.on_update(toggle)
+
+    # ==================================================================================== events
+    def _tell(self, e: viser.GuiEvent | None, msg: str | None, info: bool = False) -> None:
+        """Show a refusal (or, with ``info``, a result) to the browser that asked."""
+        if not msg or e is None or e.client is None:
+            return
+        refused = not info or msg.startswith(("No ", "Could not"))
+        e.client.add_notification("Refused" if refused else "Done", msg, auto_close_seconds=8.0,
+                                  color="red" if refused else "green")
+
+    def _on_event(self, event: str, data: dict) -> None:
+        if event in ("run", "record"):
+            self._mark("status")
+            if event == "record":
+                self._mark("plots")
+                if data["record"].get("record") == "point":
+                    self._mark("pose")
+                elif data["record"].get("record") == "stop":
+                    self._mark("pose")
+        elif event == "pose":
+            self._mark("pose")
+        elif event in ("connected", "disconnected"):
+            self._mark("identity", "status", "counters")
+        elif event == "trial":
+            self._draw_trial(data["trial"])
+            self._mark("trial_md")
+        elif event == "trials":
+            self._mark("results", "trial_md")
+        elif event in ("fit", "model"):
+            self._mark("fit", "plots")
+        elif event == "prompt":
+            self._open_prompt(data["text"])
+        elif event == "prompt-done":
+            self._close_prompt()
+        elif event == "message":
+            self._broadcast(data["text"], data.get("level", "info"))
+
+    def _mark(self, *names: str) -> None:
+        with self._lock:
+            self._dirty.update(names)
+
+    def _broadcast(self, text: str, level: str) -> None:
+        color = {"error": "red", "warning": "yellow"}.get(level, "blue")
+        for c in self.server.get_clients().values():
+            c.add_notification(level.capitalize(), text, auto_close_seconds=10.0, color=color)
+
+    def _open_prompt(self, text: str) -> None:
+        self._close_prompt()
+        modal = self.server.gui.add_modal("Operator")
+        with modal:
+            self.server.gui.add_markdown(text)
+            ok = self.server.gui.add_button("Continue", color="green")
+            cancel = self.server.gui.add_button("Cancel")
+
+        @ok.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.session.answer_prompt(True)
+
+        @cancel.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.session.answer_prompt(False)
+
+        self._prompt_modal = modal
+
+    def _close_prompt(self) -> None:
+        m, self._prompt_modal = self._prompt_modal, None
+        if m is not None and not m.closed:
+            m.close()
+
+    # ==================================================================================== refresh
+    def _refresh_loop(self) -> None:
+        while not self._stop.wait(STATUS_PERIOD_S):
+            try:
+                self.refresh()
+            except Exception:  # keep refreshing; report once per kind
+                import traceback
+
+                traceback.print_exc()
+
+    def refresh(self, force: bool = False) -> None:
+        now = time.monotonic()
+        with self._lock:
+            dirty = set(self._dirty)
+            if "plots" in dirty and not force and now - self._last_plot < PLOT_PERIOD_S:
+                dirty.discard("plots")  # later
+            self._dirty -= dirty
+        if self.session.busy:
+            dirty.add("status")
+        if force or now - self._last_counters >= COUNTERS_PERIOD_S:
+            self._last_counters = now
+            dirty.add("counters")
+        if force:
+            dirty |= {"status", "identity", "plots", "fit", "results", "trial_md", "pose", "counters"}
+        if "status" in dirty:
+            self._render_status()
+        if "identity" in dirty:
+            self._render_identity()
+        if "counters" in dirty:
+            self._render_counters()
+        if "plots" in dirty:
+            self._last_plot = now
+            self._render_plots()
+        if "fit" in dirty:
+            self._render_fit()
+        if "results" in dirty:
+            self.results_html.content = self._results_html(self.session.history)
+        if "trial_md" in dirty:
+            self._render_trial_md()
+        if "pose" in dirty:
+            self._draw_pose()
+
+    def _render_status(self) -> None:
+        st = self.session.run_state()
+        conn = f"`{st['port']}`" if st["connected"] else "not connected"
+        if st["busy"]:
+            prog = ""
+            if st["progress"]:
+                d, n = st["progress"]
+                prog = f" — {d}/{n}"
+                if st["eta_s"] is not None and d < n:
+                    prog += f", ETA {st['eta_s']:.1f} s"
+            paused = " (paused)" if st["paused"] else ""
+            prompt = " — **waiting for the operator**" if st["prompt"] else ""
+            text = f"**Running: {st['job']}**{paused}{prog} · {st['elapsed_s']:.0f} s{prompt} · {conn}"
+        else:
+            last = f" · last: {st['last_status']}" if st["last_status"] else ""
+            text = f"**Idle** · {conn}{last}"
+        if self.extra_status:
+            text += f"  \n{self.extra_status}"
+        self.status_md.content = text
+        # calibration progress bar (only the sweep's own progress)
+        if st["busy"] and st["job"].startswith("calibrate") and st["progress"]:
+            d, n = st["progress"]
+            self.progress.value = min(100.0, 100.0 * d / max(n, 1))
+            eta = f", ETA {st['eta_s']:.1f} s" if st["eta_s"] is not None else ""
+            self.progress_md.content = f"{self.session.cal_axis or ''} sweep: {d}/{n} points{eta}"
+        elif not st["busy"] and st["last_status"].startswith("calibrate"):
+            self.progress_md.content = st["last_status"]
+            if st["last_status"].endswith("complete"):
+                self.progress.value = 100.0
+
+    def _render_identity(self) -> None:
+        ident = self.session.identity
+        if not ident:
+            self.identity_md.content = "Not connected."
+            return
+        rows = "".join(f"| {k} | {v} |\n" for k, v in ident.items())
+        self.identity_md.content = f"**Connected** to `{self.session.port}`\n\n| HELLO | |\n|---|---|\n{rows}"
+
+    def _render_counters(self) -> None:
+        mod = self.session.module
+        if mod is None:
+            self.counters_md.content = ""
+            return
+        c = mod.counters
+        self.counters_md.content = (
+            "| link | count |\n|---|---|\n"
+            f"| frames tx / rx | {c.frames_tx} / {c.frames_rx} |\n| CRC errors | {c.crc_errors} |\n"
+            f"| framing errors | {c.framing_errors} |\n| retries | {c.retries} |\n| timeouts | {c.timeouts} |\n"
+            f"| lost samples | {c.lost_samples} |\n| sweep restarts | {c.sweep_restarts} |\n"
+            f"| resets seen | {c.resets_seen} |")
+
+    def _render_plots(self) -> None:
+        model = self.session.model
+        for axis, plot in self.plots.items():
+            recs = list(self.session.cal_points.get(axis, ()))
+            if not recs:
+                continue
+            off = np.array([r["yaw_offset" if axis == "yaw" else "pitch_offset"] for r in recs], float)
+            other = np.array([r["pitch_offset" if axis == "yaw" else "yaw_offset"] for r in recs], float)
+            mean = np.array([float(np.mean(r["samples"])) for r in recs])
+            x, y = geo.decimate_xy(off, mean, PLOT_MAX_POINTS)
+            if model is not None:
+                _, o = geo.decimate_xy(off, other, PLOT_MAX_POINTS)
+                fit = model.brightness(x, o) if axis == "yaw" else model.brightness(o, x)
+            else:
+                fit = np.full_like(x, np.nan)
+            if len(x) < 2:
+                x, y, fit = np.r_[x, x + 1e-6], np.r_[y, y], np.r_[fit, fit]
+            plot.data = (x, y, np.asarray(fit, float))
+
+    def _render_fit(self) -> None:
+        cal = self.session.calibration
+        model = self.session.model
+        if model is None:
+            self.model_md.content = "No model."
+            return
+        self.model_md.content = (f"Model: {html.escape(self.session.model_source)}; floor {model.floor_counts:.1f}, "
+                                 f"saturation {model.saturation_counts:.1f} counts; out of range at "
+                                 f"{model.out_of_range_deg[0]:.1f}° yaw, {model.out_of_range_deg[1]:.1f}° pitch")
+        if cal is None:
+            return
+        s = cal.summary_dict()
+        lines = ["| axis | model | RMS (counts) | χ²/dof | out of range (°) |", "|---|---|---|---|---|"]
+        for a, d in s["axes"].items():
+            lines.append(f"| {a} | {d['model']} | {d['rms_counts']:.2f} | {d['chi2_per_dof']:.2f} | "
+                         f"{d['out_of_range_deg']:.1f} |")
+        st = s.get("stats", {})
+        extra = f"  \nfit took {st['fit_s'] * 1000:.0f} ms" if "fit_s" in st else ""
+        self.fit_md.content = "\n".join(lines) + extra
+
+    def _render_trial_md(self) -> None:
+        tr = self.session.trial
+        if tr is None:
+            self.trial_md.content = "No trial yet."
+            return
+        head = (f"**Trial #{tr.number}** ({tr.plan}, {tr.samples} samples/point): reading "
+                f"{len(tr.readings)}/{len(tr.poses)}" + (" — complete" if tr.done else ""))
+        rows = ["| method | status | estimate |", "|---|---|---|"]
+        for m in tr.methods:
+            r = tr.results.get(m)
+            if r is None:
+                rows.append(f"| {m} | error | {html.escape(tr.errors.get(m, ''))[:60]} |")
+                continue
+            est = r.estimate_deg if r.status == "ok" else None
+            rows.append(f"| {m} | {r.status} | {_fmt_deg(est)} |")
+        self.trial_md.content = head + "\n\n" + "\n".join(rows)
+
+    def stop(self) -> None:
+        self._stop.set()
