@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -99,10 +100,14 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     if args.describe:
         d = device.describe()
         device.stop()
-        if args.json:
-            print(json.dumps(d, sort_keys=True))
-        else:
-            _print_tree(d)
+        try:
+            if args.json:
+                print(json.dumps(d, sort_keys=True), flush=True)
+            else:
+                _print_tree(d)
+                sys.stdout.flush()
+        except BrokenPipeError:  # e.g. piped into `head`
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     return _serve(device, args, prog)
 
@@ -144,6 +149,7 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
             except (BrokenPipeError, ValueError):
                 pass
 
+    restore = _install_signal_handlers(stop.set)  # before the port is announced: a client may signal at once
     try:
         if args.tcp is not None:
             server = TcpServer(device, port=int(args.tcp))
@@ -152,10 +158,10 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
             server = PtyServer(device, link_path=args.link, on_path=say)
             server.start()
     except OSError as e:
+        restore()
         print(f"{prog}: error: cannot serve: {e}", file=sys.stderr)
         device.stop()
         return 2
-    restore = _install_signal_handlers(lambda: stop.set())
     try:
         while not stop.wait(0.5):
             pass

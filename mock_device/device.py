@@ -284,6 +284,12 @@ class MockModule:
             self._rx += data
             self._cond.notify_all()
 
+    @property
+    def rx_waiting(self) -> int:
+        """Bytes in the receive buffer not yet taken by the firmware (received, or decoded and queued)."""
+        with self._cond:
+            return len(self._rx) + self._pending_bytes
+
     def reset(self) -> None:
         """Press the reset button: the module reboots as soon as the firmware notices (within a wait)."""
         with self._cond:

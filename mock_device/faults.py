@@ -19,9 +19,11 @@ Output only:
 
 Events, each once:
 
-* ``reset_after=N``       the module resets when it has received N frames (with a good CRC);
-* ``disconnect_after=N``  the link goes away when the module has received N frames (a pty is replaced by a
-                          new one, a TCP client is dropped, a ``mock://`` port raises until reopened).
+* ``reset_after=N``       the module resets as its Nth frame (with a good CRC) arrives, whatever it is doing
+                          (mid-sweep, mid-move, idle); that frame is lost in the reset;
+* ``disconnect_after=N``  the link goes away as the Nth frame arrives (a pty is replaced by a new one, a TCP
+                          client is dropped, a ``mock://`` port raises until reopened). The module keeps
+                          running and executes that frame; its reply is lost with the link.
 
 Injected faults are counted in ``FaultInjector.counts`` (exposed by ``MockModule.describe()``), never on
 the wire.
@@ -122,58 +124,67 @@ def _check_value(name: str, raw: str | float | int) -> float | int:
 
 
 class FaultInjector:
-    """Applies a ``FaultSpec`` to frames going in and out, with its own seeded generator."""
+    """Applies a ``FaultSpec`` to frames going in and out.
+
+    Received frames, sent frames and latencies each draw from their own generator (spawned from ``rng``), so
+    the faults hitting each direction depend only on that direction's sequence of frames, never on how the
+    bytes happened to be batched in time: a seed gives the same faults on every run.
+    """
 
     def __init__(self, spec: FaultSpec, rng: np.random.Generator) -> None:
         self.spec = spec
-        self._rng = rng
+        self._rx_rng, self._tx_rng, self._lat_rng = rng.spawn(3)
         self.frames_received = 0
         self.counts: dict[str, int] = {
             "drop_rx": 0, "drop_tx": 0, "flip_rx": 0, "flip_tx": 0, "dup_rx": 0, "dup_tx": 0,
             "garbage": 0, "delayed": 0, "resets": 0, "disconnects": 0,
         }  # fmt: skip
 
-    def _hit(self, p: float) -> bool:
-        return p > 0.0 and float(self._rng.random()) < p
+    @staticmethod
+    def _hit(rng: np.random.Generator, p: float) -> bool:
+        return p > 0.0 and float(rng.random()) < p
 
-    def _flip(self, frame: bytes) -> bytes:
+    @staticmethod
+    def _flip(rng: np.random.Generator, frame: bytes) -> bytes:
         """Invert one random bit, never in the trailing delimiter."""
         body = bytearray(frame)
         n = len(body) - 1 if body.endswith(b"\x00") else len(body)
         if n <= 0:
             return frame
-        i = int(self._rng.integers(n))
-        body[i] ^= 1 << int(self._rng.integers(8))
+        i = int(rng.integers(n))
+        body[i] ^= 1 << int(rng.integers(8))
         return bytes(body)
 
     def on_rx(self, frame: bytes) -> list[bytes]:
         """A delimited run as received from the host -> what the firmware actually gets (0, 1 or 2 runs)."""
-        if self._hit(self.spec.drop):
+        rng = self._rx_rng
+        if self._hit(rng, self.spec.drop):
             self.counts["drop_rx"] += 1
             return []
-        if self._hit(self.spec.flip):
+        if self._hit(rng, self.spec.flip):
             self.counts["flip_rx"] += 1
-            frame = self._flip(frame)
-        if self._hit(self.spec.dup):
+            frame = self._flip(rng, frame)
+        if self._hit(rng, self.spec.dup):
             self.counts["dup_rx"] += 1
             return [frame, frame]
         return [frame]
 
     def on_tx(self, frame: bytes) -> bytes:
         """An encoded frame the firmware sends -> the bytes that go on the wire (may be empty)."""
-        if self._hit(self.spec.drop):
+        rng = self._tx_rng
+        if self._hit(rng, self.spec.drop):
             self.counts["drop_tx"] += 1
             return b""
         out = b""
-        if self._hit(self.spec.garbage):
+        if self._hit(rng, self.spec.garbage):
             self.counts["garbage"] += 1
-            n = int(self._rng.integers(1, GARBAGE_MAX_BYTES + 1))
-            out += self._rng.integers(0, 256, n, dtype=np.uint8).tobytes() + b"\x00"
-        if self._hit(self.spec.flip):
+            n = int(rng.integers(1, GARBAGE_MAX_BYTES + 1))
+            out += rng.integers(0, 256, n, dtype=np.uint8).tobytes() + b"\x00"
+        if self._hit(rng, self.spec.flip):
             self.counts["flip_tx"] += 1
-            frame = self._flip(frame)
+            frame = self._flip(rng, frame)
         out += frame
-        if self._hit(self.spec.dup):
+        if self._hit(rng, self.spec.dup):
             self.counts["dup_tx"] += 1
             out += frame
         return out
@@ -183,7 +194,7 @@ class FaultInjector:
         if self.spec.delay <= 0 and self.spec.jitter <= 0:
             return 0.0
         self.counts["delayed"] += 1
-        jitter = float(self._rng.uniform(0.0, self.spec.jitter)) if self.spec.jitter > 0 else 0.0
+        jitter = float(self._lat_rng.uniform(0.0, self.spec.jitter)) if self.spec.jitter > 0 else 0.0
         return (self.spec.delay + jitter) / 1000.0
 
     def on_frame_received(self) -> list[str]:

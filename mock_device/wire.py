@@ -12,7 +12,8 @@
 * **Latency.** Each chunk may carry extra latency (real seconds); it is added after transmission and
   never reorders chunks.
 
-One thread runs the UART and the latency line; the sink is called from it.
+One thread (started when first needed) runs the UART and the latency line and calls the sink. With no baud
+rate and no latency, and nothing in flight, ``send`` calls the sink directly instead (one thread hop less).
 """
 
 from __future__ import annotations
@@ -43,8 +44,7 @@ class Wire:
         self._last_release = 0.0
         self._closed = False
         self.bytes_sent = 0
-        self._thread = threading.Thread(target=self._run, name="mock-wire", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None  # started by the first send
 
     def byte_seconds(self, n: int) -> float:
         """Wire time of ``n`` bytes, real seconds (0 without a baud rate)."""
@@ -55,10 +55,19 @@ class Wire:
         if not data:
             return
         with self._cond:
+            direct = (self.baud == 0 and latency_s <= 0 and not self._closed
+                      and not self._tx and self._uart is None and not self._line)  # fmt: skip
+        if direct:  # nothing to emulate and nothing in flight: skip the thread hop (order is kept)
+            self._deliver(bytes(data))
+            return
+        with self._cond:
             while not self._closed and self._tx_bytes > 0 and self._tx_bytes + len(data) > self.buffer_bytes:
                 self._cond.wait(0.1)
             if self._closed:
                 return
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="mock-wire", daemon=True)
+                self._thread.start()
             self._tx.append((bytes(data), latency_s, time.monotonic()))
             self._tx_bytes += len(data)
             self._cond.notify_all()
@@ -79,7 +88,8 @@ class Wire:
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        self._thread.join(timeout=2.0)
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
         while True:
@@ -109,8 +119,11 @@ class Wire:
                                         self._line[0][0] if self._line else None) if t is not None]  # fmt: skip
                     self._cond.wait(min(wake) - now if wake else None)
                     continue
-            try:
-                self._sink(deliver)
-                self.bytes_sent += len(deliver)
-            except Exception:  # noqa: BLE001 - a broken sink must not kill the wire
-                pass
+            self._deliver(deliver)
+
+    def _deliver(self, data: bytes) -> None:
+        try:
+            self._sink(data)
+            self.bytes_sent += len(data)
+        except Exception:  # noqa: BLE001 - a broken sink must not kill the wire
+            pass

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import shutil
 import signal
 import struct
@@ -169,6 +168,7 @@ class Simulator:
         self.port: str = ""
         self.markers: list[tuple[int, int, int]] = []  # (pin, level, cycle)
         self.resets: list[int] = []  # cycles at which the firmware restarted
+        self.stack_peak_bytes: int | None = None  # deepest stack seen, bytes (reported when the run ends)
         self._proc: subprocess.Popen | None = None
         self._threads: list[threading.Thread] = []
         self._stderr_tail: deque[str] = deque(maxlen=50)
@@ -245,6 +245,8 @@ class Simulator:
             elif kind == b"R":
                 with self._lock:
                     self.resets.append(int(parts[1]))
+            elif kind == b"S":
+                self.stack_peak_bytes = int(parts[2])
 
     def stop(self) -> int | None:
         """End the harness (closing its stdin ends it cleanly). Returns its exit code."""
@@ -416,7 +418,7 @@ class BayesGet(pm.Message):
 
 @dataclass(frozen=True)
 class BayesRow(pm.Message):
-    """0x94: row i_yaw of the belief, 24 cells (j = i_pitch 0..23), scaled so the grid's peak is 65535."""
+    """0x94: row i_yaw of the belief, 24 cells (j = i_pitch 0..23), scaled so the peak is in [2^15, 2^16)."""
 
     TYPE: ClassVar[int] = 0x94
     LAYOUT: ClassVar = (("row", "B"),)
@@ -644,17 +646,15 @@ def bayes_fixed_reference(bel: np.ndarray, model: BayesModel, yaw_cdeg: int, pit
     if pmax == 0:
         status = 1
     else:
-        s = ls = 0
+        t = u = 0
         qm = pmax
         while qm >= 65536:
             qm >>= 1
-            s += 1
+            t += 1
         while qm < 32768:
             qm <<= 1
-            ls += 1
-        inv = (65535 << 15) // qm
-        q = (p >> s) if s else (p << ls)
-        v = (q * inv) >> 15
+            u += 1
+        v = (p >> t) if t else (p << u)  # a power-of-two rescale: the peak lands in [2^15, 2^16)
         new = np.where(v == 0, 1, v)
     flat = new.ravel()
     c = int(np.argmax(flat))

@@ -385,6 +385,15 @@ def test_deterministic_with_a_seed(serve, connect):
     assert a != other
 
 
+def test_python_reset_reboots_and_says_hello(connect):
+    c = connect("mock://?preset=ideal&seed=1&time_scale=0")
+    assert c.request(ConfigSet(ConfigKey.SETTLE_MS, 7), 1) == Config(ConfigKey.SETTLE_MS, 7)
+    c.port.device.reset()
+    hello = c.frames(n=1)[0]
+    assert hello.seq == 0 and isinstance(hello.msg, Hello) and hello.msg.boot_count == 2
+    assert c.request(ConfigGet(ConfigKey.SETTLE_MS), 1) == Config(ConfigKey.SETTLE_MS, 30)  # cache gone too
+
+
 # ---- transports -----------------------------------------------------------------------------------------
 def test_two_successive_pty_clients(serve):
     dev, path = serve()

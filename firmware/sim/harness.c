@@ -23,6 +23,7 @@
  *   harness -> host   "A <channel> <yaw_deg> <pitch_deg> <cycle>"   the host answers one line "<millivolts>"
  *   harness -> host   "M <pin> <level> <cycle>"   PORTC marker pin change (firmware compute markers)
  *   harness -> host   "R <cycle>"                  the firmware restarted (PC = 0 after boot: watchdog)
+ *   harness -> host   "S <min_sp> <bytes>"         at exit: the stack's low-water mark and peak depth
  * stdout is reserved for this protocol; simavr's own chatter goes to stderr. EOF on stdin ends the run.
  */
 #define _GNU_SOURCE
@@ -364,6 +365,7 @@ int main(int argc, char **argv)
     double t0 = now_s();
     uint64_t next_service = 0;
     uint32_t last_pc = 0;
+    uint16_t min_sp = 0xFFFF; /* stack low-water mark */
     int rc = 0;
     while (!g_stop) {
         int state = avr_run(avr);
@@ -381,6 +383,8 @@ int main(int argc, char **argv)
             if (opt_verbose) fprintf(stderr, "seres-sim: reset at cycle %llu\n", (unsigned long long)avr->cycle);
         }
         last_pc = avr->pc;
+        uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8)); /* SPL, SPH */
+        if (sp >= 0x100 && sp < min_sp) min_sp = sp;
         if (avr->cycle >= next_service) {
             next_service = avr->cycle + SERVICE_CYCLES;
             service(t0);
@@ -388,6 +392,14 @@ int main(int argc, char **argv)
     }
     eeprom_io(1);
     if (pty_fd >= 0) close(pty_fd);
+    if (min_sp != 0xFFFF) {
+        unsigned used = (unsigned)(avr->ramend - min_sp);
+        if (opt_physics) {
+            fprintf(ctl_out, "S %u %u\n", (unsigned)min_sp, used);
+            fflush(ctl_out);
+        }
+        if (opt_verbose) fprintf(stderr, "seres-sim: stack peak %u bytes (SP low-water 0x%04x)\n", used, min_sp);
+    }
     if (opt_verbose) fprintf(stderr, "seres-sim: exit after %llu cycles\n", (unsigned long long)avr->cycle);
     return rc;
 }

@@ -29,7 +29,7 @@ static const uint16_t EXP_Q16[257] PROGMEM = {
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
     0, 0, 0, 0, 0,};
 
-static uint16_t bel[BAYES_N * BAYES_N];  /* belief, scaled so the peak is 65535; never 0 */
+static uint16_t bel[BAYES_N * BAYES_N];  /* belief, scaled so the peak is in [2^15, 2^16); never 0 */
 static uint16_t lik[BAYES_N * BAYES_N];  /* the last update's likelihoods, Q0.16 */
 static uint16_t n_updates;
 
@@ -97,14 +97,6 @@ static uint16_t axis_r2(int32_t d, uint32_t k)
     return u > 8192 ? 8192 : (uint16_t)u;
 }
 
-/* P >> s as 16 bits, cheap for the common large shifts (avr-gcc shifts by a variable bit by bit). */
-static inline uint16_t shr32(uint32_t p, uint8_t s)
-{
-    if (s >= 16) return (uint16_t)(p >> 16) >> (s - 16);
-    if (s >= 8) return (uint16_t)((p >> 8) >> (s - 8));
-    return (uint16_t)(p >> s);
-}
-
 static uint16_t isqrt32(uint32_t v)
 {
     uint32_t r = 0, bit = 1UL << 30;
@@ -162,47 +154,50 @@ void bayes_update(int16_t h, int16_t k, uint16_t counts, bayes_result_t *r)
     uint16_t recip = (uint16_t)((1UL << 24) / s_q8);   /* 2^16 / sqrt(2 var) */
     int16_t b16 = (int16_t)(counts * 16);
 
-    /* pass 1: likelihoods exp(-(B - E)^2 / (2 var)) per cell */
+    /* pass 1: likelihoods exp(-(B - E)^2 / (2 var)) per cell, and the largest product Bel * L */
     g_b16 = b16;
     g_recip = recip;
     uint16_t *lp = lik;
+    const uint16_t *bp = bel;
+    uint32_t pmax = 0;
     for (uint8_t i = 0; i < BAYES_N; i++) {
         uint16_t ui = U[i];
         const uint16_t *vp = V;
-        for (uint8_t j = 0; j < BAYES_N; j++) *lp++ = likelihood(ui + *vp++);
-    }
-    /* the largest product */
-    uint32_t pmax = 0;
-    uint16_t c;
-    for (c = 0; c < BAYES_N * BAYES_N; c++) {
-        uint32_t p = (uint32_t)bel[c] * lik[c];
-        if (p > pmax) pmax = p;
-    }
-    r->status = 0;
-    if (pmax == 0) {
-        r->status = 1;
-    } else {
-        /* pass 2: scale so the new peak is 65535: Q = P >> s (or << ls), Qmax in [2^15, 2^16) */
-        uint8_t s = 0, ls = 0;
-        uint32_t qm = pmax;
-        while (qm >= 65536UL) { qm >>= 1; s++; }
-        while (qm < 32768UL) { qm <<= 1; ls++; }
-        uint16_t inv = (uint16_t)((65535UL << 15) / qm);
-        for (c = 0; c < BAYES_N * BAYES_N; c++) {
-            uint32_t p = (uint32_t)bel[c] * lik[c];
-            uint16_t q = s ? shr32(p, s) : (uint16_t)(p << ls);
-            uint16_t v = (uint16_t)(((uint32_t)q * inv) >> 15);
-            bel[c] = v == 0 ? 1 : v;
+        for (uint8_t j = 0; j < BAYES_N; j++) {
+            uint16_t L = likelihood(ui + *vp++);
+            *lp++ = L;
+            uint32_t p = (uint32_t)*bp++ * L;
+            if (p > pmax) pmax = p;
         }
-        n_updates++;
     }
-    /* peak and its probability */
+    /* pass 2: Bel' = Bel * L scaled by a power of two so the peak lands in [2^15, 2^16); never 0.
+     * P >> t is taken as the high word of P << (16 - t), which cannot overflow since P < 2^(16 + t). */
+    r->status = 0;
     uint32_t sum = 0;
     uint16_t best = 0, bc = 0;
-    for (c = 0; c < BAYES_N * BAYES_N; c++) {
-        uint16_t v = bel[c];
-        sum += v;
-        if (v > best) { best = v; bc = c; }
+    uint16_t c;
+    if (pmax == 0) {
+        r->status = 1; /* the reading is impossible everywhere: keep the prior */
+        for (c = 0; c < BAYES_N * BAYES_N; c++) {
+            uint16_t v = bel[c];
+            sum += v;
+            if (v > best) { best = v; bc = c; }
+        }
+    } else {
+        uint8_t t = 0, u = 0;
+        uint32_t qm = pmax;
+        while (qm >= 65536UL) { qm >>= 1; t++; }
+        while (qm < 32768UL) { qm <<= 1; u++; }
+        uint8_t sh = t ? (uint8_t)(16 - t) : (uint8_t)(16 + u); /* left shift, then take the high word */
+        for (c = 0; c < BAYES_N * BAYES_N; c++) {
+            uint32_t p = (uint32_t)bel[c] * lik[c];
+            uint16_t v = sh >= 16 ? (uint16_t)(p << (sh - 16)) : (uint16_t)((p << sh) >> 16);
+            if (v == 0) v = 1;
+            bel[c] = v;
+            sum += v;
+            if (v > best) { best = v; bc = c; }
+        }
+        n_updates++;
     }
     r->peak_i = (uint8_t)(bc / BAYES_N);
     r->peak_j = (uint8_t)(bc % BAYES_N);

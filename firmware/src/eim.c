@@ -6,6 +6,7 @@
 
 typedef struct {
     float h, k, a, b;
+    float ia, ib; /* 1/a, 1/b */
 } ell_t;
 
 static float px[EIM_MAX_POINTS], py[EIM_MAX_POINTS];
@@ -19,39 +20,83 @@ static float peval(const float *c, uint8_t deg, float x)
     return v;
 }
 
-/* Root of the polynomial c (degree deg) in [lo, hi], where it changes sign (flo, fhi of opposite signs
- * or zero) and is monotonic: Newton steps kept inside the bracket, bisection otherwise. */
-static float bracket_root(const float *c, uint8_t deg, float lo, float hi, float flo)
+/* value and derivative in one Horner pass */
+static float peval2(const float *c, uint8_t deg, float x, float *df)
 {
-    float d[4];
-    for (uint8_t i = 0; i < deg; i++) d[i] = (float)(i + 1) * c[i + 1];
-    float x = 0.5f * (lo + hi);
-    for (uint8_t it = 0; it < 40; it++) {
-        float fx = peval(c, deg, x);
+    float v = c[deg], d = 0.0f;
+    while (deg--) {
+        d = d * x + v;
+        v = v * x + c[deg];
+    }
+    *df = d;
+    return v;
+}
+
+/* Root of c in [lo, hi], where c is monotonic and changes sign (flo, fhi of opposite signs):
+ * regula-falsi start, then Newton steps kept inside the shrinking bracket (bisection otherwise). */
+static float bracket_root(const float *c, uint8_t deg, float lo, float hi, float flo, float fhi, float xtol)
+{
+    float x = lo - flo * (hi - lo) / (fhi - flo);
+    if (!(x > lo && x < hi)) x = 0.5f * (lo + hi);
+    for (uint8_t it = 0; it < 24; it++) {
+        float dfx, fx = peval2(c, deg, x, &dfx);
         if (fx == 0.0f) return x;
         if ((fx < 0.0f) == (flo < 0.0f)) lo = x;
         else hi = x;
-        float dfx = peval(d, (uint8_t)(deg - 1), x);
         float nx = (dfx != 0.0f) ? x - fx / dfx : lo - 1.0f;
-        if (!(nx > lo && nx < hi)) nx = 0.5f * (lo + hi);
-        if (fabsf(nx - x) < 1e-7f * (1.0f + fabsf(x))) return nx;
+        if (!(nx > lo && nx < hi)) nx = 0.5f * (lo + hi); /* Newton left the bracket: bisect */
+        if (fabsf(nx - x) < xtol || hi - lo < xtol) return nx;
         x = nx;
-        if (hi - lo < 1e-7f) break;
     }
     return x;
 }
 
-/* Sorted real roots of c (degree <= 4) in [lo, hi]; returns the count. Tangencies (double roots)
- * are caught as critical points where |c| is within `tol` of zero. */
+/* Real roots of c2 x^2 + c1 x + c0 in [lo, hi], sorted. With tol > 0 a vertex within tol of zero
+ * counts as a (double) root. */
+static uint8_t quad_roots(const float *c, float lo, float hi, float tol, float *roots)
+{
+    float a = c[2], b = c[1], k = c[0];
+    uint8_t n = 0;
+    float r[2];
+    if (fabsf(a) <= 1e-7f * (fabsf(b) + fabsf(k))) {
+        if (b == 0.0f) return 0;
+        r[n++] = -k / b;
+    } else {
+        float disc = b * b - 4.0f * a * k;
+        if (disc < 0.0f) {
+            float v = -b / (2.0f * a);
+            if (tol > 0.0f && fabsf(peval(c, 2, v)) <= tol) r[n++] = v;
+        } else {
+            float q = -0.5f * (b + copysignf(sqrtf(disc), b));
+            r[n++] = q / a;
+            if (q != 0.0f) r[n++] = k / q;
+            if (n == 2 && r[1] < r[0]) {
+                float t = r[0];
+                r[0] = r[1];
+                r[1] = t;
+            }
+        }
+    }
+    uint8_t m = 0;
+    for (uint8_t i = 0; i < n; i++)
+        if (r[i] >= lo && r[i] <= hi) roots[m++] = r[i];
+    return m;
+}
+
+/* Sorted real roots of c (degree <= 4) in [lo, hi]; returns the count. Between the roots of c'
+ * (found recursively) c is monotonic, so each sign change brackets exactly one root. Tangencies
+ * (double roots) are caught as critical points where |c| is within `tol` of zero. */
 static uint8_t poly_roots(const float *c, uint8_t deg, float lo, float hi, float tol, float *roots)
 {
-    uint8_t nr = 0;
     if (deg == 0) return 0;
-    /* breakpoints where c is monotonic in between: lo, the roots of c', hi */
+    if (deg <= 2) {
+        float q[3] = { c[0], c[1], deg == 2 ? c[2] : 0.0f };
+        return quad_roots(q, lo, hi, tol, roots);
+    }
     float br[6];
-    uint8_t nb = 0;
+    uint8_t nb = 0, nr = 0;
     br[nb++] = lo;
-    if (deg >= 2) {
+    {
         float d[4], cr[4];
         for (uint8_t i = 0; i < deg; i++) d[i] = (float)(i + 1) * c[i + 1];
         uint8_t nc = poly_roots(d, (uint8_t)(deg - 1), lo, hi, 0.0f, cr);
@@ -59,20 +104,17 @@ static uint8_t poly_roots(const float *c, uint8_t deg, float lo, float hi, float
     }
     br[nb++] = hi;
     float fprev = peval(c, deg, br[0]);
-    if (tol > 0.0f && fabsf(fprev) <= tol) roots[nr++] = br[0];
+    if (fprev == 0.0f || (tol > 0.0f && fabsf(fprev) <= tol)) roots[nr++] = br[0];
     for (uint8_t i = 1; i < nb; i++) {
         float f = peval(c, deg, br[i]);
-        if (fprev != 0.0f && f != 0.0f && ((fprev < 0.0f) != (f < 0.0f))) {
-            roots[nr++] = bracket_root(c, deg, br[i - 1], br[i], fprev);
-        } else if (f == 0.0f || (tol > 0.0f && fabsf(f) <= tol)) {
+        if (fprev != 0.0f && f != 0.0f && ((fprev < 0.0f) != (f < 0.0f)))
+            /* roots of c to 1e-5 units = 5e-4 degrees; critical points (tol == 0) need less */
+            roots[nr++] = bracket_root(c, deg, br[i - 1], br[i], fprev, f, tol > 0.0f ? 1e-5f : 5e-4f);
+        else if (f == 0.0f || (tol > 0.0f && fabsf(f) <= tol))
             roots[nr++] = br[i]; /* exact root, or a tangency at a critical point */
-        } else if (tol == 0.0f && f == 0.0f) {
-            roots[nr++] = br[i];
-        }
         fprev = f;
     }
-    /* drop near-duplicates (sorted by construction) */
-    uint8_t m = 0;
+    uint8_t m = 0; /* drop near-duplicates (sorted by construction) */
     for (uint8_t i = 0; i < nr; i++) {
         if (m && fabsf(roots[i] - roots[m - 1]) < 1e-5f) continue;
         roots[m++] = roots[i];
@@ -96,13 +138,13 @@ static void add_point(float x, float y, uint8_t first_of_pair)
 /* For a phi root y, the theta on ellipse 1 that also lies on ellipse 2. */
 static void back_substitute(const ell_t *e1, const ell_t *e2, float y, uint8_t first)
 {
-    float t = 1.0f - sq((y - e1->k) / e1->b);
+    float t = 1.0f - sq((y - e1->k) * e1->ib);
     if (t < -1e-3f) return;
     if (t < 0.0f) t = 0.0f;
     float s = e1->a * sqrtf(t);
     for (int8_t sign = 1; sign >= -1; sign -= 2) {
         float x = e1->h + (float)sign * s;
-        float r = sq((x - e2->h) / e2->a) + sq((y - e2->k) / e2->b) - 1.0f;
+        float r = sq((x - e2->h) * e2->ia) + sq((y - e2->k) * e2->ib) - 1.0f;
         if (fabsf(r) < 2e-3f) add_point(x, y, first);
         if (s == 0.0f) break;
     }
@@ -111,16 +153,16 @@ static void back_substitute(const ell_t *e1, const ell_t *e2, float y, uint8_t f
 static void intersect(const ell_t *e1, const ell_t *e2)
 {
     /* ellipse i as A_i x^2 + B_i x + C_i(y) = 0 with C_i(y) = c2 y^2 + c1 y + c0 */
-    float A1 = 1.0f / sq(e1->a), A2 = 1.0f / sq(e2->a);
+    float A1 = sq(e1->ia), A2 = sq(e2->ia);
     float B1 = -2.0f * e1->h * A1, B2 = -2.0f * e2->h * A2;
     float c1[3], c2[3];
     const ell_t *e[2] = { e1, e2 };
     for (uint8_t i = 0; i < 2; i++) {
         float *c = i ? c2 : c1;
-        float ib2 = 1.0f / sq(e[i]->b);
+        float ib2 = sq(e[i]->ib);
         c[2] = ib2;
         c[1] = -2.0f * e[i]->k * ib2;
-        c[0] = sq(e[i]->h) / sq(e[i]->a) + sq(e[i]->k) * ib2 - 1.0f; /* the -1 the paper's (3) lacks */
+        c[0] = sq(e[i]->h * e[i]->ia) + sq(e[i]->k) * ib2 - 1.0f; /* the -1 the paper's (3) lacks */
     }
     /* Res = (A1 C2 - A2 C1)^2 - (A1 B2 - A2 B1)(B1 C2 - B2 C1) */
     float P[3], R[3], q[5];
@@ -130,7 +172,9 @@ static void intersect(const ell_t *e1, const ell_t *e2)
     }
     float Q = A1 * B2 - A2 * B1;
     float lo = fmaxf(e1->k - e1->b, e2->k - e2->b), hi = fminf(e1->k + e1->b, e2->k + e2->b);
-    if (lo > hi) return;
+    if (lo > hi + 2e-4f) return;
+    lo -= 1e-4f; /* roots at an ellipse's top or bottom must not fall off the range */
+    hi += 1e-4f;
     float roots[4];
     uint8_t nr;
     uint8_t first = np_;
@@ -166,6 +210,8 @@ void eim_solve(const int16_t in[EIM_READINGS][4], eim_result_t *out)
         e[i].k = (float)in[i][1] / UNIT;
         e[i].a = (float)in[i][2] / UNIT;
         e[i].b = (float)in[i][3] / UNIT;
+        e[i].ia = 1.0f / e[i].a;
+        e[i].ib = 1.0f / e[i].b;
     }
     np_ = 0;
     for (uint8_t i = 0; i < EIM_READINGS; i++)

@@ -232,8 +232,6 @@ static void do_sweep(const uint8_t *b, uint16_t seq)
     uint16_t settle = get16(b + 11), first = get16(b + 13);
     int32_t span = (int32_t)stop - start;
 
-    last_type = T_SWEEP; /* executed, never replayed */
-    last_seq = seq;
     if (axis > 1) { send_error(E_BAD_ARGUMENT, 0); return; }
     if (face >= DOCK_FACES) { send_error(E_BAD_ARGUMENT, 1); return; }
     if (step == 0 || (span > 0 && step < 0) || (span < 0 && step > 0)) { send_error(E_BAD_ARGUMENT, 2); return; }
@@ -243,6 +241,8 @@ static void do_sweep(const uint8_t *b, uint16_t seq)
     if (!in_limits(start) || !in_limits(last)) { send_error(E_OUT_OF_RANGE, axis); return; }
     if (!in_limits(other)) { send_error(E_OUT_OF_RANGE, (int16_t)(1 - axis)); return; }
 
+    last_type = T_SWEEP; /* executed: never replayed, a duplicate of it is ignored */
+    last_seq = seq;
     sw.running = 1;
     sw.seq = seq;
     sw.abort = 0;

@@ -19,9 +19,10 @@ Two observation models:
       ring's width in degrees at its mean radius (a brightness error scales both axes alike, so the
       uncertainty is naturally isotropic in rho). The paper's trial B-b used half the sigma of B-c;
     * B <= floor (out of range): the wide valley: `oor_low` inside the detection ellipse (semi-axes
-      from model.offsets at that reading, or `oor_axes`) rising smoothly (normal CDF in rho, same
-      sigma_n) to 1 outside, so "no light" removes mass near the pose and leaves the oblique regions
-      with a nearly equal chance.
+      from model.offsets at that reading, or `oor_axes`) rising smoothly to 1 outside (a normal CDF
+      in rho with the same sigma_n, evaluated as its logistic approximation 1/(1+exp(-1.702 x)),
+      max error 0.01, which is 20x cheaper on fine grids), so "no light" removes mass near the pose
+      and leaves the oblique regions with a nearly equal chance.
     Ring and blob maps are ``eps + (1 - eps) * g`` (robustness floor).
 
 ``forward`` (`forward_likelihood`): P(B | source in cell) from the sensor model itself: expected
@@ -41,7 +42,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.special import log_ndtr, ndtr
+from scipy.special import log_ndtr
 
 from seres_hil.grid import Grid
 from seres_hil.localize.result import GridBatchResult, GridResult
@@ -66,6 +67,7 @@ DEFAULT_SIGMA_DEG = 4.2
 _PAPER_OOR_AXES = (45.0, 36.0)
 _FLOAT32_CELLS = 1 << 14
 _SQRT_HALF = math.sqrt(0.5)
+_LOGISTIC = 1.702  # Phi(x) ~ 1 / (1 + exp(-1.702 x)), max error 0.0095
 
 
 # ============================================================================ observation models
@@ -139,32 +141,33 @@ def ring_likelihood(
     if dtype is None:
         dtype = np.float32 if grid.n_cells > _FLOAT32_CELLS else np.float64
     dtype = np.dtype(dtype).type
+    if not 0.0 <= oor_low <= 1.0:
+        raise ValueError("oor_low must lie in [0, 1]")
     min_sig = 0.5 * grid.cell_deg
     if peak_sigma_deg is None:
         peak_sigma_deg = grid.cell_deg if isinstance(sigma_deg, str) else float(sigma_deg)
+    if c.ndim == 0:
+        return _ring_scalar(grid, float(pose[0]), float(pose[1]), c, model, sigma_deg,
+                            float(peak_sigma_deg), oor_axes, oor_low, eps, dtype, min_sig, out)
     a, b, oor = _offsets(model, c, oor_axes)
     sat = ~oor & ((c >= model.saturation_counts) | (np.maximum(a, b) <= 1e-9))
-    sn = _sigma_n(model, c, a, b, sigma_deg, min_sig)
-    sn = np.broadcast_to(sn, c.shape)
+    sn = np.broadcast_to(_sigma_n(model, c, a, b, sigma_deg, min_sig), c.shape)
     # regime code: 0 ring, 1 blob, 2 valley
     reg = np.where(sat, 1, np.where(oor, 2, 0))
     sy = np.where(sat, peak_sigma_deg, a)
     sp = np.where(sat, peak_sigma_deg, b)
     # scale folded into the 1-D terms: blob q/2 ; ring rho / (sqrt2 sigma_n) ; valley rho / sigma_n
-    fac = np.where(reg == 1, _SQRT_HALF, np.where(reg == 0, _SQRT_HALF / sn, 1.0 / sn))
+    fac = np.where(reg == 1, _SQRT_HALF, np.where(reg == 0, _SQRT_HALF / sn, _LOGISTIC / sn))
     yc = grid.yaw_centres.astype(dtype, copy=False)
     pc = grid.pitch_centres.astype(dtype, copy=False)
     X = ((yc - pose[..., :1].astype(dtype)) * (fac / sy)[..., None].astype(dtype)) ** 2
     Y = ((pc - pose[..., 1:].astype(dtype)) * (fac / sp)[..., None].astype(dtype)) ** 2
-    shape = c.shape + grid.shape
     if out is None:
-        out = np.empty(shape, dtype=dtype)
-    np.add(X[..., :, None], Y[..., None, :], out=out)
-    if c.ndim == 0:
-        _regime_inplace(out, int(reg), float(fac * 1.0), dtype, oor_low, eps)
-        return out
+        out = np.empty(c.shape + grid.shape, dtype=dtype)
+    out[...] = Y[..., None, :]  # a broadcast copy then an in-place add beats a broadcast add
+    out += X[..., :, None]
     flat_reg = reg.ravel()
-    flat_fac = np.broadcast_to(fac, c.shape).ravel()
+    flat_fac = fac.ravel()
     o2 = out.reshape((-1,) + grid.shape)
     for r in (0, 1, 2):
         idx = np.nonzero(flat_reg == r)[0]
@@ -179,28 +182,75 @@ def ring_likelihood(
     return out
 
 
+def _ring_scalar(grid, h, k, c, model, sigma_deg, peak_sigma, oor_axes, oor_low, eps, dtype,
+                 min_sig, out):
+    """`ring_likelihood` for one reading (Python scalars; low overhead on small grids)."""
+    a, b, oor = model.offsets(c)
+    a, b, oor = abs(float(a)), abs(float(b)), bool(oor)
+    if oor:
+        if oor_axes is not None:
+            a, b = oor_axes
+        elif not (math.isfinite(a) and math.isfinite(b)):
+            a, b = _PAPER_OOR_AXES
+        reg = 2
+    elif float(c) >= model.saturation_counts or max(a, b) <= 1e-9:
+        reg = 1
+    else:
+        reg = 0
+    if reg == 1:
+        fy = fp = _SQRT_HALF / peak_sigma
+        fac = _SQRT_HALF
+    else:
+        if isinstance(sigma_deg, str):
+            sn = float(_sigma_n(model, c, np.asarray(a), np.asarray(b), sigma_deg, min_sig))
+        else:
+            sn = float(sigma_deg) / max(0.5 * (a + b), 1e-9)
+        fac = _SQRT_HALF / sn if reg == 0 else _LOGISTIC / sn
+        fy, fp = fac / a, fac / b
+    X = grid.yaw_centres - h
+    X *= fy
+    X *= X
+    Y = grid.pitch_centres - k
+    Y *= fp
+    Y *= Y
+    if out is None:
+        out = np.empty(grid.shape, dtype=dtype)
+    out[...] = Y.astype(dtype, copy=False)  # broadcast copy + in-place add beats a broadcast add
+    out += X.astype(dtype, copy=False)[:, None]
+    _regime_inplace(out, reg, fac, dtype, oor_low, eps)
+    return out
+
+
 def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: float) -> None:
-    """Turn the scaled quadratic form in w into the regime's likelihood, in place."""
-    if reg == 1:  # blob: exp(-q/2), q/2 already in w
-        np.negative(w, out=w)
+    """Turn the scaled quadratic form in w into the regime's likelihood, in place.
+
+    Few full-array passes: constants are folded into the 1-D terms and the scalars below."""
+    log1m = math.log1p(-eps) if eps < 1 else -math.inf
+    if reg == 1:  # blob: eps + (1 - eps) exp(-q/2); w holds q/2
+        np.subtract(dtype(log1m), w, out=w)
         np.exp(w, out=w)
         if eps:
-            w *= dtype(1.0 - eps)
             w += dtype(eps)
         return
     np.sqrt(w, out=w)  # rho * fac
-    np.subtract(w, fac, out=w)  # (rho - 1) * fac
-    if reg == 0:  # ring: exp(-((rho-1)/sigma_n)^2 / 2)
+    if reg == 0:  # ring: eps + (1 - eps) exp(-((rho-1)/sigma_n)^2 / 2)
+        np.subtract(w, fac, out=w)
         np.square(w, out=w)
-        np.negative(w, out=w)
+        np.subtract(dtype(log1m), w, out=w)
         np.exp(w, out=w)
         if eps:
-            w *= dtype(1.0 - eps)
             w += dtype(eps)
-    else:  # valley: low + (1 - low) Phi((rho - 1) / sigma_n)
-        w[...] = ndtr(w)
-        w *= dtype(1.0 - oor_low)
-        w += dtype(oor_low)
+        return
+    # valley: low + (1 - low) / (1 + exp(-x)), x = 1.702 (rho - 1) / sigma_n  (logistic ~ normal CDF)
+    if oor_low >= 1.0:
+        w.fill(1.0)
+        return
+    k = 1.0 / (1.0 - oor_low)
+    np.subtract(fac + dtype(math.log(k)), w, out=w)  # -x + log k
+    np.exp(w, out=w)
+    w += dtype(k)
+    np.reciprocal(w, out=w)
+    w += dtype(oor_low)
 
 
 def forward_likelihood(

@@ -28,9 +28,9 @@ different, unknown level*, not of the two ellipses. This module intersects the t
 ``-1`` is included in r(phi)).
 
 Root finding (``solver=``):
-    "companion"  eigenvalues of the companion matrix (batched ``np.linalg.eigvals``), the default
-                 for single triangles;
-    "closed"     closed-form Ferrari solution, vectorized (the default of `eim_batch`);
+    "closed"     closed-form Ferrari solution (pure Python for single triangles, vectorized in
+                 `eim_batch`); the default;
+    "companion"  eigenvalues of the companion matrix (batched ``np.linalg.eigvals``);
     "newton"     the paper's way: Newton-Raphson on the quartic from several starting points across
                  the feasible pitch interval (optionally deflating found roots), pure Python scalars as a
                  calculator would do it. Kept for comparison; it can miss roots.
@@ -125,15 +125,21 @@ def ellipses_from_readings(
     if poses.shape[-1] != 2 or poses.shape[:-1] != c.shape:
         raise ValueError(f"poses_deg shape {poses.shape} does not match counts shape {c.shape}")
     a, b, oor = model.offsets(c)
-    a = np.array(np.broadcast_to(a, c.shape), dtype=float)
-    b = np.array(np.broadcast_to(b, c.shape), dtype=float)
-    oor = np.array(np.broadcast_to(oor, c.shape), dtype=bool)
-    if oor_axes is not None:
-        a[oor], b[oor] = oor_axes
-    else:
-        bad = oor & ~(np.isfinite(a) & np.isfinite(b))
-        a[bad], b[bad] = PAPER_OOR_AXES
-    return poses[..., 0].copy(), poses[..., 1].copy(), np.abs(a), np.abs(b), oor
+    a = np.abs(np.asarray(a, dtype=float))
+    b = np.abs(np.asarray(b, dtype=float))
+    oor = np.asarray(oor, dtype=bool)
+    if a.shape != c.shape or b.shape != c.shape or oor.shape != c.shape:
+        a, b, oor = (np.array(np.broadcast_to(v, c.shape)) for v in (a, b, oor))
+    if oor.any():
+        if oor_axes is not None:
+            sub_a = sub_b = oor
+            ya, yb = oor_axes
+        else:
+            sub_a = sub_b = oor & ~(np.isfinite(a) & np.isfinite(b))
+            ya, yb = PAPER_OOR_AXES
+        a = np.where(sub_a, abs(float(ya)), a)
+        b = np.where(sub_b, abs(float(yb)), b)
+    return poses[..., 0].copy(), poses[..., 1].copy(), a, b, oor
 
 
 # ============================================================================ pair set-up
@@ -196,6 +202,8 @@ def _py_horner(c: list[float], x: float) -> tuple[float, float]:
 
 
 def _py_polish(c: list[float], x: float, iters: int = 2) -> float:
+    """Guarded Newton steps (a step is kept only if it lowers |f|); stops once the step is at
+    rounding level."""
     f, df = _py_horner(c, x)
     for _ in range(iters):
         if df == 0.0 or f == 0.0:
@@ -208,6 +216,8 @@ def _py_polish(c: list[float], x: float, iters: int = 2) -> float:
         if abs(fn) > abs(f):
             break
         x, f, df = xn, fn, dfn
+        if abs(step) <= 1e-15 * (1.0 + abs(x)):
+            break
     return x
 
 
@@ -282,8 +292,13 @@ def _newton_scalar(coef: list[float], lo: float, hi: float, n_starts: int, defla
     original polynomial. Roots can be missed (e.g. two close roots attracting the same guesses).
     """
     def newton(cs: list[float], x: float) -> float | None:
+        # stop on a small step, or on |f| at rounding level (a double root, e.g. tangency, where
+        # rounding leaves a tiny positive minimum that real Newton circles around)
+        ftol = 1e-15 * max(abs(v) for v in cs)
         for _ in range(max_iter):
             f, df = _py_horner(cs, x)
+            if abs(f) <= ftol * (1.0 + abs(x)) ** (len(cs) - 1):
+                return x
             if df == 0.0:
                 return None
             step = f / df
@@ -748,13 +763,13 @@ def _intersect_degenerate(e1, e2, point_tol: float) -> tuple[list[tuple[float, f
     return pts, False
 
 
-def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "companion",
+def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "closed",
                        point_tol: float = 1e-6, n_starts: int = 8, deflate: bool = False) -> np.ndarray:
     """Real intersection points of two axis-parallel ellipses.
 
     Args:
         e1, e2: (h, k, a, b): centre yaw/pitch and semi-axes, degrees.
-        solver: "companion", "closed" or "newton" (see module docstring).
+        solver: "closed" (default), "companion" or "newton" (see module docstring).
         point_tol: tolerance for a zero-size ellipse (a point) to count as lying on the other one.
         n_starts, deflate: Newton solver only.
     Returns:
@@ -852,7 +867,7 @@ def eim_ellipses(
     b: ArrayLike,
     *,
     out_of_range: ArrayLike | None = None,
-    solver: str = "companion",
+    solver: str = "closed",
     min_intersections: int = 3,
     rounds: int | None = 1,
     point_tol: float = 1e-6,
@@ -862,13 +877,21 @@ def eim_ellipses(
     """EIM on given ellipses (h, k, a, b), each (N,), degrees. See `eim` for the options."""
     if solver not in _SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {_SOLVERS}")
-    hl, kl, al, bl = (np.asarray(v, dtype=float).ravel().tolist() for v in (h, k, a, b))
-    n = len(hl)
-    if not (len(kl) == len(al) == len(bl) == n):
+    hh, kk, aa, bb = (np.asarray(v, dtype=float).ravel() for v in (h, k, a, b))
+    if not (len(hh) == len(kk) == len(aa) == len(bb)):
         raise ValueError("h, k, a, b must have the same length")
-    ell = [(hl[i], kl[i], abs(al[i]), abs(bl[i])) for i in range(n)]
-    ell_arr = np.array(ell, dtype=float).reshape(n, 4)
-    oor = np.zeros(n, dtype=bool) if out_of_range is None else np.asarray(out_of_range, dtype=bool)
+    ell_arr = np.empty((len(hh), 4))
+    ell_arr[:, 0], ell_arr[:, 1], ell_arr[:, 2], ell_arr[:, 3] = hh, kk, np.abs(aa), np.abs(bb)
+    oor = np.zeros(len(hh), dtype=bool) if out_of_range is None else np.asarray(out_of_range, dtype=bool)
+    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate)
+
+
+def _eim_core(ell_arr: np.ndarray, oor: np.ndarray, solver: str, min_intersections: int,
+              rounds: int | None, point_tol: float, n_starts: int, deflate: bool) -> EIMResult:
+    if solver not in _SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; choose one of {_SOLVERS}")
+    n = ell_arr.shape[0]
+    ell = [tuple(e) for e in ell_arr.tolist()]
     pairs = _PAIRS.get(n) or list(combinations(range(n), 2))
     pts, owners, coincident, degenerate = _intersect_list_py(ell, pairs, solver, point_tol,
                                                              n_starts, deflate)
@@ -878,9 +901,13 @@ def eim_ellipses(
     if degenerate:
         info["degenerate_pairs"] = [pairs[o] for o in degenerate]
     keep, est = _cluster_py(pts, min_intersections, rounds)
-    inter = np.array(pts, dtype=float).reshape(-1, 2)
-    pair_index = np.array([pairs[o] for o in owners], dtype=int).reshape(-1, 2)
-    cluster = np.array([p for p, kk in zip(pts, keep) if kk], dtype=float).reshape(-1, 2)
+    if pts:
+        inter = np.array(pts)
+        pair_index = np.array([pairs[o] for o in owners])
+        cluster = inter[np.array(keep)]
+    else:
+        inter = cluster = np.zeros((0, 2))
+        pair_index = np.zeros((0, 2), dtype=int)
     if est is None:
         return EIMResult("eim", ell_arr, oor, inter, pair_index, cluster, None, "insufficient", info)
     return EIMResult("eim", ell_arr, oor, inter, pair_index, cluster, np.array(est), "ok", info)
@@ -896,7 +923,7 @@ def eim(
     *,
     grid: Any = None,
     oor_axes: tuple[float, float] | None = None,
-    solver: str = "companion",
+    solver: str = "closed",
     min_intersections: int = 3,
     rounds: int | None = 1,
     point_tol: float = 1e-6,
@@ -911,7 +938,7 @@ def eim(
         model: SensorModel-like (duck-typed ``offsets``).
         grid: unused (accepted for a uniform localizer signature).
         oor_axes: substitute semi-axes for out-of-range readings (see `ellipses_from_readings`).
-        solver: "companion" (default), "closed" or "newton" (paper-faithful Newton-Raphson).
+        solver: "closed" (default), "companion" or "newton" (paper-faithful Newton-Raphson).
         min_intersections: fewer intersections than this -> status "insufficient".
         rounds: clustering passes, 1 = paper; None = until stable (see `cluster_intersections`).
         point_tol: tolerance for a zero-size (saturated) ellipse to lie on another ellipse.
@@ -919,11 +946,14 @@ def eim(
     Returns:
         `EIMResult` (estimate_deg is None unless status == "ok").
     """
-    h, k, a, b, oor = ellipses_from_readings(np.reshape(poses_deg, (-1, 2)), np.ravel(counts), model,
+    poses = np.asarray(poses_deg, dtype=float).reshape(-1, 2)
+    h, k, a, b, oor = ellipses_from_readings(poses, np.asarray(counts, dtype=float).ravel(), model,
                                              oor_axes=oor_axes)
-    return eim_ellipses(h, k, a, b, out_of_range=oor, solver=solver,
-                        min_intersections=min_intersections, rounds=rounds, point_tol=point_tol,
-                        n_starts=n_starts, deflate=deflate)
+    ell_arr = np.empty((len(h), 4))
+    ell_arr[:, :2] = poses
+    ell_arr[:, 2] = a
+    ell_arr[:, 3] = b
+    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate)
 
 
 def eim_batch(
@@ -1012,7 +1042,7 @@ def eim_lsq_ellipses(
     ea, eb = np.maximum(np.abs(a), 1e-6), np.maximum(np.abs(b), 1e-6)
     ell = np.stack([h, k, np.abs(a), np.abs(b)], axis=1)
     # intersections (for starting points and for the record)
-    base = eim_ellipses(h, k, a, b, out_of_range=oor, solver="companion")
+    base = eim_ellipses(h, k, a, b, out_of_range=oor, solver="closed")
     info: dict = {"oor_mode": oor_mode}
     if n < min_samples or (~one_sided).sum() < 1:
         return EIMResult("eim-lsq", ell, oor, base.intersections, base.pair_index, np.zeros((0, 2)),

@@ -49,7 +49,10 @@ def make_server(host: str, http_port: int) -> Any:
     if host not in LOOPBACK:
         print(f"warning: binding to {host}: anyone who can reach this address can move the robot "
               "(connect, sweep, abort) — there is no login.", file=sys.stderr, flush=True)
-    return viser.ViserServer(host=host, port=http_port, verbose=False)
+    import contextlib
+
+    with contextlib.redirect_stdout(sys.stderr):  # viser's banner: keep stdout for our URL line / JSON
+        return viser.ViserServer(host=host, port=http_port, verbose=False)
 
 
 def url_of(server: Any, host: str) -> str:
@@ -68,7 +71,10 @@ def serve_forever(server: Any, session: Any, dash: Any) -> int:
     finally:
         dash.stop()
         session.close()
-        server.stop()
+        import contextlib
+
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
     return 0
 
 

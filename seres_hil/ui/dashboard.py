@@ -34,6 +34,7 @@ METHOD_COLORS = {  # RGB of each method's estimate marker
     "elfes": (20, 170, 120),
 }
 EMPTY_TILE = (70, 72, 84)
+HEAT_SUB = 4  # heat-map points per cell edge (the map is a square-point cloud: exact, unlit colours)
 PLOT_MAX_POINTS = 240  # per series; sweeps of any length are decimated to this many points
 PLOT_PERIOD_S = 0.2  # at most 5 plot pushes per second
 STATUS_PERIOD_S = 0.1
@@ -56,6 +57,7 @@ class Dashboard:
         self.grid = session.grid
         self.view: str = "sphere"
         self.map_method: str = "bayes-ring"
+        self.map_scale: str = "log"
         self.limit_deg = (self.grid.n_yaw - self.grid.centre_yaw - 0.5) * self.grid.cell_deg  # 50.4
         self._lock = threading.RLock()
         self._dirty: set[str] = set()
@@ -67,8 +69,8 @@ class Dashboard:
         self._prompt_modal: Any = None
         self.extra_status = ""  # e.g. the mock panel's note
         self.truth_marker: tuple[float, float] | None = None  # the mock panel's truth (labelled as such)
-        self._setup_scene()
         self._setup_gui(port_hint, model_path, title)
+        self._setup_scene()
         session.on(self._on_event)
         self._refresh_thread = threading.Thread(target=self._refresh_loop, name="seres-ui-refresh", daemon=True)
         self._refresh_thread.start()
@@ -78,37 +80,34 @@ class Dashboard:
         sc = self.server.scene
         sc.configure_environment_map(hdri=None)  # no HDRI download/parse: avoids a multi-second freeze
         sc.configure_default_lights(enabled=False)
-        sc.add_light_ambient("/light", intensity=math.pi)  # unlit-looking: tile colours are the map's colours
+        sc.add_light_ambient("/light", intensity=math.pi)
         sc.set_up_direction("+z")
         cam = self.server.initial_camera
-        cam.position = (3.4, 0.0, 0.35)
-        cam.look_at = (0.8, 0.0, 0.0)
+        cam.position = (3.4, 0.3, 0.35)  # off-centre: the control panel covers the right of the page
+        cam.look_at = (0.8, 0.3, 0.0)
         cam.up = (0.0, 0.0, 1.0)
         cam.fov = math.radians(40.0)
         for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial", "/trial/samples", "/trial/eim", "/trial/estimates", "/trial/labels",
                       "/mock"):
             sc.add_frame(group, show_axes=False)
         g = self.grid
-        wxyz, pos, scales = geo.cell_tiles(g.yaw_centres, g.pitch_centres, g.cell_deg, self.view)
-        self.tiles = sc.add_batched_meshes_simple(
-            "/workspace/tiles", geo.TILE_VERTICES, geo.TILE_FACES, wxyz, pos, batched_scales=scales,
-            batched_colors=np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1)), lod="off", side="double",
-            cast_shadow=False, receive_shadow=False)
-        self._tile_colors = np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))
+        pts, size = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, self.view, HEAT_SUB)
+        self._cell_colors = np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))
+        self.tiles = sc.add_point_cloud("/workspace/tiles", pts.astype(np.float32),
+                                        np.repeat(self._cell_colors, HEAT_SUB * HEAT_SUB, axis=0), point_size=size,
+                                        point_shape="square", point_shading="flat", precision="float32")
         self._draw_static()
 
     def _draw_static(self) -> None:
         """Grids, labels, detector: everything that depends on the projection only."""
         sc, g, v, L = self.server.scene, self.grid, self.view, self.limit_deg
-        wxyz, pos, scales = geo.cell_tiles(g.yaw_centres, g.pitch_centres, g.cell_deg, v)
-        self.tiles.batched_wxyzs = wxyz.astype(np.float32)
-        self.tiles.batched_positions = pos.astype(np.float32)
-        self.tiles.batched_scales = scales.astype(np.float32)
+        pts, _ = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, v, HEAT_SUB)
+        self.tiles.points = pts.astype(np.float32)
         edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
-        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.002), (150, 152, 165),
+        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012), (150, 152, 165),
                              thickness=LINE_TH["cell"], thickness_units="screen")
         degs = np.arange(-50.0, 50.1, 10.0)
-        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.004),
+        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014),
                              (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen")
         for d in (-50, -25, 0, 25, 50):
             sc.add_label(f"/workspace/labels/yaw{d}", f"{d:+d}°" if d else "0°",
@@ -119,10 +118,10 @@ class Dashboard:
                      anchor="top-center")
         sc.add_label("/workspace/labels/pitch", "pitch φ (up ↑)", position=tuple(geo.project(-L - 14.0, 0, v, 0.01)),
                      anchor="center-right")
-        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(-L, -L, v, 0.01)),
+        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(-L - 3.0, -L - 3.0, v, 0.01)),
                      anchor="top-right")
         sc.add_label("/workspace/labels/c2323", f"({g.n_yaw - 1},{g.n_pitch - 1})",
-                     position=tuple(geo.project(L, L, v, 0.01)), anchor="bottom-left")
+                     position=tuple(geo.project(L + 1.0, L + 1.0, v, 0.01)), anchor="bottom-left")
         if v == "sphere":
             sc.add_icosphere("/workspace/detector", radius=0.035, color=(40, 40, 40), position=(0.0, 0.0, 0.0))
         else:
@@ -134,9 +133,9 @@ class Dashboard:
     def _draw_pose(self) -> None:
         sc, v = self.server.scene, self.view
         yaw, pitch = self.session.pose
-        p = geo.project(yaw, pitch, v, 0.012)
+        p = geo.project(yaw, pitch, v, 0.03)
         sc.add_point_cloud("/workspace/pose", p[None, :].astype(np.float32), np.array([[255, 40, 40]], np.uint8),
-                           point_size=0.05, point_shape="circle", point_shading="flat")
+                           point_size=0.032, point_shape="circle", point_shading="flat")
         if v == "sphere":
             sc.add_line_segments("/workspace/boresight", np.array([[[0.0, 0.0, 0.0], p]]), (255, 40, 40),
                                  thickness=LINE_TH["ray"], thickness_units="screen")
@@ -152,9 +151,9 @@ class Dashboard:
             sc.remove_by_name("/mock/truth")
             sc.remove_by_name("/mock/truth_label")
             return
-        p = geo.project(t[0], t[1], self.view, 0.016)
+        p = geo.project(t[0], t[1], self.view, 0.045)
         sc.add_point_cloud("/mock/truth", p[None, :].astype(np.float32), np.array([[255, 215, 0]], np.uint8),
-                           point_size=0.06, point_shape="sparkle", point_shading="flat")
+                           point_size=0.045, point_shape="sparkle", point_shading="flat")
         sc.add_label("/mock/truth_label", "mock's truth", position=tuple(p), anchor="top-left")
 
     def _points(self, name: str, deg: np.ndarray, color: tuple[int, int, int], size: float, lift: float,
@@ -179,11 +178,11 @@ class Dashboard:
                 self._show_map(None, "no trial yet")
                 return
             rep = np.array(tr.reported, float)
-            self._points("/trial/samples/points", rep, (255, 255, 255), 0.045, 0.01)
+            self._points("/trial/samples/points", rep, (255, 255, 255), 0.03, 0.03)
             for i, (y, p) in enumerate(rep):
                 counts = float(np.mean(tr.readings[i]))
                 sc.add_label(f"/trial/labels/s{i}", f"{i + 1}: {counts:.0f}",
-                             position=tuple(geo.project(y, p, v, 0.012)), anchor="bottom-right")
+                             position=tuple(geo.project(y, p, v, 0.03)), anchor="bottom-right")
             for i in range(len(rep), 64):
                 sc.remove_by_name(f"/trial/labels/s{i}")
             res = tr.results.get(self.map_method)
@@ -195,15 +194,15 @@ class Dashboard:
                 self._show_map(None, f"{self.map_method}: {tr.errors.get(self.map_method, 'no map')}")
             eim = tr.results.get("eim")
             if eim is not None:
-                segs = geo.ellipse_segments(eim.ellipses, v, 0.008, self.limit_deg)
+                segs = geo.ellipse_segments(eim.ellipses, v, 0.02, self.limit_deg)
                 allseg = [s for s in segs if len(s)]
                 if allseg:
                     sc.add_line_segments("/trial/eim/ellipses", np.concatenate(allseg), (255, 120, 60),
                                          thickness=LINE_TH["ellipse"], thickness_units="screen")
                 else:
                     sc.remove_by_name("/trial/eim/ellipses")
-                self._points("/trial/eim/intersections", eim.intersections, (255, 190, 70), 0.03, 0.014)
-                self._points("/trial/eim/cluster", eim.cluster, (230, 30, 30), 0.035, 0.016)
+                self._points("/trial/eim/intersections", eim.intersections, (255, 190, 70), 0.022, 0.025)
+                self._points("/trial/eim/cluster", eim.cluster, (230, 30, 30), 0.026, 0.027)
             else:
                 for n in ("ellipses", "intersections", "cluster"):
                     sc.remove_by_name(f"/trial/eim/{n}")
@@ -219,11 +218,11 @@ class Dashboard:
                     sc.remove_by_name(f"/trial/estimates/{name}_label")
                     continue
                 self._points(f"/trial/estimates/{name}", np.asarray(est)[None, :], METHOD_COLORS.get(name, (0, 0, 0)),
-                             0.055, 0.02, shape="diamond")
+                             0.04, 0.035, shape="diamond")
                 sc.add_label(f"/trial/estimates/{name}_label", name,
-                             position=tuple(geo.project(est[0], est[1], v, 0.02)), anchor="top-left")
+                             position=tuple(geo.project(est[0], est[1], v, 0.035)), anchor="top-left")
             if tr.truth is not None:
-                self._points("/trial/truth", np.asarray(tr.truth)[None, :], (0, 0, 0), 0.05, 0.018, shape="rounded")
+                self._points("/trial/truth", np.asarray(tr.truth)[None, :], (0, 0, 0), 0.022, 0.04, shape="circle")
             else:
                 sc.remove_by_name("/trial/truth")
 
@@ -242,7 +241,7 @@ class Dashboard:
         if belief is None:
             colors = np.tile(np.array(EMPTY_TILE, np.uint8), (self.grid.n_cells, 1))
         else:
-            colors = geo.colormap(geo.belief_display(belief, normalized)).reshape(-1, 3)
+            colors = geo.colormap(geo.belief_display(belief, normalized, self.map_scale)).reshape(-1, 3)
         self.show_colors(colors, label)
 
     def show_colors(self, colors: np.ndarray, label: str) -> int:
@@ -252,9 +251,9 @@ class Dashboard:
             self._belief_seq += 1
             seq = self._belief_seq
             self._belief_label = label
-            self._tile_colors = colors
+            self._cell_colors = colors
         with self.server.atomic():
-            self.tiles.batched_colors = colors
+            self.tiles.colors = np.repeat(colors, HEAT_SUB * HEAT_SUB, axis=0)
             self.belief_seq_html.content = self._seq_html(seq, label)
         return seq
 
@@ -431,6 +430,7 @@ class Dashboard:
         proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
         heat = gui.add_dropdown("Heat map", GRID_METHODS, initial_value=self.map_method,
                                 hint="Bayes maps are scaled to their maximum; the Elfes map shows P(cell) as is")
+        scale = gui.add_dropdown("Heat-map scale", ("log (3 decades)", "linear"), initial_value="log (3 decades)")
         layers = {name: gui.add_checkbox(label, True) for name, label in (
             ("/workspace/degree", "Degree grid (10°)"), ("/workspace/cells", "Cell grid (4.2°)"),
             ("/trial/eim", "EIM ellipses, intersections, cluster"), ("/trial/estimates", "Estimates"),
@@ -451,6 +451,11 @@ class Dashboard:
         @heat.on_update
         def _(_e: viser.GuiEvent) -> None:
             self.map_method = heat.value
+            self._draw_trial(self.session.trial)
+
+        @scale.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.map_scale = "log" if scale.value.startswith("log") else "linear"
             self._draw_trial(self.session.trial)
 
         for name, cb in layers.items():

@@ -89,32 +89,20 @@ def ellipse_segments(ellipses: np.ndarray, view: View, lift: float, limit_deg: f
     return out
 
 
-def cell_tiles(yaw_centres: np.ndarray, pitch_centres: np.ndarray, cell_deg: float, view: View,
-               overlap: float = 1.03) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Instance transforms of one square tile per cell, in ``[i_yaw, i_pitch]`` order (row-major).
+def cell_points(yaw_centres: np.ndarray, pitch_centres: np.ndarray, cell_deg: float, view: View,
+                sub: int = 4, lift: float = 0.0) -> tuple[np.ndarray, float]:
+    """A heat map as a square-point cloud: ``sub`` × ``sub`` points per cell, cell-major in ``[i_yaw, i_pitch]``
+    order (so ``np.repeat(cell_colors, sub * sub, axis=0)`` colours it). Returns (points (N, 3), point size).
 
-    The tile mesh is the unit square in the local y-z plane facing +x (see ``TILE_VERTICES``). Returns
-    (wxyz (N, 4), positions (N, 3), scales (N, 3)) for ``scene.add_batched_meshes_simple``.
+    Points are drawn unlit and without tone mapping by viser, so their colours are the map's colours.
     """
     yy, pp = np.meshgrid(np.asarray(yaw_centres, float), np.asarray(pitch_centres, float), indexing="ij")
-    yy, pp = yy.ravel(), pp.ravel()
-    pos = project(yy, pp, view)
-    w = math.radians(cell_deg) * RADIUS * overlap
-    if view == "sphere":
-        yr, pr = np.radians(yy), np.radians(pp)
-        # R = Rz(yaw) · Ry(−pitch): local x -> the direction, local y -> east, local z -> up (north)
-        cz, sz = np.cos(yr / 2), np.sin(yr / 2)
-        cy, sy = np.cos(-pr / 2), np.sin(-pr / 2)
-        wxyz = np.stack([cz * cy, -sz * sy, cz * sy, sz * cy], axis=1)
-        scales = np.stack([np.ones_like(yy), w * np.cos(pr), np.full_like(yy, w)], axis=1)
-    else:
-        wxyz = np.tile([1.0, 0.0, 0.0, 0.0], (len(yy), 1))
-        scales = np.stack([np.ones_like(yy), np.full_like(yy, w), np.full_like(yy, w)], axis=1)
-    return wxyz, pos, scales
-
-
-TILE_VERTICES = np.array([[0, -0.5, -0.5], [0, 0.5, -0.5], [0, 0.5, 0.5], [0, -0.5, 0.5]], dtype=np.float32)
-TILE_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+    f = (np.arange(sub) + 0.5) / sub - 0.5
+    fy, fp = np.meshgrid(f, f, indexing="ij")
+    ys = (yy.ravel()[:, None] + cell_deg * fy.ravel()[None, :]).ravel()
+    ps = (pp.ravel()[:, None] + cell_deg * fp.ravel()[None, :]).ravel()
+    size = math.radians(cell_deg) * RADIUS / sub * 1.15
+    return project(ys, ps, view, lift), size
 
 
 def colormap(values: np.ndarray) -> np.ndarray:
@@ -129,14 +117,24 @@ def colormap(values: np.ndarray) -> np.ndarray:
     return np.round(rgb).astype(np.uint8)
 
 
-def belief_display(belief: np.ndarray, normalized: bool) -> np.ndarray:
-    """Values in [0, 1] to colour a map: a normalized posterior is scaled to its maximum; an Elfes map
-    (probabilities per cell, not normalized) is shown as it is."""
+def belief_display(belief: np.ndarray, normalized: bool, scale: str = "linear", decades: float = 3.0) -> np.ndarray:
+    """Values in [0, 1] to colour a map.
+
+    A normalized posterior (Bayes) is scaled to its maximum; an Elfes map (a probability per cell, not
+    normalized) is shown as it is. ``scale="log"`` shows ``decades`` decades below the maximum (or below 1 for
+    an unnormalized map), so the rings of a sharply peaked posterior stay visible.
+    """
     b = np.asarray(belief, dtype=float)
-    if normalized:
-        m = float(np.nanmax(b)) if b.size else 0.0
-        return b / m if m > 0 else np.zeros_like(b)
-    return np.clip(b, 0.0, 1.0)
+    top = (float(np.nanmax(b)) if b.size else 0.0) if normalized else 1.0
+    if top <= 0:
+        return np.zeros_like(b)
+    v = np.clip(b / top, 0.0, 1.0)
+    if scale == "log":
+        with np.errstate(divide="ignore"):
+            v = np.clip(1.0 + np.log10(np.maximum(v, 1e-300)) / decades, 0.0, 1.0)
+    elif scale != "linear":
+        raise ValueError(f"scale {scale!r} is not 'linear' or 'log'")
+    return v
 
 
 def decimate_xy(x: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:

@@ -84,7 +84,8 @@ class MockPanel:
             self.noise = gui.add_dropdown("Noise", tuple(NOISE_CHOICES), initial_value="preset",
                                           hint="the preset's ADC noise scaled: none, half, as is, double")
             rebuild = gui.add_button("Rebuild mock with this preset and noise (reconnects)")
-            copy = gui.add_button("Use the mock's truth as the trial truth")
+            copy = gui.add_button("Use the mock's truth as the trial truth",
+                                  hint="copies the beacon sliders into the Trial panel's truth field")
             self.truth_md = gui.add_markdown("")
 
         @self.show.on_update
@@ -92,7 +93,9 @@ class MockPanel:
             self.update_truth()
 
         def move(_e: viser.GuiEvent) -> None:
-            self.device.set_source(float(self.yaw.value), float(self.pitch.value))
+            self.trial_source = (float(self.yaw.value), float(self.pitch.value))
+            if not self.dash.session.job.startswith("calibrate") or not self.dash.session.busy:
+                self.device.set_source(*self.trial_source)  # during a calibration the beacon stays at 0°, 0°
             self.update_truth()
 
         self.yaw.on_update(move)
@@ -100,13 +103,24 @@ class MockPanel:
 
         @copy.on_click
         def _(_e: viser.GuiEvent) -> None:
-            tr = self.device.truth()
-            self.dash.truth_text.value = f"{tr['source_yaw_deg']:g}, {tr['source_pitch_deg']:g}"
+            y, p = self.trial_source  # where the beacon is during a trial
+            self.dash.truth_text.value = f"{y:g}, {p:g}"
 
         @rebuild.on_click
         def _(e: viser.GuiEvent) -> None:
-            self.rebuild(e)
+            threading.Thread(target=self.rebuild, args=(e,), daemon=True).start()
 
+        self.trial_source = self.truth_deg()  # where the sliders put the beacon for trials
+        dashboard.session.auto_operator = self.operate
+        self.update_truth()
+
+    def operate(self, action: dict) -> None:
+        """Do what a prompt asks the operator (the mock's stand-in for a person): place the beacon."""
+        b = action.get("beacon")
+        if b == "trial":
+            self.device.set_source(*self.trial_source)
+        elif b is not None:
+            self.device.set_source(float(b[0]), float(b[1]))
         self.update_truth()
 
     def truth_deg(self) -> tuple[float, float]:
@@ -128,7 +142,7 @@ class MockPanel:
             self.dash._tell(e, f"Busy: {session.job} is running; abort it first.")
             return
         register_instance, _, _ = _registry()
-        y, p = self.truth_deg()
+        y, p = self.trial_source
         with self._lock:
             old = self.device
             self.device = build_mock(self.preset.value, (y, p), self.seed, self.time_scale, self.noise.value)

@@ -140,6 +140,9 @@ class Session:
         self.grid = grid or Grid()
         self.data_dir = Path(data_dir) if data_dir else None
         self.auto_prompts = auto_prompts  # skip operator prompts (the mock needs nobody to move a beacon)
+        # With auto_prompts, called with each prompt's action instead of asking a person, e.g.
+        # {"beacon": (0.0, 0.0)} or {"beacon": "trial"}: the demo's / mock panel's stand-in for the operator.
+        self.auto_operator: Callable[[dict], None] | None = None
         self.max_history = max_history
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
@@ -291,10 +294,15 @@ class Session:
         self.emit("run", **self.run_state())
 
     # -- operator prompts -------------------------------------------------------------------------------------
-    def operator_prompt(self, text: str) -> None:
-        """Ask the operator to do something on the bench and wait for Continue (Cancel aborts the job)."""
+    def operator_prompt(self, text: str, action: dict | None = None) -> None:
+        """Ask the operator to do something on the bench and wait for Continue (Cancel aborts the job).
+
+        ``action`` says the same for a machine (``{"beacon": (yaw, pitch)}`` or ``{"beacon": "trial"}``); with
+        ``auto_prompts`` it goes to ``auto_operator`` (the mock's stand-in for a person) instead.
+        """
         if self.auto_prompts:
-            self.message(f"(skipped on the mock) {text}")
+            if self.auto_operator is not None and action:
+                self.auto_operator(action)
             return
         self._prompt_event.clear()
         self._prompt_ok = False
@@ -390,7 +398,7 @@ class Session:
 
         def job() -> str:
             self.operator_prompt("Place the beacon at 0°, 0° (straight ahead of the detector) at 30 cm, "
-                                 "then press Continue.")
+                                 "then press Continue.", {"beacon": (0.0, 0.0), "distance_cm": 30.0})
             status = "complete"
             for plan in plans:
                 self.check_abort()
@@ -523,7 +531,7 @@ class Session:
             self.emit("trial", trial=cur)
             if not cur.readings:
                 self.operator_prompt("Place the beacon for this trial, measure its direction (yaw, pitch) and "
-                                     "enter it as the truth; then press Continue.")
+                                     "enter it as the truth; then press Continue.", {"beacon": "trial"})
             while not cur.done:
                 self.check_abort()
                 self._trial_step(cur)

@@ -1,0 +1,248 @@
+"""Speed of the localization core (seres_hil.grid, seres_hil.localize).
+
+    python bench/localize.py            human-readable lines, with the targets
+    python bench/localize.py --json     one JSON object
+
+Figures (best of several timeit repeats, one process, one core):
+    eim_triangle_us          one EIM triangle with the default solver (closed form), readings -> estimate
+    eim_speedup_vs_newton    time of the paper-faithful Newton solver / default solver, same triangles,
+                             same back-substitution and clustering; both reach ~1e-12 deg
+    eim_batch_per_s          triangles per second through eim_batch (vectorized closed form)
+    bayes24_update_us        one ring-likelihood Bayes update (likelihood + multiply + normalize), 24 x 24
+    bayes400_ratio_to_floor  the same update on 400 x 400 (0.25 deg cells) divided by the time numpy
+                             takes for one multiply-and-sum ``np.sum(a * b)`` over 400 x 400 float64
+    evaluate_trials_per_s    four-sample Bayes trials per second, batched: simulate noisy readings,
+                             filter, take the peak cells
+The model is an analytic lobe (45 x 36 deg range, like the paper's sensor, with differently shaped
+yaw and pitch curves) unless --model is given. Timings on a shared machine fluctuate: rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import timeit
+
+import numpy as np
+
+from seres_hil.grid import Grid
+from seres_hil.localize import (
+    EIM_TRIANGLE_CELLS,
+    PAPER_PLAN_CELLS,
+    bayes_batch,
+    bayes_update,
+    eim,
+    eim_batch,
+    forward_likelihood,
+    plan_poses_deg,
+    ring_likelihood,
+)
+
+TARGETS = {
+    "eim_triangle_us": ("<=", 100.0),
+    "eim_speedup_vs_newton": (">=", 20.0),
+    "eim_batch_per_s": (">=", 1e5),
+    "bayes24_update_us": ("<=", 50.0),
+    "bayes400_ratio_to_floor": ("<=", 3.0),
+    "evaluate_trials_per_s": (">=", 2000.0),
+}
+
+
+class LobeModel:
+    """Analytic lobe: counts = base + peak * max(0, f), f = 1 - (dy/ay)^2 - (|dp|/ap)^pe.
+
+    With pe != 2 the pitch curve differs in shape from the yaw curve, so the EIM aspect ratio a/b
+    varies with brightness as for a real detector and the resultants are true quartics."""
+
+    def __init__(self, ay=45.0, ap=36.0, pe=1.5, base=2.0, peak=600.0, floor=6.0, sat_frac=0.98):
+        self.ay, self.ap, self.pe, self.base, self.peak = ay, ap, pe, base, peak
+        self.floor_counts = floor
+        self.saturation_counts = base + sat_frac * peak
+        self.adc_max = 1023
+
+    def brightness(self, dyaw_deg, dpitch_deg):
+        f = 1.0 - (np.asarray(dyaw_deg) / self.ay) ** 2 - np.abs(np.asarray(dpitch_deg) / self.ap) ** self.pe
+        return self.base + self.peak * np.maximum(f, 0.0)
+
+    def sigma(self, counts):
+        return 1.0 + 0.01 * np.asarray(counts, dtype=float)
+
+    def offsets(self, counts):
+        c = np.asarray(counts, dtype=float)
+        g = 1.0 - np.clip((c - self.base) / self.peak, 0.0, 1.0)
+        oor = c <= self.floor_counts
+        sat = c >= self.saturation_counts
+        a = np.where(oor, 1.0, np.where(sat, 0.0, np.sqrt(g)))
+        b = np.where(oor, 1.0, np.where(sat, 0.0, g ** (1.0 / self.pe)))
+        return self.ay * a, self.ap * b, oor
+
+
+def best(fn, number: int, repeat: int = 7) -> float:
+    """Best time of one call, seconds."""
+    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number
+
+
+def bench_eim(model, rng) -> dict:
+    grid = Grid()
+    poses = plan_poses_deg(EIM_TRIANGLE_CELLS, grid)
+    # sources every tri-pose sees (in range, not saturated)
+    src = []
+    while len(src) < 64:
+        s = rng.uniform(-25, 25, 2)
+        c = model.brightness(s[0] - poses[:, 0], s[1] - poses[:, 1])
+        if np.all((c > model.floor_counts) & (c < model.saturation_counts)):
+            src.append(s)
+    src = np.array(src)
+    counts = [model.brightness(s[0] - poses[:, 0], s[1] - poses[:, 1]) for s in src]
+
+    def run(solver):
+        return [eim(poses, c, model, solver=solver) for c in counts]
+
+    out = {}
+    n = len(counts)
+    t_comp = best(lambda: run("companion"), 3) / n
+    t_closed = best(lambda: run("closed"), 3) / n
+    t_newton = best(lambda: run("newton"), 2, 5) / n
+    ref, nwt = run("closed"), run("newton")
+    same = [len(a.intersections) == len(b.intersections) for a, b in zip(ref, nwt)]
+    diffs = [float(np.max(np.abs(a.estimate_deg - b.estimate_deg)))
+             for a, b, s in zip(ref, nwt, same) if s and a.ok and b.ok]
+    t_defl = best(lambda: [eim(poses, c, model, solver="newton", deflate=True) for c in counts], 1, 5) / n
+    out["eim_triangle_us"] = t_closed * 1e6
+    out["eim_triangle_companion_us"] = t_comp * 1e6
+    out["eim_newton_triangle_us"] = t_newton * 1e6
+    out["eim_speedup_vs_newton"] = t_newton / t_closed
+    out["eim_speedup_vs_newton_deflating"] = t_defl / t_closed
+    out["eim_newton_same_fraction"] = float(np.mean(same))
+    out["eim_newton_max_estimate_diff_deg"] = max(diffs) if diffs else float("nan")
+
+    # batched: T triangles from random sources (exact ellipses, random aspect ratios)
+    T = 20000
+    s = rng.uniform(-30, 30, (T, 2))
+    h = np.broadcast_to(poses[:, 0], (T, 3)).copy()
+    k = np.broadcast_to(poses[:, 1], (T, 3)).copy()
+    asp = rng.uniform(0.8, 1.5, (T, 3))
+    b = np.hypot((s[:, None, 0] - h) / asp, s[:, None, 1] - k)
+    a = asp * b
+    eim_batch(h[:100], k[:100], a[:100], b[:100])
+    t_batch = best(lambda: eim_batch(h, k, a, b), 1, 5)
+    out["eim_batch_per_s"] = T / t_batch
+    out["eim_batch_speedup_vs_newton"] = t_newton / (t_batch / T)
+    out["eim_rootfind_speedup_vs_newton"] = _rootfind_ratio(model, poses, counts)
+    return out
+
+
+def _rootfind_ratio(model, poses, counts) -> float:
+    """Root finding alone (per pair): paper-style multi-start Newton / closed form + polish."""
+    import sys as _sys
+
+    from seres_hil.localize import ellipses_from_readings
+
+    E = _sys.modules["seres_hil.localize.eim"]
+    prs = []
+    for c in counts:
+        h, k, a, b, _ = ellipses_from_readings(poses, c, model)
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            p = E._Pair(h[i], k[i], a[i], b[i], h[j], k[j], a[j], b[j])
+            if p.kind == "quart":
+                prs.append(p)
+
+    def closed():
+        for p in prs:
+            for z in E._py_quartic_closed(p.poly):
+                if abs(z.imag) <= 1e-3 * (1 + abs(z.real)):
+                    E._py_polish(p.poly, z.real)
+
+    def newton():
+        for p in prs:
+            E._newton_scalar(p.poly, p.lo - 1e-6, p.hi + 1e-6, 8, False)
+
+    return best(newton, 3) / best(closed, 3)
+
+
+def bench_bayes(model, rng) -> dict:
+    out = {}
+    g = Grid()
+    pose = np.array(g.cell_to_deg(14, 14))
+    c_in = float(model.brightness(8.4, 4.2))
+    bel = np.full(g.shape, 1.0 / g.n_cells)
+
+    def upd24():
+        bayes_update(bel, ring_likelihood(g, pose, c_in, model), out=bel)
+
+    def upd24f():
+        bayes_update(bel, forward_likelihood(g, pose, c_in, model), out=bel)
+
+    out["bayes24_update_us"] = best(upd24, 2000) * 1e6
+    out["bayes24_forward_update_us"] = best(upd24f, 1000) * 1e6
+
+    g4 = Grid.covering(100.0, 0.25)
+    x = rng.random(g4.shape)
+    y = rng.random(g4.shape)
+    floor = best(lambda: np.sum(x * y), 100)
+    bel4 = np.full(g4.shape, 1.0 / g4.n_cells)
+    buf = np.empty(g4.shape, dtype=np.float32)
+    out["floor400_us"] = floor * 1e6
+    for name, c in (("ring", c_in), ("valley", 1.0), ("peak", model.saturation_counts + 5.0)):
+        def upd400(c=c):
+            bayes_update(bel4, ring_likelihood(g4, pose, c, model, out=buf), out=bel4)
+        t = best(upd400, 50)
+        key = "bayes400_ratio_to_floor" if name == "ring" else f"bayes400_{name}_ratio_to_floor"
+        out[key] = t / floor
+        if name == "ring":
+            out["bayes400_update_us"] = t * 1e6
+    return out
+
+
+def bench_evaluate(model, rng) -> dict:
+    g = Grid()
+    plan = plan_poses_deg(PAPER_PLAN_CELLS, g)
+    T = 4000
+    src = rng.uniform(-50.0, 46.0, (T, 2))
+
+    def trials():
+        mu = model.brightness(src[:, None, 0] - plan[None, :, 0], src[:, None, 1] - plan[None, :, 1])
+        c = np.clip(np.round(mu + model.sigma(mu) * rng.standard_normal(mu.shape)), 0, model.adc_max)
+        return bayes_batch(plan, c, model, grid=g).peak_cell
+
+    t = best(trials, 1, 5)
+    peaks = trials()
+    true = np.stack(g.deg_to_cell(src[:, 0], src[:, 1]), axis=1)
+    return {"evaluate_trials_per_s": T / t,
+            "evaluate_median_cell_error": float(np.median(np.max(np.abs(peaks - true), axis=1)))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--model", help="calibration model file (default: analytic lobe)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.model:
+        from calibration import load_model  # type: ignore[attr-defined]
+
+        model = load_model(args.model)
+    else:
+        model = LobeModel()
+    rng = np.random.default_rng(args.seed)
+    res: dict = {}
+    res.update(bench_eim(model, rng))
+    res.update(bench_bayes(model, rng))
+    res.update(bench_evaluate(model, rng))
+    if args.json:
+        print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.items()}))
+        return 0
+    for k, v in res.items():
+        tgt = TARGETS.get(k)
+        mark = ""
+        if tgt:
+            op, lim = tgt
+            ok = v <= lim if op == "<=" else v >= lim
+            mark = f"   target {op} {lim:g}  {'ok' if ok else 'MISSED'}"
+        print(f"{k:36s} {v:14.4g}{mark}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""``seres-hil evaluate``: Monte Carlo evaluation of the localizers against the simulated truth.
+
+1. **Model.** Calibrate on the simulated module first — real yaw and pitch sweeps (and, with ``--raster``,
+   the 24 × 24 raster) through the client, the runner and the fits, on an in-process ``mock://`` — or take
+   ``--model``.
+2. **Trials.** Draw N beacon directions uniformly over the workspace (``--source-range``, default ±50°).
+   For each, simulate the plan's readings with the mock's own light physics, vectorized over all trials at
+   once: the servo lands within its slop of the commanded pose, the detector sees the beacon at that true
+   pose, the ADC adds noise and quantization, and the localizer sees the mean of ``--samples`` samples and
+   the reported (quantized) pose. This is the one place in ``seres_hil`` that reads the mock's truth, as
+   evaluation must.
+3. **Localize.** Every method runs batched over all trials (``eim_batch``, ``bayes_batch``, ``elfes_batch``;
+   ``eim-lsq`` per trial).
+4. **Report.** Per method: median and p90 error in degrees and in cells, the fractions within 1 and 2 cells
+   and the fraction "insufficient" (EIM). Errors of EIM are over its ``ok`` trials. Cells: Chebyshev distance
+   of cell indices; grid methods are scored at their peak cell (as the paper reports them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .grid import Grid
+from .trials import EIM_METHODS, GRID_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
+
+SERVO_SLOP_DEG = {"ideal": 0.0, "bench": 0.3}  # std-dev of where the servo really lands, degrees
+POSE_QUANT_DEG = {"ideal": 0.01, "bench": 0.1}
+
+
+@dataclass
+class Simulation:
+    sources: np.ndarray  # (T, 2) true beacon directions, degrees
+    poses_cmd: np.ndarray  # (R, 2) commanded
+    poses_rep: np.ndarray  # (T, R, 2) reported
+    counts: np.ndarray  # (T, R) mean counts
+
+
+def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int, rng: np.random.Generator,
+             slop_deg: float, quant_deg: float) -> Simulation:
+    """Readings of T trials of an R-pose plan, all at once. Degrees in; mean ADC counts out."""
+    from mock_device.physics import ADC_MAX, detector_frame_offsets
+
+    T, R = len(sources), len(poses)
+    true = poses[None, :, :] + slop_deg * rng.standard_normal((T, R, 2))
+    rep = np.round(true / quant_deg) * quant_deg
+    dy, dp = detector_frame_offsets(true[..., 0], true[..., 1], sources[:, 0:1], sources[:, 1:2])
+    mean = physics.ambient_counts + ADC_MAX * physics.fraction(dy, dp)
+    sig = physics.noise_sigma(mean - physics.ambient_counts)
+    x = mean[..., None] + sig[..., None] * rng.standard_normal((T, R, samples))
+    counts = np.clip(np.rint(x), 0, ADC_MAX).mean(axis=-1)
+    return Simulation(sources, poses, rep, counts)
+
+
+def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
+                 options: dict[str, dict] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,)."""
+    from .localize import bayes_batch, eim_batch, eim_lsq, elfes_batch, ellipses_from_readings
+
+    options = options or {}
+    out: dict[str, dict[str, np.ndarray]] = {}
+    T = len(sim.sources)
+    for name in methods:
+        opts = options.get(name, {})
+        if name in EIM_METHODS:
+            idx = eim_subset(sim.poses_cmd, grid)
+            poses, counts = sim.poses_rep[:, idx], sim.counts[:, idx]
+            if name == "eim":
+                h, k, a, b, _ = ellipses_from_readings(poses, counts, model, oor_axes=opts.get("oor_axes"))
+                res = eim_batch(h, k, a, b)
+                est, ok = res.estimate_deg, res.ok
+            else:
+                est = np.full((T, 2), np.nan)
+                ok = np.zeros(T, bool)
+                for t in range(T):
+                    r = eim_lsq(poses[t], counts[t], model, **opts)
+                    if r.status == "ok":
+                        est[t], ok[t] = r.estimate_deg, True
+            cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1])), axis=-1)
+        else:
+            fn = elfes_batch if name == "elfes" else bayes_batch
+            kw = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
+            res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
+            cell = res.peak_cell
+            est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
+            ok = np.ones(T, bool)
+        out[name] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
+    return out
+
+
+def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) -> dict[str, dict[str, float]]:
+    """The summary statistics per method (see the module docstring)."""
+    true_cell = np.stack(grid.deg_to_cell(sim.sources[:, 0], sim.sources[:, 1]), axis=-1)
+    out = {}
+    for name, e in est.items():
+        ok = e["ok"]
+        err_deg = np.hypot(*(e["estimate"] - sim.sources).T)
+        err_cells = np.abs(np.asarray(e["cell"]) - true_cell).max(axis=-1)
+        d, c = err_deg[ok], err_cells[ok]
+        n = max(len(d), 1)
+        out[name] = {
+            "median_deg": float(np.median(d)) if len(d) else None,
+            "p90_deg": float(np.percentile(d, 90)) if len(d) else None,
+            "median_cells": float(np.median(c)) if len(c) else None,
+            "within_1_cell": float((c <= 1).sum() / n) if len(c) else 0.0,
+            "within_2_cells": float((c <= 2).sum() / n) if len(c) else 0.0,
+            "insufficient": float(1.0 - ok.mean()),
+            "trials": int(len(ok)),
+        }
+        e["err_deg"] = err_deg
+        e["err_cells"] = err_cells
+    return out
+
+
+def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, title: str) -> None:
+    """Error against the beacon's position: one panel per method, colour = error in degrees."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(est)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.8), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        e = est[name]
+        ok = e["ok"]
+        sc = ax.scatter(sim.sources[ok, 0], sim.sources[ok, 1], c=np.clip(e["err_deg"][ok], 0, 40), s=8,
+                        cmap="viridis", vmin=0, vmax=40)
+        if (~ok).any():
+            ax.scatter(sim.sources[~ok, 0], sim.sources[~ok, 1], marker="x", c="red", s=10, label="insufficient")
+            ax.legend(loc="lower right", fontsize=7)
+        ax.plot(*sim.poses_cmd.T, "w^", mec="k", ms=8)
+        ax.set_title(name)
+        ax.set_xlim(-52, 52)
+        ax.set_ylim(-52, 52)
+        ax.set_xlabel("beacon yaw (deg)")
+        ax.set_aspect("equal")
+    axes[0][0].set_ylabel("beacon pitch (deg)")
+    fig.colorbar(sc, ax=axes[0].tolist(), label="error (deg, clipped at 40)", shrink=0.8)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster: bool) -> Any:
+    """Sweep the in-process mock and fit a model, exactly as a bench user would."""
+    from .link import Module
+    from .session import calibrate_on_module
+
+    url = f"mock://?preset={preset}&seed={seed}&time_scale=0"
+    if response_table:
+        url += f"&response_table={response_table}"
+    with Module(url) as mod, tempfile.TemporaryDirectory() as d:
+        return calibrate_on_module(mod, Path(d), raster=raster).result.model
+
+
+def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: list[str] | None = None,
+             plan: str = "paper", samples: int = 8, model: Any = None, response_table: str | None = None,
+             raster: bool = False, source_range: float = 50.0, options: dict[str, dict] | None = None,
+             plot_path: str | None = None) -> dict:
+    """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``)."""
+    from mock_device.physics import from_preset
+
+    methods = methods or list(METHOD_NAMES)
+    grid = Grid()
+    if model is None:
+        model = calibrate_on_mock(preset, response_table, seed + 1000, raster)
+    physics = from_preset(preset, response_table=response_table)
+    rng = np.random.default_rng(seed)
+    sources = rng.uniform(-source_range, source_range, size=(trials, 2))
+    poses = np.array(load_plan(plan, grid), float)
+    sim = simulate(physics, poses, sources, samples, rng, SERVO_SLOP_DEG.get(preset, 0.3),
+                   POSE_QUANT_DEG.get(preset, 0.1))
+    est = localize_all(sim, model, methods, grid, options)
+    stats = score(sim, est, grid)
+    if plot_path:
+        plot(sim, est, plot_path, f"{preset}: {trials} trials, plan {plan}, {samples} samples per pose")
+    return {"preset": preset, "trials": trials, "seed": seed, "plan": plan, "samples": samples,
+            "source_range_deg": source_range, "methods": stats, "_sim": sim, "_est": est}
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(
+        prog="seres-hil evaluate",
+        description="Monte Carlo evaluation of the localizers on the simulated module: calibrate, then run N "
+        "trials with random beacon directions, batched.",
+        epilog="Example: seres-hil evaluate --preset bench --trials 1000 --plot errors.png --json")
+    ap.add_argument("--preset", default="bench", choices=("ideal", "bench"), help="mock physics (default bench)")
+    ap.add_argument("--response-table", help="measured response table CSV for the mock")
+    ap.add_argument("--model", help="calibration file to use instead of calibrating on the mock")
+    ap.add_argument("--raster", action="store_true", help="calibrate with the 24 × 24 raster too")
+    ap.add_argument("--trials", type=int, default=500, help="number of trials (default 500)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--methods", default="all", help="comma list of methods, or all")
+    ap.add_argument("--plan", default="paper", help="paper or a JSON plan file")
+    ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
+    ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
+    ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    a = ap.parse_args(argv)
+    try:
+        if a.trials < 1:
+            raise ValueError(f"--trials {a.trials} must be at least 1")
+        if not 0 < a.source_range <= 50:
+            raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
+        model = None
+        if a.model:
+            from calibration import load_model
+
+            model = load_model(a.model)
+        res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
+                       a.response_table, a.raster, a.source_range, plot_path=a.plot)
+    except ValueError as e:
+        print(f"seres-hil evaluate: {e}", file=sys.stderr)
+        return 2
+    res = {k: v for k, v in res.items() if not k.startswith("_")}
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(format_table(res))
+    return 0
+
+
+def format_table(res: dict) -> str:
+    lines = [f"{res['preset']}: {res['trials']} trials, plan {res['plan']}, {res['samples']} samples per pose",
+             f"{'method':14s} {'median°':>8s} {'p90°':>7s} {'med cells':>9s} {'≤1 cell':>8s} {'≤2 cells':>8s} "
+             f"{'insuff.':>8s}"]
+    for n, s in res["methods"].items():
+        def f(v, fmt):
+            return format(v, fmt) if v is not None else "—"
+        lines.append(f"{n:14s} {f(s['median_deg'], '8.1f')} {f(s['p90_deg'], '7.1f')} {f(s['median_cells'], '9.1f')} "
+                     f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}")
+    return "\n".join(lines)

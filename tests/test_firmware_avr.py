@@ -1,0 +1,516 @@
+"""The reference firmware (firmware/) on a simulated ATmega128 under simavr, processor in the loop.
+
+Every test here runs the real AVR binary: the golden vectors go in over the pty byte for byte, the
+firmware's frames must decode, and the optional on-board EIM / Bayes results are compared with numpy.
+Built once per session; one simulator per module (real-time pacing). Skipped only when the AVR toolchain
+or simavr is not installed (firmware/install-deps.sh installs them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocol import codec as pc
+from protocol import messages as m
+from seres_hil import sim as S
+
+pytestmark = pytest.mark.avr
+
+VECTORS = json.loads((Path(__file__).resolve().parent.parent / "protocol" / "vectors.json").read_text())
+GOLDEN = {f["name"]: f for f in VECTORS["frames"]}
+GARBAGE = {g["name"]: g for g in VECTORS["garbage"]}
+SOURCE = (10.0, 5.0)
+
+
+@pytest.fixture(scope="session")
+def built():
+    missing = S.missing_tools()
+    if missing:
+        pytest.skip(f"AVR toolchain / simavr not installed: {', '.join(missing)} (firmware/install-deps.sh)")
+    return S.build()
+
+
+@pytest.fixture(scope="module")
+def sim(built):
+    s = S.Simulator(preset="ideal", source=SOURCE, seed=3, speed=1.0, do_build=False)
+    s.start()
+    # the first client sees the boot announcement (the CPU is held until the pty is opened)
+    with S.RawClient(s.port) as c:
+        s.boot = c.receive(3.0)
+    yield s
+    rc = s.stop()
+    assert rc == 0, s.stderr_tail
+
+
+@pytest.fixture
+def client(sim):
+    with S.RawClient(sim.port, timeout=3.0) as c:
+        yield c
+
+
+def frames_until(c: S.RawClient, cls, timeout: float) -> list:
+    """All frames up to and including the first of type ``cls``."""
+    out = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        item = c.receive(deadline - time.monotonic())
+        if item is None:
+            break
+        assert isinstance(item, pc.Frame), f"firmware sent an undecodable frame: {item}"
+        out.append(item)
+        if isinstance(item.msg, cls):
+            return out
+    raise AssertionError(f"no {cls.__name__} within {timeout} s; got {[type(f.msg).__name__ for f in out]}")
+
+
+def status(c: S.RawClient) -> m.Status:
+    return c.request(m.StatusRequest()).msg
+
+
+def set_config(c: S.RawClient, key: int, value: int) -> None:
+    r = c.request(m.ConfigSet(key, value)).msg
+    assert r == m.Config(key, value)
+
+
+# --- boot, handshake, golden vectors -------------------------------------------------------------------
+def test_boot_hello_has_seq_0_and_the_schema_hash(sim):
+    assert isinstance(sim.boot, pc.Frame), sim.boot
+    assert sim.boot.seq == 0
+    h = sim.boot.msg
+    assert isinstance(h, m.Hello)
+    assert h.schema_hash == int(VECTORS["schema_hash"], 16) == m.SCHEMA_HASH
+    assert h.protocol_version == 1 and h.adc_bits == 10 and h.dock_faces == 4
+    assert (h.yaw_min_cdeg, h.yaw_max_cdeg, h.pitch_min_cdeg, h.pitch_max_cdeg) == (-5000, 5000, -5000, 5000)
+    assert h.boot_count >= 1
+
+
+def test_hello_reply_is_byte_identical_to_the_golden_frame(client):
+    client.request(m.Ping(1), seq=60001)  # clear the duplicate cache
+    client.write(bytes.fromhex(GOLDEN["hello_req"]["hex"]))
+    raw = b""
+    deadline = time.monotonic() + 2
+    while not raw.endswith(b"\x00") and time.monotonic() < deadline:
+        raw += client.ser.read(64)
+    frame = next(iter(pc.Decoder().feed(raw)))
+    assert isinstance(frame, pc.Frame) and frame.seq == 1
+    # the golden HELLO has boot_count 3; with the firmware's own count the bytes must match exactly
+    fields = dict(GOLDEN["hello"]["fields"], boot_count=frame.msg.boot_count)
+    assert raw == pc.encode(m.Hello(**fields), 1)
+
+
+def test_golden_request_vectors_get_the_right_replies(sim, client):
+    client.request(m.Ping(2), seq=60002)
+    set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
+    def send_golden(name: str, cls, timeout: float = 3.0) -> list:
+        client.write(bytes.fromhex(GOLDEN[name]["hex"]))
+        got = frames_until(client, cls, timeout)
+        assert all(f.seq == GOLDEN[name]["seq"] for f in got), got
+        return got
+
+    pong = send_golden("ping", m.Pong)[-1].msg
+    assert pong.token == 0xDEADBEEF
+    moved = send_golden("move", m.Moved)[-1].msg
+    assert (moved.yaw_cdeg, moved.pitch_cdeg) == (1700, -300)
+    moved = send_golden("move_limits", m.Moved)[-1].msg
+    assert (moved.yaw_cdeg, moved.pitch_cdeg) == (-5000, 5000)
+    raw = send_golden("read_raw", m.ReadingRaw)[-1].msg
+    assert raw.face == 0 and len(raw.samples) == 8
+    stats = send_golden("read_stats", m.ReadingStats)[-1].msg
+    assert stats.face == 3 and stats.count == 1000 and stats.min <= stats.sum / 1000 <= stats.max
+    assert stats.sum_sq >= stats.sum**2 / 1000 - 1e-6
+    frames = send_golden("sweep", m.Done, timeout=15.0)
+    samples = [f.msg for f in frames if isinstance(f.msg, m.Sample)]
+    assert [s.index for s in samples] == list(range(101))
+    assert [s.yaw_cdeg for s in samples] == list(range(-5000, 5001, 100))
+    assert all(s.pitch_cdeg == 0 and len(s.samples) == 4 and s.face == 0 for s in samples)
+    assert frames[-1].msg == m.Done(101, 101, m.SweepStatus.COMPLETE)
+    assert send_golden("abort", m.Ack)[-1].msg == m.Ack(0x06)
+    st = send_golden("status_req", m.Status)[-1].msg
+    assert (st.yaw_cdeg, st.pitch_cdeg, st.busy) == (0, 0, 0)  # ABORT parked the servos
+    assert send_golden("config_get", m.Config)[-1].msg == m.Config(m.ConfigKey.SETTLE_MS, 30)
+    assert send_golden("config_set", m.Config)[-1].msg == m.Config(m.ConfigKey.SERVO_SPEED, 30000)
+
+
+def test_every_firmware_frame_decodes_cleanly(client):
+    errors_before = client.dec.errors
+    for msg in (m.HelloRequest(1), m.Ping(7), m.Read(1, 3), m.StatusRequest(), m.ConfigGet(3)):
+        assert isinstance(client.request(msg), pc.Frame)
+    assert client.dec.errors == errors_before
+
+
+# --- motion and sampling ---------------------------------------------------------------------------------
+def test_move_reports_the_quantized_pose_and_read_sees_the_beacon(sim, client):
+    set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
+    set_config(client, m.ConfigKey.ADC_AVERAGING, 1)
+    moved = client.request(m.Move(1234, -456)).msg
+    assert isinstance(moved, m.Moved)
+    assert abs(moved.yaw_cdeg - 1234) <= 10 and abs(moved.pitch_cdeg + 456) <= 10  # 2 us = 0.2° steps
+    st = status(client)
+    assert (st.yaw_cdeg, st.pitch_cdeg) == (moved.yaw_cdeg, moved.pitch_cdeg)
+    # on the beacon (ideal preset: noise-free): 12 % of full scale
+    client.request(m.Move(int(SOURCE[0] * 100), int(SOURCE[1] * 100)))
+    r = client.request(m.Read(0, 6)).msg
+    assert isinstance(r, m.ReadingRaw) and r.samples == (123,) * 6
+    # 20° off in yaw: the parabola 0.12·(1 − (20/45)²) of 1023, from the pose the harness measured
+    client.request(m.Move(int(SOURCE[0] * 100) - 2000, int(SOURCE[1] * 100)))
+    r = client.request(m.Read(0, 4)).msg
+    expect = float(sim.physics.expected_counts_at(SOURCE[0] - 20, SOURCE[1]))
+    assert all(abs(s - expect) <= 1.5 for s in r.samples), (r.samples, expect)
+    # face 2 looks the other way: dark
+    assert client.request(m.Read(2, 3)).msg.samples == (0, 0, 0)
+
+
+def test_read_stats_and_averaging(client):
+    set_config(client, m.ConfigKey.ADC_AVERAGING, 8)
+    client.request(m.Move(int(SOURCE[0] * 100), int(SOURCE[1] * 100)))
+    r = client.request(m.Read(0, 200)).msg
+    assert isinstance(r, m.ReadingStats)
+    assert (r.count, r.sum, r.sum_sq, r.min, r.max) == (200, 200 * 123, 200 * 123**2, 123, 123)
+    set_config(client, m.ConfigKey.ADC_AVERAGING, 1)
+
+
+def test_bad_read_arguments(client):
+    for msg, detail in ((m.Read(0, 0), 1), (m.Read(0, 4097), 1), (m.Read(4, 1), 0)):
+        e = client.request(msg).msg
+        assert isinstance(e, m.Error) and e.code == m.ErrorCode.BAD_ARGUMENT and e.detail == detail
+
+
+def test_out_of_range_moves_are_refused_and_nothing_moves(client):
+    client.request(m.Move(500, 500))
+    before = status(client)
+    for msg, detail in ((m.Move(5001, 0), 0), (m.Move(-5001, 0), 0), (m.Move(0, 5001), 1), (m.Move(0, -32768), 1)):
+        seq = client.send(msg)
+        e = None
+        while e is None:
+            item = client.receive(2.0)
+            assert item is not None
+            if isinstance(item, pc.Frame) and item.seq == seq:
+                e = item.msg
+        assert isinstance(e, m.Error), e
+        assert (e.code, e.ref_type, e.ref_seq, e.detail) == (m.ErrorCode.OUT_OF_RANGE, m.Move.TYPE, seq, detail)
+    after = status(client)
+    assert (after.yaw_cdeg, after.pitch_cdeg) == (before.yaw_cdeg, before.pitch_cdeg) == (500, 500)
+
+
+def test_duplicate_request_is_answered_from_the_cache(client):
+    seq = client.next_seq()
+    first = client.request(m.Move(-700, 300), seq=seq)
+    time.sleep(0.05)
+    again = client.request(m.Move(-700, 300), seq=seq)
+    assert again.msg == first.msg  # same uptime_ms: the move was not executed twice
+    # a different type with the same seq is a new request
+    assert isinstance(client.request(m.Ping(5), seq=seq).msg, m.Pong)
+
+
+def test_config_keys_and_ranges(client):
+    assert client.request(m.ConfigSet(m.ConfigKey.SETTLE_MS, 12)).msg == m.Config(2, 12)
+    assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 12)
+    for key, value in ((1, 99), (1, 60001), (2, 5001), (3, 0), (3, 65)):
+        e = client.request(m.ConfigSet(key, value)).msg
+        assert isinstance(e, m.Error) and (e.code, e.detail) == (m.ErrorCode.OUT_OF_RANGE, key)
+    e = client.request(m.ConfigGet(9)).msg
+    assert isinstance(e, m.Error) and (e.code, e.detail) == (m.ErrorCode.BAD_ARGUMENT, 9)
+    assert client.request(m.ConfigSet(m.ConfigKey.SETTLE_MS, 30)).msg == m.Config(2, 30)
+
+
+# --- sweeps --------------------------------------------------------------------------------------------------
+def test_sweep_streams_samples_then_done(sim, client):
+    set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
+    seq = client.send(m.Sweep(m.Axis.YAW, 0, -1000, 2000, 500, 500, 3, 10, 7))
+    frames = frames_until(client, m.Done, 10.0)
+    assert all(f.seq == seq for f in frames)
+    samples = [f.msg for f in frames if isinstance(f.msg, m.Sample)]
+    assert [s.index for s in samples] == [7, 8, 9, 10, 11, 12, 13]
+    assert [s.yaw_cdeg for s in samples] == list(range(-1000, 2001, 500))
+    assert all(s.pitch_cdeg == 500 and len(s.samples) == 3 for s in samples)
+    uptimes = [s.uptime_ms for s in samples]
+    assert uptimes == sorted(uptimes)
+    # the brightest point is the one nearest the beacon (yaw 10°)
+    means = [np.mean(s.samples) for s in samples]
+    assert samples[int(np.argmax(means))].yaw_cdeg == 1000
+    assert frames[-1].msg == m.Done(7, 7, m.SweepStatus.COMPLETE)
+
+
+def test_bad_sweeps_are_refused(client):
+    cases = [
+        (m.Sweep(m.Axis.YAW, 0, 0, 1000, -100, 0, 1, 0, 0), m.ErrorCode.BAD_ARGUMENT, 2),
+        (m.Sweep(m.Axis.YAW, 0, 0, 1000, 0, 0, 1, 0, 0), m.ErrorCode.BAD_ARGUMENT, 2),
+        (m.Sweep(m.Axis.PITCH, 0, 0, 1000, 100, 0, 25, 0, 0), m.ErrorCode.BAD_ARGUMENT, 6),
+        (m.Sweep(m.Axis.YAW, 0, -6000, 0, 100, 0, 1, 0, 0), m.ErrorCode.OUT_OF_RANGE, 0),
+        (m.Sweep(m.Axis.PITCH, 0, 0, 1000, 100, 9000, 1, 0, 0), m.ErrorCode.OUT_OF_RANGE, 0),
+    ]
+    for msg, code, detail in cases:
+        e = client.request(msg).msg
+        assert isinstance(e, m.Error) and (e.code, e.detail) == (code, detail), (msg, e)
+
+
+def test_abort_mid_sweep_stops_parks_and_acks(client):
+    set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
+    seq = client.send(m.Sweep(m.Axis.PITCH, 0, -4000, 4000, 200, 1000, 2, 60, 0))  # 41 points, ~3 s
+    got = []
+    while len(got) < 3:
+        f = client.receive(3.0)
+        assert isinstance(f, pc.Frame)
+        if isinstance(f.msg, m.Sample):
+            got.append(f.msg)
+    # busy: MOVE refused, PING and STATUS served
+    e = client.request(m.Move(0, 0)).msg
+    assert isinstance(e, m.Error) and e.code == m.ErrorCode.BUSY
+    assert isinstance(client.request(m.Ping(9)).msg, m.Pong)
+    assert status(client).busy == 1
+    aseq = client.send(m.Abort())
+    done = ack = None
+    deadline = time.monotonic() + 3
+    while ack is None and time.monotonic() < deadline:
+        f = client.receive(1.0)
+        if not isinstance(f, pc.Frame):
+            continue
+        if isinstance(f.msg, m.Sample):
+            got.append(f.msg)
+        elif isinstance(f.msg, m.Done):
+            assert f.seq == seq
+            done = f.msg
+        elif isinstance(f.msg, m.Ack):
+            assert f.seq == aseq and done is not None  # DONE comes first
+            ack = f.msg
+    assert ack == m.Ack(0x06)
+    assert done.status == m.SweepStatus.ABORTED and done.points == 41 and done.sent == len(got) < 41
+    st = status(client)
+    assert (st.yaw_cdeg, st.pitch_cdeg, st.busy) == (0, 0, 0)
+
+
+# --- link robustness ------------------------------------------------------------------------------------------
+def _garbage_then_ping(client, prefix: bytes) -> pc.Frame:
+    seq = client.next_seq()
+    client.write(prefix + pc.encode(m.Ping(0xC0FFEE), seq))
+    while True:
+        f = client.receive(2.0)
+        assert f is not None, "no PONG after the garbage"
+        if isinstance(f, pc.Frame) and f.seq == seq:
+            return f
+
+
+def test_resync_after_garbage_and_counters(client):
+    s0 = status(client)
+    f = _garbage_then_ping(client, bytes.fromhex("ff13370a00"))  # the vectors' noise run
+    assert f.msg.token == 0xC0FFEE
+    flipped = bytearray.fromhex(GOLDEN["move"]["hex"])
+    flipped[5] ^= 0x10
+    _garbage_then_ping(client, bytes(flipped))  # CRC error, then a good frame
+    _garbage_then_ping(client, b"\x01" * 200 + b"\x00")  # oversize run
+    _garbage_then_ping(client, bytes.fromhex("020100"))  # short frame
+    _garbage_then_ping(client, b"\x00\x00\x00")  # empty runs are ignored
+    s1 = status(client)
+    assert s1.crc_errors - s0.crc_errors == 1
+    assert s1.framing_errors - s0.framing_errors == 3
+    assert s1.overruns == s0.overruns == 0
+
+
+def test_protocol_errors(client):
+    s0 = status(client)
+    # unknown type and wrong length, hand-built in vectors.json with good CRCs
+    client.write(bytes.fromhex(GARBAGE["unknown_type"]["hex"]))
+    e = frames_until(client, m.Error, 2)[-1]
+    assert (e.msg.code, e.msg.ref_type, e.seq) == (m.ErrorCode.UNKNOWN_TYPE, 0x42, 7)
+    client.write(bytes.fromhex(GARBAGE["bad_length"]["hex"]))
+    e = frames_until(client, m.Error, 2)[-1].msg
+    assert (e.code, e.ref_type, e.detail) == (m.ErrorCode.BAD_LENGTH, 0x03, 4)
+    client.write(bytes.fromhex(GARBAGE["bad_version"]["hex"]))
+    e = frames_until(client, m.Error, 2)[-1].msg
+    assert (e.code, e.ref_type, e.ref_seq, e.detail) == (m.ErrorCode.BAD_VERSION, 0x02, 3, 1)
+    # a reply type sent to the module
+    e = client.request(m.Pong(1, 2)).msg
+    assert e.code == m.ErrorCode.UNKNOWN_TYPE
+    # an optional type this firmware does not implement
+    raw = bytes([1, 0x1A, 0x55, 0x00])
+    client.write(pc.cobs.encode(raw + pc.crc16(raw).to_bytes(2, "little")) + b"\x00")
+    e = frames_until(client, m.Error, 2)[-1].msg
+    assert e.code == m.ErrorCode.NOT_SUPPORTED and e.ref_type == 0x1A
+    # HELLO_REQ with another host version
+    e = client.request(m.HelloRequest(2)).msg
+    assert (e.code, e.detail) == (m.ErrorCode.BAD_VERSION, 1)
+    s1 = status(client)
+    assert s1.unknown_types - s0.unknown_types == 2
+    assert s1.frames_rx > s0.frames_rx and s1.frames_tx > s0.frames_tx
+
+
+def test_receive_ring_overrun_is_counted(client):
+    """A long READ keeps the main loop from draining the 256-byte ring; the excess is counted, not fatal."""
+    set_config(client, m.ConfigKey.ADC_AVERAGING, 16)
+    s0 = status(client)
+    seq = client.send(m.Read(0, 1000))  # 16 000 conversions: ~1.7 s
+    time.sleep(0.1)
+    client.write(b"\x00" * 400)  # delimiters only: harmless, but they fill the ring
+    deadline = time.monotonic() + 5
+    got = None
+    while got is None and time.monotonic() < deadline:
+        f = client.receive(1.0)
+        if isinstance(f, pc.Frame) and f.seq == seq:
+            got = f.msg
+    assert isinstance(got, m.ReadingStats) and got.count == 1000
+    s1 = status(client)
+    assert s1.overruns - s0.overruns == 400 - 255, (s0.overruns, s1.overruns)
+    assert s1.framing_errors == s0.framing_errors
+    set_config(client, m.ConfigKey.ADC_AVERAGING, 1)
+
+
+# --- optional on-board computation ------------------------------------------------------------------------------
+def _ellipse_through(src, pose, ratio=1.25):
+    """Semi-axes (a, b) of the axis-parallel ellipse centred at pose through src, a/b = ratio."""
+    dy, dp = src[0] - pose[0], src[1] - pose[1]
+    b = math.sqrt((dy / ratio) ** 2 + dp**2)
+    return ratio * b, b
+
+
+def test_on_board_eim_matches_numpy_and_finds_the_source(client):
+    rng = np.random.default_rng(11)
+    triangle = [(0.0, 0.0), (-29.4, 0.0), (8.4, -25.2)]  # the paper's cells (12,12), (5,12), (14,6)
+    for trial in range(8):
+        src = tuple(rng.uniform(-30, 30, 2))
+        # even trials: one aspect ratio for all (a sensor model's 45/36); odd: each its own (full quartic)
+        ratios = [1.25] * 3 if trial % 2 == 0 else list(rng.uniform(1.0, 1.5, 3))
+        readings = [(h, k, *_ellipse_through(src, (h, k), r)) for (h, k), r in zip(triangle, ratios)]
+        req = S.Eim.from_readings(readings)
+        fw = client.request(req, timeout=5.0).msg
+        assert isinstance(fw, S.EimResult), fw
+        ref = S.eim_reference(req.readings_cdeg())
+        assert (fw.points, fw.kept, fw.status) == (ref["points"], ref["kept"], ref["status"]), (src, fw, ref)
+        assert abs(fw.yaw_cdeg - ref["yaw_cdeg"]) <= 3 and abs(fw.pitch_cdeg - ref["pitch_cdeg"]) <= 3
+        assert fw.status == 0 and fw.kept >= 3 and fw.cycles > 0
+        # every pair meets at the source: three intersections there (the paper's one-round clustering
+        # does not always land on them, so the centre is compared with numpy, not with the truth)
+        near = [p for p in ref["intersections_deg"] if math.dist(p, src) < 0.3]
+        assert len(near) == 3, (src, ref["intersections_deg"])
+
+
+def test_on_board_eim_insufficient_and_same_yaw_pairs(client):
+    # far apart small ellipses: no intersections at all
+    fw = client.request(S.Eim.from_readings([(-40, -40, 3, 3), (40, 40, 3, 3), (40, -40, 3, 3)])).msg
+    assert (fw.points, fw.status) == (0, 1)
+    # two readings at the same yaw: the resultant is a perfect square (double roots)
+    readings = [(h, k, *_ellipse_through((6.0, 4.0), (h, k))) for h, k in ((0, 0), (0, 20), (-20, 10))]
+    req = S.Eim.from_readings(readings)
+    fw = client.request(req).msg
+    ref = S.eim_reference(req.readings_cdeg())
+    assert (fw.points, fw.kept) == (ref["points"], ref["kept"]) and fw.status == 0
+    assert abs(fw.yaw_cdeg - ref["yaw_cdeg"]) <= 3 and abs(fw.pitch_cdeg - ref["pitch_cdeg"]) <= 3
+    assert sum(math.dist(p, (6.0, 4.0)) < 0.3 for p in ref["intersections_deg"]) == 3
+    # a non-positive semi-axis is refused
+    e = client.request(S.Eim(0, 0, 0, 100, 0, 0, 100, 100, 0, 0, 100, 100)).msg
+    assert isinstance(e, m.Error) and e.code == m.ErrorCode.BAD_ARGUMENT
+
+
+def _bench_model(sim) -> S.BayesModel:
+    ph = sim.physics
+    wy, wp = ph.width_yaw_deg, ph.width_pitch_deg
+    return S.BayesModel.from_response(
+        lambda r2: ph.ambient_counts + 1023 * ph.fraction(wy * np.sqrt(r2), 0.0), wy, wp,
+        4.0, ph.noise_shot)  # sigma 4 counts: noise plus the 4.2° cells
+
+
+def test_on_board_bayes_is_bit_exact_and_close_to_float(sim, client):
+    model = _bench_model(sim)
+    assert client.request(model).msg == m.Ack(0x12)
+    assert client.request(S.BayesReset()).msg == m.Ack(0x11)
+    bel = np.full((24, 24), 65535, dtype=np.uint16)
+    post = np.full((24, 24), 1 / 576)
+    src = SOURCE
+    for cell in ((12, 12), (5, 12), (14, 6), (14, 14)):  # the paper's sampling plan
+        pose = ((cell[0] - 12) * 4.2, (cell[1] - 12) * 4.2)
+        counts = int(round(float(sim.physics.expected_counts_at(*pose))))
+        h, k = int(round(pose[0] * 100)), int(round(pose[1] * 100))
+        fw = client.request(S.BayesUpdate(h, k, counts), timeout=5.0).msg
+        assert isinstance(fw, S.BayesResult), fw
+        bel, info = S.bayes_fixed_reference(bel, model, h, k, counts)
+        post = S.bayes_float_reference(post, model, h, k, counts)
+        assert (fw.peak_i, fw.peak_j, fw.peak_q16, fw.status) == (info["peak_i"], info["peak_j"],
+                                                                 info["peak_q16"], info["status"])
+    rows = np.array([client.request(S.BayesGet(i)).msg.cells for i in range(24)], dtype=np.uint16)
+    assert np.array_equal(rows, bel)
+    fixed = rows / rows.sum()
+    assert 0.5 * np.abs(fixed - post).sum() < 0.02  # total variation vs float64
+    pi, pj = np.unravel_index(np.argmax(post), post.shape)
+    assert abs(int(pi) - fw.peak_i) <= 1 and abs(int(pj) - fw.peak_j) <= 1
+    want = (round(src[0] / 4.2) + 12, round(src[1] / 4.2) + 12)
+    assert abs(fw.peak_i - want[0]) <= 2 and abs(fw.peak_j - want[1]) <= 2, (fw, want)
+    assert fw.updates == 4
+    e = client.request(S.BayesGet(24)).msg
+    assert isinstance(e, m.Error) and e.code == m.ErrorCode.BAD_ARGUMENT
+
+
+def test_compute_markers_match_the_firmware_cycle_stamp(sim, client):
+    n0 = len(sim.marker_spans())
+    fw = client.request(S.Eim.from_readings([(0, 0, 20, 16), (-20, 0, 25, 20), (5, -15, 22, 18)])).msg
+    time.sleep(0.05)
+    spans = sim.marker_spans()
+    assert len(spans) == n0 + 1
+    assert abs(spans[-1] - fw.cycles) <= 400  # 8-cycle timer resolution plus the stamp's own cost
+
+
+# --- through the host client, when it is there -------------------------------------------------------------------
+def test_host_link_module_against_the_firmware(sim):
+    link = pytest.importorskip("seres_hil.link")
+    with link.Module(sim.port) as mod:
+        ident = mod.hello()
+        assert ident is not None
+        mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
+        pose = mod.move(SOURCE[0], SOURCE[1])
+        assert abs(pose.yaw - SOURCE[0]) <= 0.1 and abs(pose.pitch - SOURCE[1]) <= 0.1
+        r = mod.read(4, face=0)
+        assert r.mean == pytest.approx(123, abs=0.5)
+        pts = list(mod.sweep("yaw", -10.0, 30.0, 5.0, other=SOURCE[1], samples=2, settle_ms=5))
+        assert len(pts) == 9
+        st = mod.status()
+        assert st is not None
+        mod.abort()
+        assert mod.ping() < 1.0
+
+
+def test_calibration_sweep_and_paper_bayes_trial_on_the_bench_preset(built):
+    """Processor in the loop end to end: calibrate from on-board sweeps, then localize from 4 readings."""
+    link = pytest.importorskip("seres_hil.link")
+    fit = pytest.importorskip("calibration.fit")
+    points = pytest.importorskip("calibration.points")
+    trials = pytest.importorskip("seres_hil.trials")
+    grid_mod = pytest.importorskip("seres_hil.grid")
+    # calibration: the beacon on the axis, 100° sweeps in yaw and pitch (offset = source - pose = -pose)
+    with S.Simulator(preset="bench", source=(0.0, 0.0), seed=21, speed=1.0, do_build=False) as s0:
+        with link.Module(s0.port) as mod:
+            mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
+            sets = {}
+            for axis in ("yaw", "pitch"):
+                pts = list(mod.sweep(axis, -50.0, 50.0, 2.5, samples=4, settle_ms=5))
+                assert len(pts) == 41
+                pose = np.array([(p.yaw, p.pitch) for p in pts])
+                sets[axis] = points.PointSet.from_samples(-pose[:, 0], -pose[:, 1], [list(p.samples) for p in pts])
+    model = fit.calibrate(sets["yaw"], sets["pitch"]).model
+    assert 100 < float(model.brightness(0.0, 0.0)) < 150  # 12 % of full scale on axis
+    # the paper's trial B-a: beacon at cell (16, 16), samples at (12,12), (5,12), (14,6), (14,14)
+    grid = grid_mod.Grid()
+    truth = tuple(float(v) for v in grid.cell_to_deg(16, 16))
+    with S.Simulator(preset="bench", source=truth, seed=22, speed=1.0, do_build=False) as s1:
+        with link.Module(s1.port) as mod:
+            mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
+            readings = trials.measure(mod, trials.paper_plan(grid), samples=4)
+    res = trials.apply_methods(readings, model, ["bayes-forward"], grid)["bayes-forward"]
+    summary = trials.summarize("bayes-forward", res, grid, truth)
+    assert summary["error_cells"] is not None and summary["error_cells"] <= 3, summary
+
+
+# --- watchdog (last: it resets the module) ------------------------------------------------------------------------
+def test_watchdog_resets_a_stalled_main_loop(sim, client):
+    boots = status(client)
+    h0 = client.request(m.HelloRequest(1)).msg
+    assert client.request(S.Stall()).msg == m.Ack(0x1F)
+    hello = frames_until(client, m.Hello, 3.0)[-1]
+    assert hello.seq == 0 and hello.msg.boot_count == h0.boot_count + 1
+    st = status(client)
+    assert st.uptime_ms < boots.uptime_ms and st.frames_rx == 1  # RAM state is gone
+    assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 30)
+    assert sim.resets, "the harness saw no restart"
