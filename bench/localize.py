@@ -32,12 +32,12 @@ from seres_hil.localize import (
     PAPER_PLAN_CELLS,
     bayes_batch,
     bayes_update,
-    eim,
     eim_batch,
     forward_likelihood,
     plan_poses_deg,
     ring_likelihood,
 )
+from seres_hil.localize.eim import eim
 
 TARGETS = {
     "eim_triangle_us": ("<=", 100.0),

@@ -467,6 +467,7 @@ class RawClient:
         self.timeout = timeout
         self.seq = 0
         self.backlog: list[pc.Frame] = []
+        self.skipped: deque = deque(maxlen=1000)  # frames request() passed over (e.g. SAMPLEs meanwhile)
 
     def close(self) -> None:
         self.ser.close()
@@ -526,6 +527,8 @@ class RawClient:
             item = self.receive(left)
             if isinstance(item, pc.Frame) and item.seq == seq and not isinstance(item.msg, (pm.Sample, pm.Done)):
                 return item
+            if item is not None:
+                self.skipped.append(item)
 
     def wait_for(self, cls: type[pm.Message], timeout: float | None = None) -> pc.Frame:
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)

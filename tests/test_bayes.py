@@ -7,7 +7,6 @@ from seres_hil.grid import Grid
 from seres_hil.localize import (
     METHODS,
     PAPER_PLAN_CELLS,
-    bayes,
     bayes_batch,
     bayes_update,
     credible_region,
@@ -17,6 +16,7 @@ from seres_hil.localize import (
     posterior_mean,
     ring_likelihood,
 )
+from seres_hil.localize.bayes import bayes
 
 
 class LobeModel:
@@ -95,9 +95,17 @@ def test_forward_likelihood_censoring():
     oor = forward_likelihood(GRID, pose, 2.0, m)
     # a dark reading is impossible where the lobe would be bright, likely where it is dark
     assert oor[12, 12] < 1e-6 and oor[0, 0] > 0.99
-    lit = forward_likelihood(GRID, pose, m.brightness(8.4, 8.4), m, outlier=0.0)
-    assert tuple(peak_cell(lit)) in {(14, 14), (10, 14), (14, 10), (10, 10)}
-    assert lit[14, 14] == pytest.approx(lit[10, 10])  # symmetric lobe: mirror cells equal
+    c = m.brightness(8.4, 8.4)
+    sharp = forward_likelihood(GRID, pose, c, m, outlier=0.0, cell_spread=False)
+    assert tuple(peak_cell(sharp)) in {(14, 14), (10, 14), (14, 10), (10, 10)}
+    assert sharp[14, 14] == pytest.approx(sharp[10, 10])  # symmetric lobe: mirror cells equal
+    # with the within-cell spread the ring is wider: more cells keep a fair share of the peak
+    lit = forward_likelihood(GRID, pose, c, m, outlier=0.0)
+    assert lit[14, 14] == pytest.approx(lit[10, 10]) and lit[14, 14] > 0.5 * lit.max()
+    assert (lit > 0.1 * lit.max()).sum() > 1.5 * (sharp > 0.1 * sharp.max()).sum()
+    for extra in ({"direction_sigma_deg": 3.0}, {"model_error": 0.2}):  # opt-in widening
+        wider = forward_likelihood(GRID, pose, c, m, outlier=0.0, **extra)
+        assert (wider > 0.1 * wider.max()).sum() > (lit > 0.1 * lit.max()).sum()
 
 
 def test_float32_fine_grid_matches_float64():

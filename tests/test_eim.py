@@ -12,7 +12,6 @@ from seres_hil.localize import (
     PAPER_OOR_AXES,
     PAPER_PLAN_CELLS,
     cluster_intersections,
-    eim,
     eim_batch,
     eim_ellipses,
     eim_lsq,
@@ -20,9 +19,11 @@ from seres_hil.localize import (
     ellipses_from_readings,
     intersect_ellipses,
     plan_poses_deg,
+    resultant_coefficients,
 )
 
 SOLVERS = ("companion", "closed", "newton")
+from seres_hil.localize.eim import eim
 
 
 class LobeModel:
@@ -109,6 +110,19 @@ def test_solvers_agree():
             assert np.allclose(nwt, ref, atol=1e-8)
     # the paper-style multi-start Newton can miss close roots, but rarely
     assert newton_found_all >= 0.97 * n
+
+
+@pytest.mark.parametrize("e1, e2", [((0, 0, 20, 10), (10, 5, 15, 15)),
+                                    ((-29.4, 0, 40, 30), (8.4, -25.2, 30, 25))])
+def test_resultant_and_paper_erratum(e1, e2):
+    pts = intersect_ellipses(e1, e2)
+    assert len(pts) == 2
+    roots = np.roots(resultant_coefficients(e1, e2))
+    real = np.sort(roots[np.abs(roots.imag) < 1e-9].real)
+    assert np.allclose(real, np.sort(pts[:, 1]), atol=1e-8)  # real roots = intersection pitches
+    # the matrix (3) as printed (no -1): Q1 = 0 and Q2 = 0 meet nowhere, no real root at all
+    lit = np.roots(resultant_coefficients(e1, e2, paper_literal=True))
+    assert np.all(np.abs(lit.imag) > 1.0)
 
 
 def test_newton_deflation_variant():

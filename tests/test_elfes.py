@@ -7,13 +7,13 @@ from seres_hil.grid import Grid
 from seres_hil.localize import (
     METHODS,
     PAPER_PLAN_CELLS,
-    bayes,
-    elfes,
     elfes_batch,
     elfes_update,
     plan_poses_deg,
     reading_probability,
 )
+from seres_hil.localize.bayes import bayes
+from seres_hil.localize.elfes import elfes
 
 
 class LobeModel:

@@ -252,18 +252,22 @@ def test_bad_sweeps_are_refused(client):
 
 def test_abort_mid_sweep_stops_parks_and_acks(client):
     set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
-    seq = client.send(m.Sweep(m.Axis.PITCH, 0, -4000, 4000, 200, 1000, 2, 60, 0))  # 41 points, ~3 s
+    sweep = m.Sweep(m.Axis.PITCH, 0, -4000, 4000, 200, 1000, 2, 60, 0)  # 41 points, ~3 s
+    seq = client.send(sweep)
     got = []
     while len(got) < 3:
         f = client.receive(3.0)
         assert isinstance(f, pc.Frame)
+        client.skipped.append(f)
         if isinstance(f.msg, m.Sample):
             got.append(f.msg)
+    client.send(sweep, seq=seq)  # a duplicate of the running sweep: ignored, no BUSY
     # busy: MOVE refused, PING and STATUS served
     e = client.request(m.Move(0, 0)).msg
     assert isinstance(e, m.Error) and e.code == m.ErrorCode.BUSY
     assert isinstance(client.request(m.Ping(9)).msg, m.Pong)
     assert status(client).busy == 1
+    got = [f.msg for f in client.skipped if isinstance(f, pc.Frame) and isinstance(f.msg, m.Sample)]
     aseq = client.send(m.Abort())
     done = ack = None
     deadline = time.monotonic() + 3
@@ -271,6 +275,7 @@ def test_abort_mid_sweep_stops_parks_and_acks(client):
         f = client.receive(1.0)
         if not isinstance(f, pc.Frame):
             continue
+        client.skipped.append(f)
         if isinstance(f.msg, m.Sample):
             got.append(f.msg)
         elif isinstance(f.msg, m.Done):
@@ -281,6 +286,9 @@ def test_abort_mid_sweep_stops_parks_and_acks(client):
             ack = f.msg
     assert ack == m.Ack(0x06)
     assert done.status == m.SweepStatus.ABORTED and done.points == 41 and done.sent == len(got) < 41
+    assert [g.index for g in got] == list(range(len(got)))
+    seen = list(client.skipped)
+    assert not any(isinstance(f, pc.Frame) and isinstance(f.msg, m.Error) and f.msg.ref_seq == seq for f in seen)
     st = status(client)
     assert (st.yaw_cdeg, st.pitch_cdeg, st.busy) == (0, 0, 0)
 

@@ -132,7 +132,7 @@ def test_one_run_at_a_time_and_abort_parks_the_servos(slow_mock):
     assert s.last_status == "calibrate yaw: sweep yaw aborted"
     assert len(s.cal_points["yaw"]) < 101
     st = s.module.status()
-    assert (st["yaw"], st["pitch"]) == (0.0, 0.0) and not st["busy"]
+    assert abs(st["yaw"]) < 1.0 and abs(st["pitch"]) < 1.0 and not st["busy"]  # parked (bench servos have slop)
     t = dev.truth()  # the test may look at the mock's truth: the servos really are parked
     assert abs(t["true_yaw_deg"]) < 1.0 and abs(t["true_pitch_deg"]) < 1.0
     s.close()

@@ -22,7 +22,7 @@
  * Control protocol (--physics), one line each, after the pty path line:
  *   harness -> host   "A <channel> <yaw_deg> <pitch_deg> <cycle>"   the host answers one line "<millivolts>"
  *   harness -> host   "M <pin> <level> <cycle>"   PORTC marker pin change (firmware compute markers)
- *   harness -> host   "R <cycle>"                  the firmware restarted (PC = 0 after boot: watchdog)
+ *   harness -> host   "R <cycle>"                  the MCU was reset (watchdog) and the firmware restarts
  *   harness -> host   "S <min_sp> <bytes>"         at exit: the stack's low-water mark and peak depth
  * stdout is reserved for this protocol; simavr's own chatter goes to stderr. EOF on stdin ends the run.
  */
@@ -164,6 +164,15 @@ static void marker_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         fprintf(ctl_out, "M %d %u %llu\n", pin, value ? 1 : 0, (unsigned long long)avr->cycle);
         fflush(ctl_out);
     }
+}
+
+/* restarts (watchdog): simavr's avr_reset() calls the core's reset hook */
+static void (*core_reset)(struct avr_t *);
+static volatile int g_reset_seen;
+static void reset_hook(struct avr_t *a)
+{
+    g_reset_seen = 1;
+    if (core_reset) core_reset(a);
 }
 
 /* pacing is done by the main loop; simavr's own sleep callback would usleep() as well */
@@ -324,6 +333,8 @@ int main(int argc, char **argv)
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = opt_verbose ? LOG_WARNING : LOG_ERROR;
     avr->sleep = no_sleep;
+    core_reset = avr->reset;
+    avr->reset = reset_hook;
 
     /* simavr 1.6: WGM 14 on the 16-bit timers is fast PWM with TOP = ICRn, not phase correct */
     const avr_timer_wgm_t fast_icr = { .kind = avr_timer_wgm_fast_pwm, .top = avr_timer_wgm_reg_icr, .size = 16 };
@@ -364,7 +375,6 @@ int main(int argc, char **argv)
 
     double t0 = now_s();
     uint64_t next_service = 0;
-    uint32_t last_pc = 0;
     uint16_t min_sp = 0xFFFF; /* stack low-water mark */
     int rc = 0;
     while (!g_stop) {
@@ -375,14 +385,14 @@ int main(int argc, char **argv)
             rc = state == cpu_Crashed ? 3 : 0;
             break;
         }
-        if (avr->pc == 0 && last_pc != 0 && avr->cycle > 16) {
+        if (g_reset_seen) {
+            g_reset_seen = 0;
             if (opt_physics) {
                 fprintf(ctl_out, "R %llu\n", (unsigned long long)avr->cycle);
                 fflush(ctl_out);
             }
             if (opt_verbose) fprintf(stderr, "seres-sim: reset at cycle %llu\n", (unsigned long long)avr->cycle);
         }
-        last_pc = avr->pc;
         uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8)); /* SPL, SPH */
         if (sp >= 0x100 && sp < min_sp) min_sp = sp;
         if (avr->cycle >= next_service) {

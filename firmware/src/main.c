@@ -30,8 +30,9 @@ static uint8_t cache_raw[MAX_RAW];
 static uint8_t cache_len;
 static uint8_t cache_type;
 static uint16_t cache_seq;
-static uint8_t last_type; /* last executed request (SWEEP included) */
-static uint16_t last_seq;
+static uint16_t cache_crc; /* CRC of the request: a true duplicate is the same frame */
+
+static uint16_t cur_crc;
 
 /* the request being answered */
 static uint8_t cur_type;
@@ -77,8 +78,7 @@ static void reply(uint8_t type, const uint8_t *b, uint8_t len)
     cache_len = n;
     cache_type = cur_type;
     cache_seq = cur_seq;
-    last_type = cur_type;
-    last_seq = cur_seq;
+    cache_crc = cur_crc;
 }
 
 static uint8_t error_body(uint8_t *b, uint8_t code, int16_t detail)
@@ -241,8 +241,6 @@ static void do_sweep(const uint8_t *b, uint16_t seq)
     if (!in_limits(start) || !in_limits(last)) { send_error(E_OUT_OF_RANGE, axis); return; }
     if (!in_limits(other)) { send_error(E_OUT_OF_RANGE, (int16_t)(1 - axis)); return; }
 
-    last_type = T_SWEEP; /* executed: never replayed, a duplicate of it is ignored */
-    last_seq = seq;
     sw.running = 1;
     sw.seq = seq;
     sw.abort = 0;
@@ -410,6 +408,7 @@ static void handle(uint8_t n, uint8_t busy)
     uint8_t blen = (uint8_t)(n - HDR_SIZE - CRC_SIZE);
     cur_type = type;
     cur_seq = seq;
+    cur_crc = get16(rx_raw + n - CRC_SIZE);
 
     if (rx_raw[0] != PROTOCOL_VERSION) { send_error(E_BAD_VERSION, PROTOCOL_VERSION); return; }
     int8_t want = (type & 0x80) ? -1 : request_len(type);
@@ -426,8 +425,7 @@ static void handle(uint8_t n, uint8_t busy)
             if (seq != sw.seq) send_error(E_BUSY, 0); /* the running sweep's own seq: ignored */
             return;
         }
-        if (last_type == T_SWEEP && last_seq == seq) return; /* a duplicate of the sweep just run */
-    } else if (cache_len && type == cache_type && seq == cache_seq) {
+    } else if (cache_len && type == cache_type && seq == cache_seq && cur_crc == cache_crc) {
         link_send_raw(cache_raw, cache_len); /* duplicate: re-send, do not execute again */
         return;
     }

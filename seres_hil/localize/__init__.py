@@ -14,6 +14,10 @@ where ``model`` is SensorModel-like (duck-typed; see docs/HELPERS.md) and the re
     "bayes-forward"  Bayes grid filter with the forward brightness-model likelihood (`bayes.bayes_forward`)
     "elfes"          Elfes' update P + R - P R on the ring map scaled to [0, 1] (`elfes.elfes`)
 
+The functions ``eim``, ``bayes`` and ``elfes`` share their names with their modules, so they are
+not re-exported here (``seres_hil.localize.eim`` stays the module): import them from the modules,
+e.g. ``from seres_hil.localize.eim import eim``, or use ``METHODS``.
+
 Sampling plans, as data (cells of the paper's 24 x 24 grid):
     PAPER_PLAN_CELLS   the four cells of the discretized methods, in the paper's order.
     EIM_TRIANGLE_CELLS the EIM triangle: the last three, (5,12), (14,6), (14,14). Of the four triangles
@@ -31,7 +35,6 @@ import numpy as np
 
 from seres_hil.grid import Grid
 from seres_hil.localize.bayes import (
-    bayes,
     bayes_batch,
     bayes_forward,
     bayes_ring,
@@ -46,26 +49,28 @@ from seres_hil.localize.eim import (
     EXTREME_OOR_AXES,
     PAPER_OOR_AXES,
     cluster_intersections,
-    eim,
     eim_batch,
     eim_ellipses,
     eim_lsq,
     eim_lsq_ellipses,
     ellipses_from_readings,
     intersect_ellipses,
+    resultant_coefficients,
 )
-from seres_hil.localize.elfes import elfes, elfes_batch, elfes_update, reading_probability
+from seres_hil.localize.eim import eim as _eim
+from seres_hil.localize.elfes import elfes as _elfes
+from seres_hil.localize.elfes import elfes_batch, elfes_update, reading_probability
 from seres_hil.localize.result import EIMBatchResult, EIMResult, GridBatchResult, GridResult
 
 PAPER_PLAN_CELLS: tuple[tuple[int, int], ...] = ((12, 12), (5, 12), (14, 6), (14, 14))
 EIM_TRIANGLE_CELLS: tuple[tuple[int, int], ...] = ((5, 12), (14, 6), (14, 14))
 
 METHODS: dict[str, Callable[..., Any]] = {
-    "eim": eim,
+    "eim": _eim,
     "eim-lsq": eim_lsq,
     "bayes-ring": bayes_ring,
     "bayes-forward": bayes_forward,
-    "elfes": elfes,
+    "elfes": _elfes,
 }
 
 #: The plan each method uses by default (EIM needs its triangle; the grid methods the four cells).
@@ -98,15 +103,14 @@ __all__ = [
     "EIMBatchResult",
     "GridResult",
     "GridBatchResult",
-    "eim",
     "eim_ellipses",
     "eim_batch",
     "eim_lsq",
     "eim_lsq_ellipses",
     "intersect_ellipses",
+    "resultant_coefficients",
     "cluster_intersections",
     "ellipses_from_readings",
-    "bayes",
     "bayes_ring",
     "bayes_forward",
     "bayes_batch",
@@ -116,7 +120,6 @@ __all__ = [
     "credible_region",
     "peak_cell",
     "posterior_mean",
-    "elfes",
     "elfes_batch",
     "elfes_update",
     "reading_probability",

@@ -26,9 +26,10 @@ Two observation models:
     Ring and blob maps are ``eps + (1 - eps) * g`` (robustness floor).
 
 ``forward`` (`forward_likelihood`): P(B | source in cell) from the sensor model itself: expected
-    counts mu = model.brightness(cell - pose) and noise sigma = model.sigma(mu); Gaussian density for
-    in-range readings, censored below for out-of-range readings (P(B <= floor) = Phi((floor - mu)/sigma))
-    and above at the ADC ceiling, mixed with a small uniform outlier probability.
+    counts mu = model.brightness(cell - pose) and noise sigma = model.sigma(mu), widened by the spread
+    of mu over the cell (the source is anywhere in it); Gaussian density for in-range readings,
+    censored below for out-of-range readings (P(B <= floor) = Phi((floor - mu)/sigma)) and above at
+    the ADC ceiling, mixed with a small uniform outlier probability.
 
 Everything vectorizes over leading axes: a (T, 2) stack of poses and (T,) counts give (T, ny, np)
 maps, and `bayes_batch` runs T trials at once. Grids with more than 2**14 cells compute the ring map
@@ -96,7 +97,9 @@ def _sigma_n(model: Any, c: np.ndarray, a: np.ndarray, b: np.ndarray, sigma_deg,
         sb = np.asarray(model.sigma(c), dtype=float)
         lo_a, lo_b, _ = model.offsets(c - sb)
         hi_a, hi_b, _ = model.offsets(c + sb)
-        rel = 0.25 * (np.abs(np.asarray(lo_a) - np.asarray(hi_a)) + np.abs(np.asarray(lo_b) - np.asarray(hi_b)))
+        da = np.abs(np.asarray(lo_a) - np.asarray(hi_a))
+        db = np.abs(np.asarray(lo_b) - np.asarray(hi_b))
+        rel = 0.25 * (da + db)
         return np.maximum(rel, min_sigma_deg) / mean_ax
     return float(sigma_deg) / mean_ax
 
@@ -260,12 +263,23 @@ def forward_likelihood(
     model: Any,
     *,
     outlier: float = 1e-3,
+    cell_spread: bool = True,
+    direction_sigma_deg: float = 0.0,
+    model_error: float = 0.0,
 ) -> np.ndarray:
     """P(B | source in cell) from the forward sensor model, censored at the floor and ADC ceiling.
 
     Args:
         pose_deg: (..., 2) detector pose, degrees; counts: (...) readings, ADC counts.
         outlier: probability of a reading unrelated to the source (uniform over 0..adc_max).
+        cell_spread: the source is anywhere in the cell, not at its centre: add the variance of the
+            expected brightness over the cell (uniform position: (grad_yaw^2 + grad_pitch^2) / 12,
+            gradients per cell step) to the noise variance. Without it, a sharp model evaluated at
+            cell centres makes the posterior collapse onto the wrong cell when the source is off-centre.
+        direction_sigma_deg: further std-dev of the source direction relative to the detector
+            (servo slop, backlash, pose quantization), degrees, propagated through the same gradient.
+        model_error: relative std-dev of the model's expected counts (calibration mismatch), added
+            in quadrature: (model_error * (mu - floor_counts))^2.
     Returns:
         (..., n_yaw, n_pitch) likelihood (density per count for in-range readings).
     """
@@ -277,7 +291,16 @@ def forward_likelihood(
     dy = grid.yaw_deg - pose[..., 0][ex]
     dp = grid.pitch_deg - pose[..., 1][ex]
     mu = np.asarray(model.brightness(dy, dp), dtype=float)
-    sig = np.maximum(np.asarray(model.sigma(mu), dtype=float), 1e-6)
+    var = np.maximum(np.asarray(model.sigma(mu), dtype=float), 1e-6) ** 2
+    if cell_spread or direction_sigma_deg:
+        w = (1.0 / 12.0 if cell_spread else 0.0) + (float(direction_sigma_deg) / grid.cell_deg) ** 2
+        if grid.n_yaw > 1:
+            var = var + w * np.gradient(mu, axis=-2) ** 2
+        if grid.n_pitch > 1:
+            var = var + w * np.gradient(mu, axis=-1) ** 2
+    if model_error:
+        var = var + (float(model_error) * np.maximum(mu - float(model.floor_counts), 0.0)) ** 2
+    sig = np.sqrt(var)
     cc = c[ex]
     floor = float(model.floor_counts)
     top = float(model.adc_max)

@@ -21,11 +21,13 @@ back-substitution: of the two theta roots of the better-conditioned ellipse at t
 that also satisfy the other ellipse (residuals verified), then polish (theta, phi) with one guarded
 2-D Newton step on both ellipse equations.
 
-Erratum (paper, Eq. (1)-(3)): Eq. (1) equates the two left-hand sides to each other instead of
-setting each of them to 1, and the constant terms of matrix (3), ``h^2/a^2 + (phi-k)^2/b^2``, lack the
-``-1``. Taken literally, the resultant then describes the intersection of two *level sets of
-different, unknown level*, not of the two ellipses. This module intersects the true ellipses (the
-``-1`` is included in r(phi)).
+Erratum (paper, Eq. (1)-(3)). Write Q_i = (theta-h_i)^2/a_i^2 + (phi-k_i)^2/b_i^2. Eq. (1) equates the
+two left-hand sides, Q1 = Q2, instead of setting each to 1 (Q1 = 1 and Q2 = 1); its solutions form a
+single conic, not the intersection of the ellipses. Matrix (3) is the Sylvester matrix of Q1 and Q2
+with constant terms ``h^2/a^2 + (phi-k)^2/b^2``: they lack the ``-1``. Taken literally it eliminates
+theta from Q1 = 0 and Q2 = 0, whose only real points are the two centres, so for distinct centres the
+quartic has no real roots at all (e.g. centres (0,0), (10,5): roots -5 +- 10i, 5/3 +- 10/3 i). This
+module intersects the true ellipses Q_i - 1 = 0: the ``-1`` is in r(phi).
 
 Root finding (``solver=``):
     "closed"     closed-form Ferrari solution (pure Python for single triangles, vectorized in
@@ -77,6 +79,7 @@ __all__ = [
     "EXTREME_OOR_AXES",
     "ellipses_from_readings",
     "intersect_ellipses",
+    "resultant_coefficients",
     "cluster_intersections",
     "eim",
     "eim_ellipses",
@@ -140,6 +143,32 @@ def ellipses_from_readings(
         a = np.where(sub_a, abs(float(ya)), a)
         b = np.where(sub_b, abs(float(yb)), b)
     return poses[..., 0].copy(), poses[..., 1].copy(), a, b, oor
+
+
+# ============================================================================ the resultant
+def resultant_coefficients(e1: ArrayLike, e2: ArrayLike, *, paper_literal: bool = False) -> np.ndarray:
+    """Coefficients (phi^4 ... phi^0) of the Sylvester resultant that eliminates theta, degrees.
+
+    Args:
+        e1, e2: (h, k, a, b) ellipses, degrees (a, b > 0).
+        paper_literal: build the paper's matrix (3) as printed, without the ``-1`` in the constant
+            terms (see the erratum in the module docstring); its real roots are not the
+            intersections.
+    Returns:
+        (5,) float array, highest power first (for ``np.roots``). Unnormalized: the solvers work
+        in pair-normalized coordinates instead.
+    """
+    (h1, k1, a1, b1), (h2, k2, a2, b2) = (np.asarray(e, dtype=float).ravel() for e in (e1, e2))
+    one = 0.0 if paper_literal else 1.0
+    p1, p2, u1, u2 = 1 / a1**2, 1 / a2**2, 1 / b1**2, 1 / b2**2
+    q1, q2, v1, v2 = -2 * h1 * p1, -2 * h2 * p2, -2 * k1 * u1, -2 * k2 * u2
+    w1 = h1 * h1 * p1 + k1 * k1 * u1 - one
+    w2 = h2 * h2 * p2 + k2 * k2 * u2 - one
+    A2, A1, A0 = p1 * u2 - p2 * u1, p1 * v2 - p2 * v1, p1 * w2 - p2 * w1
+    C2, C1, C0 = q1 * u2 - q2 * u1, q1 * v2 - q2 * v1, q1 * w2 - q2 * w1
+    D = p1 * q2 - p2 * q1
+    return np.array([A2 * A2, 2 * A2 * A1, A1 * A1 + 2 * A2 * A0 - D * C2, 2 * A1 * A0 - D * C1,
+                     A0 * A0 - D * C0])
 
 
 # ============================================================================ pair set-up
@@ -576,7 +605,8 @@ def _intersect_vec(h1, k1, a1, b1, h2, k2, a2, b2, solver: str):
     poly[:, 4] = A0 * A0 - D * C0
     equal_h = np.abs(H1 - H2) <= _EQUAL_H
     amax = np.maximum(np.maximum(np.abs(A2), np.abs(A1)), np.abs(A0))
-    coincident = equal_h & (amax <= 1e-12 * (1.0 + np.maximum(np.maximum(np.abs(p1), np.abs(u1)), np.abs(w1))))
+    pmax = np.maximum(np.maximum(np.abs(p1), np.abs(u1)), np.abs(w1))
+    coincident = equal_h & (amax <= 1e-12 * (1.0 + pmax))
     lowdeg = ~equal_h & (np.abs(A2) <= _LOWDEG * np.maximum(np.maximum(np.abs(A1), np.abs(A0)), 1e-300))
     lo = np.maximum(K1 - b1n, K2 - b2n)
     hi = np.minimum(K1 + b1n, K2 + b2n)

@@ -104,20 +104,17 @@ class Dashboard:
         pts, _ = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, v, HEAT_SUB)
         self.tiles.points = pts.astype(np.float32)
         edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
-        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012), (150, 152, 165),
+        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg / 2 if v == "sphere" else 2 * L), (150, 152, 165),
                              thickness=LINE_TH["cell"], thickness_units="screen")
         degs = np.arange(-50.0, 50.1, 10.0)
-        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014),
+        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=2.5 if v == "sphere" else 100.0),
                              (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen")
-        for d in (-50, -25, 0, 25, 50):
-            sc.add_label(f"/workspace/labels/yaw{d}", f"{d:+d}°" if d else "0°",
-                         position=tuple(geo.project(d, -L - 4.0, v, 0.01)), anchor="top-center")
-            sc.add_label(f"/workspace/labels/pitch{d}", f"{d:+d}°" if d else "0°",
-                         position=tuple(geo.project(-L - 2.0, d, v, 0.01)), anchor="center-right")
-        sc.add_label("/workspace/labels/yaw", "yaw θ (east →)", position=tuple(geo.project(0, -L - 11.0, v, 0.01)),
-                     anchor="top-center")
-        sc.add_label("/workspace/labels/pitch", "pitch φ (up ↑)", position=tuple(geo.project(-L - 14.0, 0, v, 0.01)),
-                     anchor="center-right")
+        # few labels: each costs start-up time in the browser (text rendering)
+        for d, yname, pname in ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°")):
+            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, -L - 4.0, v, 0.01)),
+                         anchor="top-center" if d else "top-left")
+            sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(-L - 2.0, d, v, 0.01)),
+                         anchor="center-right")
         sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(-L - 3.0, -L - 3.0, v, 0.01)),
                      anchor="top-right")
         sc.add_label("/workspace/labels/c2323", f"({g.n_yaw - 1},{g.n_pitch - 1})",
