@@ -9,7 +9,7 @@ in software (SwiftShader) here, so frame times are a pessimistic bound for a des
   ``seres-hil ui --port mock://... --http-port 0`` to the first browser frame in which the workspace is
   drawn — a browser is already running (as a user's would be); the page is opened as soon as the process
   prints its URL, and the WebGL canvas is read back in the page (``preserveDrawingBuffer``) every 50 ms
-  until at least 10 % of the view is the dark heat map. ``url_s`` and ``connected_s`` are the steps on the
+  until at least 10 % of the view is the (opaque, dark) heat map. ``url_s`` and ``connected_s`` are the steps on the
   way (URL printed, viser's "Connected").
 * ``belief_updates_per_s`` (target ≥ 20 /s sustained, no growing backlog): the dashboard (in this process)
   pushes belief-map updates (576 cells × 16 points of colour, plus the update's sequence number in the same
@@ -45,15 +45,15 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "-
 MOCK_URL = "mock://?preset=bench&source=17,17&seed=1&time_scale=0"
 
 DRAWN_JS = """() => {
-  const c = document.querySelector('canvas');
-  if (!c || c.width === 0) return false;
+  const c = Array.from(document.querySelectorAll('canvas')).find(c => c.width > 0);  // the WebGL view
+  if (!c) return false;
   const w = 96, h = 60, o = document.createElement('canvas');
   o.width = w; o.height = h;
   const g = o.getContext('2d');
   g.drawImage(c, 0, 0, c.width * 0.66, c.height, 0, 0, w, h);
   const d = g.getImageData(0, 0, w, h).data;
   let dark = 0;
-  for (let i = 0; i < d.length; i += 4) if (d[i] + d[i + 1] + d[i + 2] < 240) dark++;
+  for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 200 && d[i] + d[i + 1] + d[i + 2] < 240) dark++;
   return dark / (w * h) > 0.10;
 }"""
 
@@ -173,10 +173,10 @@ def belief_updates(browser, seconds: float, rate: float) -> dict:
         pushed[seq] = time.perf_counter()
         page.wait_for_function(f"document.querySelector('#seres-belief-seq').dataset.seq == '{seq}'", timeout=30000)
         time.sleep(0.5)
-        red = page.evaluate("""() => { const c = document.querySelector('canvas'); const o = document.createElement('canvas');
+        red = page.evaluate("""() => { const c = Array.from(document.querySelectorAll('canvas')).find(c => c.width > 0); const o = document.createElement('canvas');
             o.width = 96; o.height = 60; const g = o.getContext('2d'); g.drawImage(c, 0, 0, c.width * 0.66, c.height, 0, 0, 96, 60);
             const d = g.getImageData(0, 0, 96, 60).data; let r = 0;
-            for (let i = 0; i < d.length; i += 4) if (d[i] > 200 && d[i + 1] < 60 && d[i + 2] < 60) r++; return r / (96 * 60); }""")
+            for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 200 && d[i] > 200 && d[i + 1] < 60 && d[i + 2] < 60) r++; return r / (96 * 60); }""")
         applied = page.evaluate("window.__applied")
         got = [s for s, _ in applied if s in pushed]
         flat = {"max_pushed_per_s": round(k / (t_end - t_start), 1),

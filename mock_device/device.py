@@ -472,7 +472,10 @@ class MockModule:
         with self._cond:
             self._pending_bytes += nbytes
         self._pending.append((item, nbytes))
-        for event in self.faults.on_frame_received():
+        self._on_events(self.faults.on_frame_received())
+
+    def _on_events(self, events: list[str]) -> None:
+        for event in events:
             if event == "reset":
                 with self._cond:
                     self._reset_armed = True
@@ -496,6 +499,10 @@ class MockModule:
         link.write(data)
 
     def _transmit(self, frame: bytes) -> None:
+        events = self.faults.on_frame_sent()
+        if events:
+            self._on_events(events)
+            return  # the frame dies with the reset or the link
         self.counters.frames_tx += 1
         data = self.faults.on_tx(frame)
         if data:

@@ -25,6 +25,9 @@ Events, each once:
                           client is dropped, a ``mock://`` port raises until reopened). The module keeps
                           running and executes that frame; its reply is lost with the link.
 
+* ``reset_after_tx=N``, ``disconnect_after_tx=N``  the same, as the module *sends* its Nth frame (the frame
+                          is lost): this breaks a SAMPLE stream mid-sweep, where the host sends nothing.
+
 Injected faults are counted in ``FaultInjector.counts`` (exposed by ``MockModule.describe()``), never on
 the wire.
 """
@@ -39,7 +42,7 @@ import numpy as np
 
 PROBABILITIES = ("drop", "flip", "dup", "garbage")
 DURATIONS_MS = ("delay", "jitter")
-EVENTS = ("reset_after", "disconnect_after")
+EVENTS = ("reset_after", "disconnect_after", "reset_after_tx", "disconnect_after_tx")
 FAULT_NAMES: tuple[str, ...] = PROBABILITIES + DURATIONS_MS + EVENTS
 
 GARBAGE_MAX_BYTES = 32
@@ -61,6 +64,8 @@ class FaultSpec:
     jitter: float = 0.0
     reset_after: int | None = None
     disconnect_after: int | None = None
+    reset_after_tx: int | None = None
+    disconnect_after_tx: int | None = None
 
     @classmethod
     def parse(cls, spec: str) -> "FaultSpec":
@@ -205,6 +210,18 @@ class FaultInjector:
             self.counts["resets"] += 1
             events.append("reset")
         if self.spec.disconnect_after is not None and self.frames_received == self.spec.disconnect_after:
+            self.counts["disconnects"] += 1
+            events.append("disconnect")
+        return events
+
+    def on_frame_sent(self) -> list[str]:
+        """Count one frame sent; returns the events that fire now (the frame is then not sent)."""
+        self.frames_sent = getattr(self, "frames_sent", 0) + 1
+        events = []
+        if self.spec.reset_after_tx is not None and self.frames_sent == self.spec.reset_after_tx:
+            self.counts["resets"] += 1
+            events.append("reset")
+        if self.spec.disconnect_after_tx is not None and self.frames_sent == self.spec.disconnect_after_tx:
             self.counts["disconnects"] += 1
             events.append("disconnect")
         return events

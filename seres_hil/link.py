@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -200,6 +201,7 @@ class Module:
         self.speed_cdeg_s = DEFAULT_SPEED_CDEG_S
         self.settle_ms = DEFAULT_SETTLE_MS
         self._ser: serial.SerialBase | None = None
+        self._fd: int | None = None
         self._dec = p.Decoder()
         self._seq = 0
         self._pose_cdeg: tuple[int, int] = (0, 0)
@@ -252,6 +254,8 @@ class Module:
             raise port_error(self.port, reason) from None
         self._dec = p.Decoder()
         self._pending.clear()
+        fd = getattr(self._ser, "fd", None)
+        self._fd = fd if type(self._ser) is serial.Serial and isinstance(fd, int) else None
 
     # -- framing ------------------------------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -260,7 +264,9 @@ class Module:
 
     def _send(self, msg: m.Message, seq: int) -> None:
         assert self._ser is not None
-        self._ser.write(p.encode(msg, seq))
+        # a leading delimiter ends any half frame left in the module's receiver (noise, an overrun), so it
+        # can never swallow this request (SPEC §2: empty runs are ignored)
+        self._ser.write(b"\x00" + p.encode(msg, seq))
         self.counters.frames_tx += 1
 
     def _poll(self, until: float) -> p.Frame | None:
@@ -272,8 +278,7 @@ class Module:
             if time.monotonic() >= until:
                 return None
             # the port's read timeout stays at POLL_S: setting it per call would reconfigure the tty each time
-            waiting = self._ser.in_waiting
-            chunk = self._ser.read(waiting if waiting else 1)
+            chunk = self._read_chunk()
             if not chunk:
                 continue
             for item in self._dec.feed(chunk):
@@ -291,6 +296,23 @@ class Module:
                 self._pending.append(item)
             if self._pending:
                 return self._pending.pop(0)
+
+    def _read_chunk(self) -> bytes:
+        """Whatever has arrived, waiting at most POLL_S. Raises SerialException if the port went away."""
+        if self._fd is not None:  # a local tty: one select and one read, no per-byte syscalls
+            ready, _, _ = select.select([self._fd], [], [], POLL_S)
+            if not ready:
+                return b""
+            try:
+                data = os.read(self._fd, 4096)
+            except OSError as e:
+                raise serial.SerialException(f"read failed: {e}") from None
+            if not data:
+                raise serial.SerialException("device disconnected (read returned nothing)")
+            return data
+        assert self._ser is not None
+        waiting = self._ser.in_waiting
+        return self._ser.read(waiting if waiting else 1)
 
     def _on_reset(self, hello: m.Hello) -> None:
         self.counters.resets_seen += 1

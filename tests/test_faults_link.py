@@ -71,3 +71,23 @@ def test_disconnect_mid_raster_reconnects_on_same_path(tmp_path, mock_factory):
         assert mod.counters.reconnects >= 1
     check_complete(tmp_path / "r.jsonl", plan)
     assert mock.readline().startswith("/dev/pts/")  # the mock announced its new pty
+
+
+def test_module_reset_mid_stream(tmp_path):
+    # the module resets as it sends its 40th frame: in the middle of the yaw sweep's SAMPLE stream
+    plan = SweepPlan(axis="yaw", samples=4, settle_ms=0)
+    with Module("mock://?preset=bench&seed=15&time_scale=0&reset_after_tx=40", timeout=0.1) as mod:
+        assert run_sweep(mod, plan, tmp_path / "y.jsonl", RunSetup()) == "complete"
+        assert mod.counters.resets_seen + mod.counters.sweep_restarts >= 1
+    check_complete(tmp_path / "y.jsonl", plan)
+
+
+def test_disconnect_mid_stream_reconnects(tmp_path, mock_factory):
+    link_path = tmp_path / "seres1"
+    mock_factory("--preset", "bench", "--seed", "16", "--time-scale", "0", "--link", str(link_path),
+                 "--faults", "disconnect_after_tx=40")
+    plan = SweepPlan(axis="pitch", samples=4, settle_ms=0)
+    with Module(str(link_path), timeout=0.1, reconnect_s=10) as mod:
+        assert run_sweep(mod, plan, tmp_path / "p.jsonl", RunSetup()) == "complete"
+        assert mod.counters.reconnects >= 1
+    check_complete(tmp_path / "p.jsonl", plan)
