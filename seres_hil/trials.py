@@ -195,7 +195,7 @@ def trial_parser() -> argparse.ArgumentParser:
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
     ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)) or a JSON file")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per pose, 1..28 (default 8)")
-    ap.add_argument("--truth", type=_pose, help="beacon direction YAW,PITCH (degrees) as measured on the bench")
+    ap.add_argument("--truth", type=_pose, help="beacon direction YAW,PITCH (degrees) as measured on the bench; write --truth=-30,25 for negatives")
     ap.add_argument("--sigma-deg", type=float, default=None, help="ring likelihood σ, degrees (bayes-ring, elfes)")
     ap.add_argument("--oor", type=_pose, default=None, metavar="A,B",
                     help="EIM out-of-range semi-axes, degrees (paper: 45,36 or 50,50; default: the model's)")
@@ -236,7 +236,6 @@ def _trial(a: argparse.Namespace) -> int:
     model = load_model(a.model)
     grid = Grid()
     if a.truth is not None:
-        lo, hi = grid.extent_deg()[0], grid.extent_deg()[1]
         if not all(-50.0 <= v <= 50.0 for v in a.truth):
             raise ValueError(f"--truth {list(a.truth)} is outside the ±50° workspace")
     poses = load_plan(a.plan, grid)
@@ -333,12 +332,12 @@ def format_tables(t1: list[dict], t2: list[dict]) -> str:
         return f"({v[0]:.0f}°, {v[1]:.0f}°)" if v else "—"
 
     lines = ["Table 1. Elliptical Intersection trials.",
-             f"{'Trial':10s} {'Method':8s} {'Actual position (θ, φ)':30s} {'Cluster center (θ, φ)':22s} {'Out-of-range offsets':20s}"]
+             f"{'Trial':12s} {'Method':8s} {'Actual position (θ, φ)':30s} {'Cluster center (θ, φ)':22s} {'Out-of-range offsets':20s}"]
     for r in t1:
         actual = f"{deg(r['actual_deg'])} = cell {tuple(r['actual_cell'])}" if r["actual_cell"] else "—"
         cc = deg(r["cluster_deg"]) if r["status"] == "ok" else "insufficient"
         oor = f"a = {r['oor_axes'][0]:.0f}°, b = {r['oor_axes'][1]:.0f}°" if r["oor_axes"] else "none"
-        lines.append(f"{r['trial']:10s} {r['method']:8s} {actual:30s} {cc:22s} {oor:20s}")
+        lines.append(f"{r['trial']:12s} {r['method']:8s} {actual:30s} {cc:22s} {oor:20s}")
     lines += ["", "Table 2. Bayesian and Elfes trials.",
               f"{'Trial':10s} {'Method':14s} {'Actual cell (θ, φ)':20s} {'Peak cell (θ, φ)':18s}"]
     for r in t2:

@@ -1,0 +1,84 @@
+"""Replicate the paper's Tables 1 and 2 on the mock, with the same commands a bench user types.
+
+    python bench/replicate.py [--out DIR] [--preset bench] [--distance 30]
+
+1. ``seres-hil sweep`` yaw and pitch on the mock, ``seres-hil calibrate`` -> model.json (the paper's model
+   came from 1D sweeps only, so no raster here);
+2. one ``seres-hil trial --log`` per trial of the paper, the beacon placed where the paper placed it (the
+   mock's ``source=``; the operator's ``--truth`` says the same), EIM trials with both out-of-range
+   substitutes (50°/50° and 45°/36°), B-b with half the ring σ of B-c;
+3. ``seres-hil trials table`` prints both tables; ``seres-hil evaluate`` gives the Monte Carlo table.
+Everything lands in ``--out`` (default ``replicate-out/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+EIM_TRIALS = [("I-a", (17, 17)), ("I-b", (0, 0)), ("I-c", (-50, -50)), ("I-d", (-30, 25))]
+CELL = 4.2
+GRID_TRIALS = [  # name, beacon cell, method, ring sigma (deg)
+    ("B-a", (16, 16), "bayes-ring", 8.4),
+    ("B-b", (12, 12), "bayes-ring", 4.2),
+    ("B-c", (12, 12), "bayes-ring", 8.4),
+    ("B-d", (16, 16), "bayes-ring", 8.4),
+    ("E-a", (12, 12), "elfes", 8.4),
+    ("E-b", (0, 0), "elfes", 8.4),
+]
+
+
+def run(*args: str) -> str:
+    r = subprocess.run([sys.executable, "-m", "seres_hil", *args], capture_output=True, text=True, cwd=ROOT)
+    if r.returncode != 0:
+        raise SystemExit(f"seres-hil {' '.join(args)} failed:\n{r.stderr}")
+    return r.stdout
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="replicate-out")
+    ap.add_argument("--preset", default="bench")
+    ap.add_argument("--distance", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=1)
+    a = ap.parse_args()
+    out = (ROOT / a.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    base = f"mock://?preset={a.preset}&time_scale=0&distance={a.distance}"
+    for axis in ("yaw", "pitch"):
+        f = out / f"{axis}.jsonl"
+        f.unlink(missing_ok=True)
+        run("sweep", "--port", f"{base}&seed={a.seed}", "--axis", axis, "--out", str(f), "--distance",
+            str(a.distance), "--no-progress")
+    model = out / "model.json"
+    run("calibrate", str(out / "yaw.jsonl"), str(out / "pitch.jsonl"), "-o", str(model))
+    log = out / "trials.jsonl"
+    log.unlink(missing_ok=True)
+    seed = a.seed + 100
+    for name, (y, p) in EIM_TRIALS:
+        for oor in ("50,50", "45,36"):
+            seed += 1
+            run("trial", "--port", f"{base}&seed={seed}&source={y},{p}", "--model", str(model), "--method", "eim",
+                f"--truth={y},{p}", "--oor", oor, "--name", f"{name} ({oor.replace(',', '/')})", "--log", str(log))
+    for name, (i, j), method, sigma in GRID_TRIALS:
+        y, p = round((i - 12) * CELL, 2), round((j - 12) * CELL, 2)
+        y, p = max(min(y, 50.0), -50.0), max(min(p, 50.0), -50.0)
+        seed += 1
+        run("trial", "--port", f"{base}&seed={seed}&source={y},{p}", "--model", str(model), "--method", method,
+            f"--truth={y},{p}", "--sigma-deg", str(sigma), "--name", name, "--log", str(log))
+    tables = run("trials", "table", str(log))
+    (out / "tables.txt").write_text(tables)
+    print(tables)
+    mc = run("evaluate", "--preset", a.preset, "--trials", "1000", "--seed", str(a.seed), "--model", str(model),
+             "--plot", str(out / "errors.png"))
+    (out / "montecarlo.txt").write_text(mc)
+    print(mc)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
