@@ -60,12 +60,12 @@ def test_garbage_then_delimiter_never_swallows_the_next_frame(msg, seq, garbage)
     assert isinstance(items[-1], p.Frame) and items[-1].msg == msg
 
 
-def fuzz_stream(n_frames: int, seed: int) -> tuple[bytes, int, list[tuple[int, m.Message]]]:
+def fuzz_stream(n_frames: int, seed: int, exclude: tuple[type, ...] = ()) -> tuple[bytes, int, list[tuple[int, m.Message]]]:
     """A stream of ``n_frames`` delimited runs: valid, bit-flipped, truncated, spliced and random ones."""
     rng = random.Random(seed)
     out = bytearray()
     good: list[tuple[int, m.Message]] = []
-    classes = list(m.MESSAGES)
+    classes = [c for c in m.MESSAGES if c not in exclude]
     for _ in range(n_frames):
         cls = rng.choice(classes)
         vals = [rng.randint(*RANGES[c]) for _, c in cls.LAYOUT]
