@@ -300,8 +300,21 @@ def trials_main(argv: list[str]) -> int:
     except DataFileError as e:
         print(f"seres-hil trials: {e}", file=sys.stderr)
         return 2
-    trials = [r for r in res.records if r["record"] == "trial"]
-    t1, t2 = tables(trials)
+    trials = []
+    for lineno, r in enumerate(res.records, start=1):
+        if r["record"] != "trial":
+            continue
+        if not isinstance(r.get("methods"), dict) or not all(isinstance(v, dict) for v in r["methods"].values()):
+            print(f"seres-hil trials: {a.log}:{lineno}: trial record field 'methods' is not an object of "
+                  "per-method results", file=sys.stderr)
+            return 2
+        trials.append((lineno, r))
+    try:
+        t1, t2 = tables([r for _, r in trials])
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        print(f"seres-hil trials: {a.log}: a trial record has a malformed field ({type(e).__name__}: {e})",
+              file=sys.stderr)
+        return 2
     if a.json:
         print(json.dumps({"table1": t1, "table2": t2}))
     else:

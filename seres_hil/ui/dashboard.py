@@ -104,10 +104,10 @@ class Dashboard:
         pts, _ = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, v, HEAT_SUB)
         self.tiles.points = pts.astype(np.float32)
         edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
-        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg / 2 if v == "sphere" else 2 * L), (150, 152, 165),
+        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg if v == "sphere" else 2 * L), (150, 152, 165),
                              thickness=LINE_TH["cell"], thickness_units="screen")
         degs = np.arange(-50.0, 50.1, 10.0)
-        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=2.5 if v == "sphere" else 100.0),
+        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=5.0 if v == "sphere" else 100.0),
                              (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen")
         # few labels: each costs start-up time in the browser (text rendering)
         for d, yname, pname in ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°")):
