@@ -44,14 +44,6 @@ def _open(args: argparse.Namespace) -> Module:
     return Module(_port(args), timeout=args.timeout, retries=args.retries).open()
 
 
-def _pose(text: str) -> tuple[float, float]:
-    try:
-        y, p = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
-    return y, p
-
-
 # --- commands -----------------------------------------------------------------------------------------
 def cmd_ports(args: argparse.Namespace) -> int:
     ports = available_ports()

@@ -15,20 +15,11 @@ import signal
 import sys
 from pathlib import Path
 
+from .argtypes import pose
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
 from .link import LinkError, Module
 from .plans import SweepPlan
 from .runner import Progress, RunSetup, SweepRunner, seed_from_port
-
-
-def _pose(text: str) -> tuple[float, float]:
-    try:
-        y, p = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
-    if not (math.isfinite(y) and math.isfinite(p)):
-        raise argparse.ArgumentTypeError(f"beacon direction must be finite, got {text!r}")
-    return y, p
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or URL (default $SERES_PORT)")
     ap.add_argument("--axis", choices=("yaw", "pitch", "raster"), required=True, help="what to sweep")
     ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
-    ap.add_argument("--beacon", type=_pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
+    ap.add_argument("--beacon", type=pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
     ap.add_argument("--distance", type=float, default=30.0, help="beacon distance, cm (default 30)")
     ap.add_argument("--start", type=float, default=-50.0, help="1D sweep start, deg (default −50)")
     ap.add_argument("--stop", type=float, default=50.0, help="1D sweep stop, deg (default +50)")

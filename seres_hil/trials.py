@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .argtypes import pose
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
 from .link import LinkError, Module
@@ -176,14 +177,6 @@ def expand_methods(spec: str) -> list[str]:
 
 
 # --- CLI ------------------------------------------------------------------------------------------------
-def _pose(text: str) -> tuple[float, float]:
-    try:
-        y, p = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
-    return y, p
-
-
 def trial_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="seres-hil trial",
@@ -195,9 +188,9 @@ def trial_parser() -> argparse.ArgumentParser:
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
     ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)) or a JSON file")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per pose, 1..28 (default 8)")
-    ap.add_argument("--truth", type=_pose, help="beacon direction YAW,PITCH (degrees) as measured on the bench; write --truth=-30,25 for negatives")
+    ap.add_argument("--truth", type=pose, help="beacon direction YAW,PITCH (degrees) as measured on the bench; write --truth=-30,25 for negatives")
     ap.add_argument("--sigma-deg", type=float, default=None, help="ring likelihood σ, degrees (bayes-ring, elfes)")
-    ap.add_argument("--oor", type=_pose, default=None, metavar="A,B",
+    ap.add_argument("--oor", type=pose, default=None, metavar="A,B",
                     help="EIM out-of-range semi-axes, degrees (paper: 45,36 or 50,50; default: the model's)")
     ap.add_argument("--name", default="", help="trial name for the log and tables (e.g. B-a)")
     ap.add_argument("--log", help="append the trial to this JSON Lines trials log")

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+from lobe_model import LobeModel as _Lobe
 import pytest
 
 from seres_hil.grid import Grid
@@ -26,31 +27,11 @@ SOLVERS = ("companion", "closed", "newton")
 from seres_hil.localize.eim import eim
 
 
-class LobeModel:
-    """Analytic anisotropic lobe: counts = base + peak * max(0, 1 - (dy/ay)^2 - (dp/ap)^2).
-
-    Its iso-brightness contours are exactly the axis-parallel ellipses EIM assumes, so `offsets`
-    inverts it exactly: a = ay * sqrt(1 - f), b = ap * sqrt(1 - f), f = (counts - base) / peak."""
+class LobeModel(_Lobe):
+    """The analytic lobe (tests/lobe_model.py) with the paper's widths: 45° yaw, 36° pitch."""
 
     def __init__(self, ay=45.0, ap=36.0, base=2.0, peak=600.0, floor=6.0, sat_frac=0.999):
-        self.ay, self.ap, self.base, self.peak = ay, ap, base, peak
-        self.floor_counts = floor
-        self.saturation_counts = base + sat_frac * peak
-        self.adc_max = 1023
-
-    def brightness(self, dyaw_deg, dpitch_deg):
-        f = 1.0 - (np.asarray(dyaw_deg) / self.ay) ** 2 - (np.asarray(dpitch_deg) / self.ap) ** 2
-        return self.base + self.peak * np.maximum(f, 0.0)
-
-    def sigma(self, counts):
-        return 1.0 + 0.01 * np.asarray(counts, dtype=float)
-
-    def offsets(self, counts):
-        c = np.asarray(counts, dtype=float)
-        f = np.clip((c - self.base) / self.peak, 0.0, 1.0)
-        oor = c <= self.floor_counts
-        r = np.where(oor, 1.0, np.where(c >= self.saturation_counts, 0.0, np.sqrt(1.0 - f)))
-        return self.ay * r, self.ap * r, oor
+        super().__init__(ay, ap, base, peak, floor, sat_frac)
 
 
 def on_ellipse(pts, e, tol=1e-9):
