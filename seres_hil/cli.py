@@ -41,7 +41,7 @@ def _port(args: argparse.Namespace) -> str:
 
 
 def _open(args: argparse.Namespace) -> Module:
-    return Module(_port(args), timeout=args.timeout, retries=args.retries).open()
+    return Module(_port(args), timeout=args.timeout, retries=args.retries, capture=args.capture).open()
 
 
 # --- commands -----------------------------------------------------------------------------------------
@@ -188,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--port", help="device path or pyserial URL (default: $SERES_PORT)")
             sp.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s (default 0.25)")
             sp.add_argument("--retries", type=int, default=3, help="re-sends of idempotent requests (default 3)")
+            sp.add_argument("--capture", metavar="FILE", help="append every byte received to FILE (see monitor)")
         return sp
 
     add("ports", cmd_ports, "list the serial ports that exist", port=False)

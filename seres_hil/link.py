@@ -179,6 +179,7 @@ class Module:
     timeout in seconds (motion and sampling time are added per request). ``retries``: re-sends of idempotent
     requests. ``reconnect_s``: how long to wait for a port that went away to come back (0 = fail at once).
     ``port_provider``: called with the old port when the port stays away, may return a new path.
+    ``capture``: a file to which every received byte is appended, for ``seres-hil monitor`` and replay tests.
     """
 
     def __init__(
@@ -189,6 +190,7 @@ class Module:
         baudrate: int = 115200,
         reconnect_s: float = 0.0,
         port_provider: Callable[[str], str | None] | None = None,
+        capture: str | None = None,
     ):
         self.port = port
         self.timeout = timeout
@@ -196,6 +198,8 @@ class Module:
         self.baudrate = baudrate
         self.reconnect_s = reconnect_s
         self.port_provider = port_provider
+        self.capture = capture  # append every received byte to this file (replay with `seres-hil monitor`)
+        self._capture_fh = None
         self.counters = LinkCounters()
         self.identity: Identity | None = None
         self.speed_cdeg_s = DEFAULT_SPEED_CDEG_S
@@ -221,6 +225,9 @@ class Module:
         return self
 
     def close(self) -> None:
+        if self._capture_fh is not None:
+            self._capture_fh.close()
+            self._capture_fh = None
         if self._ser is not None:
             try:
                 self._ser.close()
@@ -281,6 +288,10 @@ class Module:
             chunk = self._read_chunk()
             if not chunk:
                 continue
+            if self.capture:
+                if self._capture_fh is None:
+                    self._capture_fh = open(self.capture, "ab", buffering=0)
+                self._capture_fh.write(chunk)
             for item in self._dec.feed(chunk):
                 if isinstance(item, p.FrameError):
                     if item.reason == "crc":

@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
     ap.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s")
     ap.add_argument("--reconnect-s", type=float, default=10.0, help="wait this long for a lost port to return")
+    ap.add_argument("--capture", metavar="FILE", help="append every byte received to FILE (seres-hil monitor FILE)")
     return ap
 
 
@@ -118,7 +119,7 @@ def _run(a: argparse.Namespace) -> int:
         print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
         return 0
 
-    with Module(a.port, timeout=a.timeout, reconnect_s=a.reconnect_s) as mod:
+    with Module(a.port, timeout=a.timeout, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
         if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
             raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
         ident = mod.identity

@@ -161,3 +161,24 @@ def test_cli_exit_codes_and_json(mock_port):
     assert r.returncode == 0 and len(json.loads(r.stdout)["samples"]) == 4
     r = run("ping", "-c", "20", "--port", mock_port, "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["count"] == 20
+
+
+def test_capture_and_monitor_replay(tmp_path):
+    cap = tmp_path / "rx.bin"
+    out = tmp_path / "yaw.jsonl"
+    r = subprocess.run([sys.executable, "-m", "seres_hil", "sweep", "--port", "mock://?preset=ideal&time_scale=0",
+                        "--axis", "yaw", "--step", "2", "--out", str(out), "--capture", str(cap), "--no-progress"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    with open(cap, "ab") as fh:
+        fh.write(b"\x13\x37 line noise \x00")  # replay must count it and carry on
+    r = subprocess.run([sys.executable, "-m", "seres_hil", "monitor", str(cap), "--json"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    samples = [f for f in d["frames"] if f.get("type") == "Sample"]
+    assert [f["fields"]["index"] for f in samples] == list(range(51))
+    assert any(f.get("type") == "Done" for f in d["frames"]) and d["counts"]["cobs"] + d["counts"]["short"] >= 1
+    text = subprocess.run([sys.executable, "-m", "seres_hil", "monitor", str(cap)], capture_output=True, text=True,
+                          timeout=60).stdout
+    assert "Sample" in text and "index=50" in text
