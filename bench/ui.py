@@ -98,7 +98,7 @@ def first_paint(browser, runs: int) -> dict:
             "first_paint_runs_s": [round(r[2], 3) for r in out]}
 
 
-def belief_updates(browser, seconds: float, rate: float) -> dict:
+def belief_updates(browser, seconds: float, rate: float, viewport: tuple[int, int] = (1280, 800)) -> dict:
     import viser
 
     from seres_hil.grid import Grid
@@ -109,7 +109,7 @@ def belief_updates(browser, seconds: float, rate: float) -> dict:
     with contextlib.redirect_stdout(io.StringIO()):
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     dash = Dashboard(server, Session())
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
     try:
         page.goto(f"http://127.0.0.1:{server.get_port()}/")
         page.get_by_text("Connected", exact=True).wait_for(timeout=30000)
@@ -206,8 +206,12 @@ def main() -> int:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         try:
             res = {**belief_updates(browser, a.seconds, a.rate), **first_paint(browser, a.runs)}
+            small = belief_updates(browser, a.seconds, a.rate, (640, 400))
+            res["small_viewport_640x400"] = {k: small[k] for k in ("belief_updates_per_s", "lag_ms_last_fifth_median",
+                                                                  "max_applied_per_s")}
         finally:
             browser.close()
+    res["viewport"] = "1280x800"
     res["targets"] = {"belief_updates_per_s": ">= 20 with lag not growing", "first_paint_s": "<= 3"}
     res["note"] = ("headless chromium with software WebGL (SwiftShader); 'applied' = the page's DOM shows the "
                    "update's sequence number, sent in the same viser message window as its colours")

@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples: seres-hil demo  (then open the printed URL);  seres-hil demo --headless --json "
         "--seed 3  (what CI runs).",
     )
-    ap.add_argument("--source", type=_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from --seed)")
+    ap.add_argument("--source", type=_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
+                    "--seed); write --source=-20,10 when the yaw is negative")
     ap.add_argument("--seed", type=int, help="seed of the mock's noise and of the drawn beacon (default: random, "
                     "printed)")
     ap.add_argument("--preset", default="bench", choices=("bench", "ideal"), help="mock preset (default bench)")

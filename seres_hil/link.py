@@ -333,7 +333,13 @@ class Module:
     def request(self, msg: m.Message, extra_s: float = 0.0, reply: tuple[type, ...] | None = None) -> m.Message:
         """Send one request and return its reply. Idempotent requests are retried; ERROR raises."""
         with self._lock:
-            return self._with_reconnect(lambda: self._request_once(msg, extra_s, reply))
+            out = self._with_reconnect(lambda: self._request_once(msg, extra_s, reply))
+            if self._reset_flag and not isinstance(msg, m.HelloRequest):
+                # the module rebooted meanwhile (unsolicited HELLO): handshake again and restore our settings
+                self._reset_flag = False
+                self.hello()
+                self._restore_config()
+            return out
 
     def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None) -> m.Message:
         if self._ser is None:
@@ -347,7 +353,8 @@ class Module:
             self._send(msg, seq)
             deadline = time.monotonic() + self.timeout + extra_s
             while (frame := self._poll(deadline)) is not None:
-                if frame.seq != seq or isinstance(frame.msg, (m.Sample, m.Done)) and not (reply and type(frame.msg) in reply):
+                stream_frame = isinstance(frame.msg, (m.Sample, m.Done)) and not (reply and type(frame.msg) in reply)
+                if frame.seq != seq or stream_frame:
                     self.counters.stale_frames += frame.seq != 0
                     continue
                 if isinstance(frame.msg, m.Error):

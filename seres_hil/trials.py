@@ -150,7 +150,16 @@ def summarize(name: str, result: Any, grid: Grid, truth: tuple[float, float] | N
         tc = grid.deg_to_cell(*truth)
         ec = d["peak_cell"] if name in GRID_METHODS else grid.deg_to_cell(*e)
         d["error_cells"] = int(max(abs(int(ec[0]) - int(tc[0])), abs(int(ec[1]) - int(tc[1]))))
+    if truth is not None:
+        d["verdict"] = verdict(d["error_cells"])
     return d
+
+
+def verdict(error_cells: int | None, pass_cells: int = 1, marginal_cells: int = 2) -> str:
+    """PASS within ``pass_cells`` of the truth, MARGINAL within ``marginal_cells``, else FAIL (or no estimate)."""
+    if error_cells is None:
+        return "FAIL"
+    return "PASS" if error_cells <= pass_cells else "MARGINAL" if error_cells <= marginal_cells else "FAIL"
 
 
 def detail(name: str, result: Any) -> dict:
@@ -271,13 +280,14 @@ def format_trial(out: dict) -> str:
         lines.append(f"truth: ({out['truth_deg'][0]:+.1f}°, {out['truth_deg'][1]:+.1f}°) = cell {tuple(out['truth_cell'])}")
     for r in out["readings"]:
         lines.append(f"  pose ({r['pose'][0]:+6.1f}°, {r['pose'][1]:+6.1f}°): mean {r['mean']:7.2f} counts")
-    lines.append(f"{'method':14s} {'status':12s} {'estimate (deg)':>18s} {'peak cell':>10s} {'err deg':>8s} {'err cells':>9s}")
+    lines.append(f"{'method':14s} {'status':12s} {'estimate (deg)':>18s} {'peak cell':>10s} {'err deg':>8s} "
+                 f"{'err cells':>9s} {'verdict':>8s}")
     for n, d in out["methods"].items():
         est = f"({d['estimate_deg'][0]:+.1f}, {d['estimate_deg'][1]:+.1f})" if d["estimate_deg"] else "—"
         pc = f"{tuple(d['peak_cell'])}" if "peak_cell" in d else ""
         ed = f"{d['error_deg']:.1f}" if d["error_deg"] is not None else ""
         ec = f"{d['error_cells']}" if d["error_cells"] is not None else ""
-        lines.append(f"{n:14s} {d['status']:12s} {est:>18s} {pc:>10s} {ed:>8s} {ec:>9s}")
+        lines.append(f"{n:14s} {d['status']:12s} {est:>18s} {pc:>10s} {ed:>8s} {ec:>9s} {d.get('verdict', ''):>8s}")
     return "\n".join(lines)
 
 

@@ -39,6 +39,7 @@ def test_trial_all_methods_json_and_log(model, tmp_path):
     for name in ("bayes-ring", "bayes-forward"):
         m = d["methods"][name]
         assert m["status"] == "ok" and m["error_cells"] <= 2 and len(m["peak_cell"]) == 2
+        assert m["verdict"] == ("PASS" if m["error_cells"] <= 1 else "MARGINAL")
     eim = d["methods"]["eim"]
     assert eim["status"] in ("ok", "insufficient")
     assert (eim["estimate_deg"] is None) == (eim["status"] == "insufficient")

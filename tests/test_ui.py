@@ -50,7 +50,8 @@ def test_projection_puts_east_right_and_up_up():
     assert np.allclose(geo.project(90, 0, "sphere"), [0, 1, 0])  # +yaw (east) is +y: right, seen from +x
     assert np.allclose(geo.project(0, 90, "sphere"), [0, 0, 1])
     assert np.allclose(np.linalg.norm(geo.project([10, -40], [20, 45], "sphere", 0.1), axis=-1), 1.1)
-    assert np.allclose(geo.project(45, -30, "flat"), [1, math.radians(45), math.radians(-30)])
+    assert np.allclose(geo.project(45, -30, "flat"), [1, geo.FLAT_SCALE * math.radians(45),
+                                                      geo.FLAT_SCALE * math.radians(-30)])
     with pytest.raises(ValueError):
         geo.project(0, 0, "mercator")
 
@@ -64,16 +65,16 @@ def test_cell_points_cover_every_cell_in_grid_order():
     # cell (i_yaw=16, i_pitch=16) owns points 16*24+16 .. (+16): their mean is the cell centre
     k = (16 * 24 + 16) * 16
     c = pts[k:k + 16].mean(axis=0)
-    assert np.allclose(c[1:], np.radians(g.cell_to_deg(16, 16)), atol=1e-9)
-    assert size > math.radians(4.2) / 4  # neighbouring points overlap: no gaps
+    assert np.allclose(c[1:], geo.FLAT_SCALE * np.radians(g.cell_to_deg(16, 16)), atol=1e-9)
+    assert size > geo.FLAT_SCALE * math.radians(4.2) / 4  # neighbouring points overlap: no gaps
 
 
 def test_ellipse_segments_lie_on_the_ellipse_and_are_clipped():
     segs = geo.ellipse_segments(np.array([[0.0, 0.0, 20.0, 10.0], [40.0, 0.0, 30.0, 30.0], [0, 0, 0, 0]]),
                                 "flat", 0.0, 50.4)
-    pts = np.degrees(segs[0].reshape(-1, 3)[:, 1:])
+    pts = np.degrees(segs[0].reshape(-1, 3)[:, 1:] / geo.FLAT_SCALE)
     assert np.allclose((pts[:, 0] / 20.0) ** 2 + (pts[:, 1] / 10.0) ** 2, 1.0, atol=1e-9)
-    far = np.degrees(segs[1].reshape(-1, 3)[:, 1:])
+    far = np.degrees(segs[1].reshape(-1, 3)[:, 1:] / geo.FLAT_SCALE)
     assert len(far) and far[:, 0].max() <= 50.4  # the part beyond the workspace edge is dropped
     assert len(segs[2]) == 0
 
@@ -127,6 +128,18 @@ def test_one_run_at_a_time_and_abort_parks_the_servos(slow_mock):
     refused = s.calibrate(["pitch"])
     assert refused is not None and refused.startswith("Busy: calibrate yaw is running")
     assert s.connect(url).startswith("Busy:")
+    s.pause()  # holds between points at the current pose...
+    time.sleep(0.3)
+    n = len(s.cal_points["yaw"])
+    time.sleep(0.5)
+    assert len(s.cal_points["yaw"]) == n and s.run_state()["paused"]
+    s.resume()  # ...and continues from the next point
+    deadline = time.monotonic() + 10
+    while len(s.cal_points["yaw"]) <= n + 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert len(s.cal_points["yaw"]) > n + 1
+    idx = [r["index"] for r in s.cal_points["yaw"]]
+    assert idx == list(range(len(idx)))  # every point once, in order, across the pause
     s.abort()
     assert s.wait(10.0)
     assert s.last_status == "calibrate yaw: sweep yaw aborted"
@@ -136,6 +149,30 @@ def test_one_run_at_a_time_and_abort_parks_the_servos(slow_mock):
     t = dev.truth()  # the test may look at the mock's truth: the servos really are parked
     assert abs(t["true_yaw_deg"]) < 1.0 and abs(t["true_pitch_deg"]) < 1.0
     s.close()
+
+
+def test_operator_prompt_waits_for_continue_and_cancel_aborts():
+    s = Session(auto_prompts=False)
+    prompts = []
+    s.on(lambda ev, d: prompts.append(d["text"]) if ev == "prompt" else None)
+    done = []
+    assert s.submit("job", lambda: (s.operator_prompt("Place the beacon at 0°, 0°", {"beacon": (0, 0)}),
+                                    done.append(1), "ok")[-1]) is None
+    deadline = time.monotonic() + 5
+    while not prompts and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert prompts == ["Place the beacon at 0°, 0°"] and s.run_state()["prompt"] and not done
+    s.answer_prompt(True)
+    assert s.wait(5) and done == [1] and s.last_status == "job: ok"
+    assert s.submit("job2", lambda: (s.operator_prompt("again"), done.append(2), "ok")[-1]) is None
+    time.sleep(0.2)
+    s.answer_prompt(False)  # Cancel
+    assert s.wait(5) and done == [1] and s.last_status == "job2: aborted"
+    acted = []
+    s2 = Session(auto_prompts=True)  # on a mock: no person; the stand-in gets the action
+    s2.auto_operator = acted.append
+    s2.operator_prompt("Place the beacon at 0°, 0°", {"beacon": (0.0, 0.0)})
+    assert acted == [{"beacon": (0.0, 0.0)}]
 
 
 def test_trial_refusals_name_the_problem():

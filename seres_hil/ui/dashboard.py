@@ -207,17 +207,20 @@ class Dashboard:
                 if name not in tr.results:
                     sc.remove_by_name(f"/trial/estimates/{name}")
                     sc.remove_by_name(f"/trial/estimates/{name}_label")
+            at: dict[tuple[float, float], list[str]] = {}  # one label for methods that agree
             for name, r in tr.results.items():
                 est = r.estimate_deg
                 ok = est is not None and r.status == "ok"
+                sc.remove_by_name(f"/trial/estimates/{name}_label")
                 if not ok:
                     sc.remove_by_name(f"/trial/estimates/{name}")
-                    sc.remove_by_name(f"/trial/estimates/{name}_label")
                     continue
                 self._points(f"/trial/estimates/{name}", np.asarray(est)[None, :], METHOD_COLORS.get(name, (0, 0, 0)),
                              0.04, 0.035, shape="diamond")
-                sc.add_label(f"/trial/estimates/{name}_label", name,
-                             position=tuple(geo.project(est[0], est[1], v, 0.035)), anchor="top-left")
+                at.setdefault((round(float(est[0]), 1), round(float(est[1]), 1)), []).append(name)
+            for (ey, ep), names in at.items():
+                sc.add_label(f"/trial/estimates/{names[0]}_label", ", ".join(names),
+                             position=tuple(geo.project(ey, ep, v, 0.035)), anchor="top-left")
             if tr.truth is not None:
                 self._points("/trial/truth", np.asarray(tr.truth)[None, :], (0, 0, 0), 0.022, 0.04, shape="circle")
             else:
@@ -444,6 +447,11 @@ class Dashboard:
             with self._lock:
                 self.view = "sphere" if proj.value.startswith("spher") else "flat"
             self._draw_static()
+            z = 0.35 if self.view == "sphere" else 0.0  # the flat map is seen head-on
+            self.server.initial_camera.position = (3.4, 0.3, z)
+            for c in self.server.get_clients().values():
+                c.camera.position = (3.4, 0.3, z)
+                c.camera.look_at = (0.8, 0.3, 0.0)
 
         @heat.on_update
         def _(_e: viser.GuiEvent) -> None:

@@ -6,8 +6,8 @@ the detector, mapped onto the 24 × 24 grid of 4.2° cells. A direction (yaw θ,
 * ``"sphere"``: on the unit sphere, ``(cos φ cos θ, cos φ sin θ, sin φ)`` — the detector sits at the origin
   and looks along +x; +yaw (east) is +y, +pitch (up) is +z. The camera looks at the section from outside
   (from +x), so east is on the right and up is up, as on the flat map;
-* ``"flat"``: on the plane x = 1 tangent at (0°, 0°), with y = θ and z = φ in radians (an equirectangular
-  map of the same section).
+* ``"flat"``: on the plane x = 1 tangent at (0°, 0°), with y = s·θ and z = s·φ, θ and φ in radians and
+  s = ``FLAT_SCALE`` (an equirectangular map of the same section, scaled to fit the same camera view).
 
 ``lift`` moves a drawing toward the viewer (radially on the sphere, along +x on the plane) so that grid
 lines and markers sit above the heat map.
@@ -22,6 +22,7 @@ import numpy as np
 
 View = Literal["sphere", "flat"]
 RADIUS = 1.0
+FLAT_SCALE = 0.8
 
 # matplotlib's viridis at 9 stops (0, 1/8, ..., 1), sRGB 0..255
 _VIRIDIS = np.array([[68, 1, 84], [71, 45, 123], [59, 82, 139], [44, 114, 142], [33, 145, 140],
@@ -38,7 +39,7 @@ def project(yaw_deg: np.ndarray | float, pitch_deg: np.ndarray | float, view: Vi
         r = RADIUS + lift
         return np.stack([r * np.cos(p) * np.cos(y), r * np.cos(p) * np.sin(y), r * np.sin(p)], axis=-1)
     if view == "flat":
-        return np.stack([np.full(y.shape, RADIUS + lift), RADIUS * y, RADIUS * p], axis=-1)
+        return np.stack([np.full(y.shape, RADIUS + lift), FLAT_SCALE * y, FLAT_SCALE * p], axis=-1)
     raise ValueError(f"view {view!r} is not 'sphere' or 'flat'")
 
 
@@ -101,7 +102,7 @@ def cell_points(yaw_centres: np.ndarray, pitch_centres: np.ndarray, cell_deg: fl
     fy, fp = np.meshgrid(f, f, indexing="ij")
     ys = (yy.ravel()[:, None] + cell_deg * fy.ravel()[None, :]).ravel()
     ps = (pp.ravel()[:, None] + cell_deg * fp.ravel()[None, :]).ravel()
-    size = math.radians(cell_deg) * RADIUS / sub * 1.15
+    size = math.radians(cell_deg) * (RADIUS if view == "sphere" else FLAT_SCALE) / sub * 1.15
     return project(ys, ps, view, lift), size
 
 
