@@ -20,6 +20,9 @@ in software (SwiftShader) here, so frame times are a pessimistic bound for a des
   the start and the end of the run — a growing backlog shows as a growing lag or a falling applied count.
   Then flat out (as fast as Python can push): ``max_applied_per_s`` and ``max_pushed_per_s``; viser
   replaces a not-yet-sent update by a newer one, so flat out the page skips updates instead of queueing.
+  ``no_webgl_control_applied_per_s``: the sequence number alone at ``--rate``, no map change — the same path
+  (server, websocket, message handling, DOM) without a WebGL redraw; when it keeps up and the map does not,
+  the software renderer's frame time is the limit.
 """
 
 from __future__ import annotations
@@ -57,6 +60,18 @@ DRAWN_JS = """() => {
   return dark / (w * h) > 0.10;
 }"""
 
+RED_JS = """() => {
+  const c = Array.from(document.querySelectorAll('canvas')).find(c => c.width > 0);
+  const o = document.createElement('canvas');
+  o.width = 96; o.height = 60;
+  const g = o.getContext('2d');
+  g.drawImage(c, 0, 0, c.width * 0.66, c.height, 0, 0, 96, 60);
+  const d = g.getImageData(0, 0, 96, 60).data;
+  let r = 0;
+  for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 200 && d[i] > 200 && d[i + 1] < 60 && d[i + 2] < 60) r++;
+  return r / (96 * 60);
+}"""
+
 OBSERVER_JS = """() => {
   window.__applied = [];
   let last = -1;
@@ -84,7 +99,7 @@ def first_paint(browser, runs: int) -> dict:
             url = json.loads(proc.stdout.readline())["url"]
             t_url = time.perf_counter() - t0
             page.goto(url)
-            page.get_by_text("Connected", exact=True).wait_for(timeout=30000)
+            page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
             t_conn = time.perf_counter() - t0
             page.wait_for_function(DRAWN_JS, polling=50, timeout=30000)
             t_drawn = time.perf_counter() - t0
@@ -112,7 +127,7 @@ def belief_updates(browser, seconds: float, rate: float, viewport: tuple[int, in
     page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
     try:
         page.goto(f"http://127.0.0.1:{server.get_port()}/")
-        page.get_by_text("Connected", exact=True).wait_for(timeout=30000)
+        page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
         page.wait_for_function(DRAWN_JS, polling=50, timeout=30000)
         time.sleep(1.0)
         page.evaluate(OBSERVER_JS)
@@ -173,13 +188,23 @@ def belief_updates(browser, seconds: float, rate: float, viewport: tuple[int, in
         pushed[seq] = time.perf_counter()
         page.wait_for_function(f"document.querySelector('#seres-belief-seq').dataset.seq == '{seq}'", timeout=30000)
         time.sleep(0.5)
-        red = page.evaluate("""() => { const c = Array.from(document.querySelectorAll('canvas')).find(c => c.width > 0); const o = document.createElement('canvas');
-            o.width = 96; o.height = 60; const g = o.getContext('2d'); g.drawImage(c, 0, 0, c.width * 0.66, c.height, 0, 0, 96, 60);
-            const d = g.getImageData(0, 0, 96, 60).data; let r = 0;
-            for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 200 && d[i] > 200 && d[i + 1] < 60 && d[i + 2] < 60) r++; return r / (96 * 60); }""")
+        red = page.evaluate(RED_JS)
         applied = page.evaluate("window.__applied")
         got = [s for s, _ in applied if s in pushed]
-        flat = {"max_pushed_per_s": round(k / (t_end - t_start), 1),
+        # 3) control: the same pipeline (server, websocket, message handling, DOM) without a WebGL redraw — the
+        # sequence number alone, offered at the same rate
+        page.evaluate("window.__applied = []")
+        base = seq + 1
+        t0 = time.perf_counter()
+        for j in range(n):
+            while (dt := t0 + j / rate - time.perf_counter()) > 0:
+                time.sleep(min(dt, 0.005))
+            dash.belief_seq_html.content = dash._seq_html(base + j, "bench control")
+        t1 = time.perf_counter()
+        time.sleep(1.0)
+        ctrl = [s_ for s_, _ in page.evaluate("window.__applied") if s_ >= base]
+        flat = {"no_webgl_control_applied_per_s": round(len(ctrl) / (t1 - t0), 2),
+                "max_pushed_per_s": round(k / (t_end - t_start), 1),
                 "max_applied_per_s": round(len(got) / (t_end - t_start), 1),
                 "last_update_drawn_red_fraction": round(red, 3)}
         return {**offered, **flat}
@@ -207,8 +232,8 @@ def main() -> int:
         try:
             res = {**belief_updates(browser, a.seconds, a.rate), **first_paint(browser, a.runs)}
             small = belief_updates(browser, a.seconds, a.rate, (640, 400))
-            res["small_viewport_640x400"] = {k: small[k] for k in ("belief_updates_per_s", "lag_ms_last_fifth_median",
-                                                                  "max_applied_per_s")}
+            keep = ("belief_updates_per_s", "lag_ms_last_fifth_median", "max_applied_per_s")
+            res["small_viewport_640x400"] = {k: small[k] for k in keep}
         finally:
             browser.close()
     res["viewport"] = "1280x800"

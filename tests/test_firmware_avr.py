@@ -222,7 +222,8 @@ def test_config_keys_and_ranges(client):
 # --- sweeps --------------------------------------------------------------------------------------------------
 def test_sweep_streams_samples_then_done(sim, client):
     set_config(client, m.ConfigKey.SERVO_SPEED, 60000)
-    seq = client.send(m.Sweep(m.Axis.YAW, 0, -1000, 2000, 500, 500, 3, 10, 7))
+    # settle (40 ms) longer than the 20 ms PWM period, so the harness has measured the new pose before sampling
+    seq = client.send(m.Sweep(m.Axis.YAW, 0, -1000, 2000, 500, 500, 3, 40, 7))
     frames = frames_until(client, m.Done, 10.0)
     assert all(f.seq == seq for f in frames)
     samples = [f.msg for f in frames if isinstance(f.msg, m.Sample)]

@@ -10,7 +10,6 @@ import io
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -247,23 +246,31 @@ def _canvas_region(png: bytes) -> np.ndarray:
     return im[:, : int(im.shape[1] * 0.66)]  # left of the control panel
 
 
-@pytest.fixture(scope="module")
-def ui_server(tmp_path_factory):
-    cwd = tmp_path_factory.mktemp("ui")
+def _start_ui(cwd: Path, *extra: str) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "ui", "--port", MOCK_URL, "--http-port", "0",
-                             "--json", "--data-dir", str(cwd / "data")], cwd=cwd, stdout=subprocess.PIPE,
+                             "--json", "--data-dir", str(cwd / "data"), *extra], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if not line:
         proc.kill()
         raise RuntimeError(f"seres-hil ui printed nothing: {proc.stderr.read()}")
-    info = json.loads(line)
-    yield info["url"], cwd
+    return proc, json.loads(line)["url"]
+
+
+def _stop(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:
         proc.wait(10)
     except subprocess.TimeoutExpired:
         proc.kill()
+
+
+@pytest.fixture(scope="module")
+def ui_server(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("ui")
+    proc, url = _start_ui(cwd)
+    yield url, cwd
+    _stop(proc)
 
 
 @pytest.fixture(scope="module")
@@ -282,7 +289,7 @@ def browser():
 def _open(browser, url: str):
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.goto(url)
-    page.get_by_text("Connected", exact=True).wait_for(timeout=20000)  # viser's panel title once the socket is up
+    page.get_by_text("Connected", exact=True).first.wait_for(timeout=20000)  # viser's panel title once the socket is up
     return page
 
 
@@ -362,3 +369,24 @@ def test_invalid_truth_is_refused_with_a_visible_message(ui_server, browser):
     time.sleep(0.5)
     assert page.locator("#seres-results tbody tr").count() == rows  # nothing ran
     page.close()
+
+
+@pytest.mark.browser
+def test_operator_prompt_dialog_holds_the_sweep_until_continue(browser, tmp_path):
+    proc, url = _start_ui(tmp_path, "--bench-prompts")  # prompts shown even on the mock
+    try:
+        page = _open(browser, url)
+        page.get_by_role("tab", name="Calibration").click()
+        page.get_by_role("button", name="Start sweep").click()
+        prompt = page.get_by_text("Place the beacon at 0°, 0°", exact=False)
+        prompt.wait_for(timeout=10000)
+        page.get_by_text("waiting for the operator", exact=False).wait_for(timeout=5000)
+        page.screenshot(path=str(ARTIFACTS / "ui-operator-prompt.png"))
+        time.sleep(0.5)
+        assert page.get_by_text("No sweep yet.").is_visible()  # nothing moved while the dialog is open
+        page.get_by_role("button", name="Continue").click()
+        page.get_by_text("Model: fitted in this session", exact=False).wait_for(timeout=30000)
+        assert prompt.count() == 0  # the dialog closed
+        page.close()
+    finally:
+        _stop(proc)

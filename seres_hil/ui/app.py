@@ -14,7 +14,6 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -63,6 +62,15 @@ def url_of(server: Any, host: str) -> str:
 
 
 def serve_forever(server: Any, session: Any, dash: Any) -> int:
+    """Serve until Ctrl-C or SIGTERM; then abort any run (parking the servos), close the port, stop."""
+    import signal
+    import threading
+
+    def _term(_sig: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _term)
     try:
         while True:
             time.sleep(0.5)
@@ -103,6 +111,12 @@ def ui_main(argv: list[str]) -> int:
         return 2
     session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts)
     dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
+
+    def to_console(event: str, data: dict) -> None:  # errors also go to the terminal, not only to open pages
+        if event == "message" and data.get("level") in ("error", "warning"):
+            print(f"seres-hil ui: {data['level']}: {data['text']}", file=sys.stderr, flush=True)
+
+    session.on(to_console)
     if device is not None:
         from .mockpanel import MockPanel
 
@@ -121,7 +135,8 @@ def ui_main(argv: list[str]) -> int:
 
         print(json.dumps({"url": url, "port": port}), flush=True)
     else:
-        print(f"seres-hil ui: serving {url}  (Ctrl-C to stop)", flush=True)
+        where = "" if a.host in LOOPBACK else f"; bound to {a.host}, so other machines can reach it too"
+        print(f"seres-hil ui: serving {url}  (Ctrl-C to stop{where})", flush=True)
     if port:
         refused = session.connect(port)
         if refused:

@@ -15,7 +15,6 @@ import html
 import math
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +25,7 @@ from . import geometry as geo
 from .session import PLANS, LiveTrial, Session, parse_truth
 
 GRID_METHODS = ("bayes-ring", "bayes-forward", "elfes")
+RASTER_MAP = "raster: measured counts"
 METHOD_COLORS = {  # RGB of each method's estimate marker
     "eim": (230, 60, 40),
     "eim-lsq": (245, 140, 30),
@@ -87,8 +87,8 @@ class Dashboard:
         cam.look_at = (0.8, 0.3, 0.0)
         cam.up = (0.0, 0.0, 1.0)
         cam.fov = math.radians(40.0)
-        for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial", "/trial/samples", "/trial/eim", "/trial/estimates", "/trial/labels",
-                      "/mock"):
+        for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial",
+                      "/trial/samples", "/trial/eim", "/trial/estimates", "/trial/labels", "/mock"):
             sc.add_frame(group, show_axes=False)
         g = self.grid
         pts, size = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, self.view, HEAT_SUB)
@@ -98,19 +98,41 @@ class Dashboard:
                                         point_shape="square", point_shading="flat", precision="float32")
         self._draw_static()
 
+    # Scene drawing happens on the worker, refresh and callback threads: one at a time.
     def _draw_static(self) -> None:
+        with self._lock:
+            self._draw_static_unlocked()
+
+    def _draw_pose(self) -> None:
+        with self._lock:
+            self._draw_pose_unlocked()
+
+    def _draw_truth(self) -> None:
+        with self._lock:
+            self._draw_truth_unlocked()
+
+    def _draw_trial(self, tr: LiveTrial | None) -> None:
+        with self._lock:
+            self._draw_trial_unlocked(tr)
+
+    def _draw_static_unlocked(self) -> None:
         """Grids, labels, detector: everything that depends on the projection only."""
         sc, g, v, L = self.server.scene, self.grid, self.view, self.limit_deg
         pts, _ = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, v, HEAT_SUB)
         self.tiles.points = pts.astype(np.float32)
         edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
-        sc.add_line_segments("/workspace/cells/lines", geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg if v == "sphere" else 2 * L), (150, 152, 165),
-                             thickness=LINE_TH["cell"], thickness_units="screen")
+        # few, long chords (within ~2 px of the true circles): every segment costs frame time in a software-GL
+        # browser; on the flat map the lines are straight, one segment each
+        cells = geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg if v == "sphere" else 2 * L)
+        sc.add_line_segments("/workspace/cells/lines", cells, (150, 152, 165), thickness=LINE_TH["cell"],
+                             thickness_units="screen")
         degs = np.arange(-50.0, 50.1, 10.0)
-        sc.add_line_segments("/workspace/degree/lines", geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=5.0 if v == "sphere" else 100.0),
-                             (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen")
+        deg_lines = geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=5.0 if v == "sphere" else 100.0)
+        sc.add_line_segments("/workspace/degree/lines", deg_lines, (250, 250, 250), thickness=LINE_TH["degree"],
+                             thickness_units="screen")
         # few labels: each costs start-up time in the browser (text rendering)
-        for d, yname, pname in ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°")):
+        ticks = ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°"))
+        for d, yname, pname in ticks:
             sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, -L - 4.0, v, 0.01)),
                          anchor="top-center" if d else "top-left")
             sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(-L - 2.0, d, v, 0.01)),
@@ -127,7 +149,7 @@ class Dashboard:
         self._draw_trial(self.session.trial)
         self._draw_truth()
 
-    def _draw_pose(self) -> None:
+    def _draw_pose_unlocked(self) -> None:
         sc, v = self.server.scene, self.view
         yaw, pitch = self.session.pose
         p = geo.project(yaw, pitch, v, 0.03)
@@ -141,7 +163,7 @@ class Dashboard:
         sc.add_label("/workspace/pose_label", f"pose {yaw:+.1f}°, {pitch:+.1f}°", position=tuple(p),
                      anchor="bottom-left")
 
-    def _draw_truth(self) -> None:
+    def _draw_truth_unlocked(self) -> None:
         sc = self.server.scene
         t = self.truth_marker
         if t is None:
@@ -165,14 +187,17 @@ class Dashboard:
         sc.add_point_cloud(name, pts, np.tile(np.array(color, np.uint8), (len(pts), 1)), point_size=size,
                            point_shape=shape, point_shading="flat")
 
-    def _draw_trial(self, tr: LiveTrial | None) -> None:
+    def _draw_trial_unlocked(self, tr: LiveTrial | None) -> None:
         """Sample points, belief map, EIM ellipses/intersections/cluster and every method's estimate."""
         sc, v = self.server.scene, self.view
         with self.server.atomic():
             if tr is None or not tr.readings:
                 self._points("/trial/samples/points", np.zeros((0, 2)), (0, 0, 0), 0.04, 0.01)
                 self._clear_trial_children()
-                self._show_map(None, "no trial yet")
+                if self.map_method == RASTER_MAP:
+                    self._show_raster()
+                else:
+                    self._show_map(None, "no trial yet")
                 return
             rep = np.array(tr.reported, float)
             self._points("/trial/samples/points", rep, (255, 255, 255), 0.03, 0.03)
@@ -184,7 +209,9 @@ class Dashboard:
                 sc.remove_by_name(f"/trial/labels/s{i}")
             res = tr.results.get(self.map_method)
             n = len(tr.readings)
-            if res is not None:
+            if self.map_method == RASTER_MAP:
+                self._show_raster()
+            elif res is not None:
                 self._show_map(res.beliefs[-1], f"{self.map_method} after reading {n}/{len(tr.poses)}",
                                normalized=self.map_method != "elfes")
             else:
@@ -201,8 +228,8 @@ class Dashboard:
                 self._points("/trial/eim/intersections", eim.intersections, (255, 190, 70), 0.022, 0.025)
                 self._points("/trial/eim/cluster", eim.cluster, (230, 30, 30), 0.026, 0.027)
             else:
-                for n in ("ellipses", "intersections", "cluster"):
-                    sc.remove_by_name(f"/trial/eim/{n}")
+                for part in ("ellipses", "intersections", "cluster"):
+                    sc.remove_by_name(f"/trial/eim/{part}")
             for name in METHOD_COLORS:
                 if name not in tr.results:
                     sc.remove_by_name(f"/trial/estimates/{name}")
@@ -236,6 +263,23 @@ class Dashboard:
         for i in range(64):
             sc.remove_by_name(f"/trial/labels/s{i}")
         sc.remove_by_name("/trial/truth")
+
+    def _show_raster(self) -> None:
+        """The last raster sweep's mean counts per cell (scaled to the brightest cell; log scale as chosen)."""
+        recs = list(self.session.cal_points.get("raster", ()))
+        if not recs:
+            self._show_map(None, "no raster sweep yet")
+            return
+        g = self.grid
+        img = np.full(g.shape, np.nan)
+        for r in recs:
+            i, j = g.deg_to_cell(r["cmd_yaw"], r["cmd_pitch"])
+            img[i, j] = float(np.mean(r["samples"]))
+        top = np.nanmax(img)
+        vals = np.where(np.isfinite(img), img, 0.0)
+        disp = geo.belief_display(vals, True, self.map_scale) if top > 0 else np.zeros(g.shape)
+        colors = geo.colormap(np.where(np.isfinite(img), disp, np.nan)).reshape(-1, 3)
+        self.show_colors(colors, f"raster: {len(recs)} cells, brightest {top:.0f} counts")
 
     def _show_map(self, belief: np.ndarray | None, label: str, normalized: bool = True) -> None:
         if belief is None:
@@ -428,8 +472,9 @@ class Dashboard:
     def _gui_view(self) -> None:
         gui = self.server.gui
         proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
-        heat = gui.add_dropdown("Heat map", GRID_METHODS, initial_value=self.map_method,
-                                hint="Bayes maps are scaled to their maximum; the Elfes map shows P(cell) as is")
+        heat = gui.add_dropdown("Heat map", (*GRID_METHODS, RASTER_MAP), initial_value=self.map_method,
+                                hint="Bayes maps are scaled to their maximum; the Elfes map shows P(cell) as is; "
+                                "the raster map shows the mean counts of the last raster sweep at each cell")
         scale = gui.add_dropdown("Heat-map scale", ("log (3 decades)", "linear"), initial_value="log (3 decades)")
         layers = {name: gui.add_checkbox(label, True) for name, label in (
             ("/workspace/degree", "Degree grid (10°)"), ("/workspace/cells", "Cell grid (4.2°)"),
@@ -571,6 +616,8 @@ class Dashboard:
         if "plots" in dirty:
             self._last_plot = now
             self._render_plots()
+            if self.map_method == RASTER_MAP:
+                self._show_raster()
         if "fit" in dirty:
             self._render_fit()
         if "results" in dirty:
@@ -616,7 +663,7 @@ class Dashboard:
             self.identity_md.content = "Not connected."
             return
         rows = "".join(f"| {k} | {v} |\n" for k, v in ident.items())
-        self.identity_md.content = f"**Connected** to `{self.session.port}`\n\n| HELLO | |\n|---|---|\n{rows}"
+        self.identity_md.content = f"**Module on** `{self.session.port}`\n\n| HELLO | |\n|---|---|\n{rows}"
 
     def _render_counters(self) -> None:
         mod = self.session.module

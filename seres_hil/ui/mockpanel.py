@@ -9,7 +9,6 @@ beacon (``MockModule.set_source``) and draws ``MockModule.truth()`` labelled as 
 from __future__ import annotations
 
 import dataclasses
-import math
 import threading
 from typing import Any
 from urllib.parse import parse_qs, urlparse

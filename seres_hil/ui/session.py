@@ -66,6 +66,7 @@ class LiveTrial:
     results: dict[str, Any] = field(default_factory=dict)  # method -> EIMResult | GridResult (all methods)
     errors: dict[str, str] = field(default_factory=dict)  # method -> why it failed
     started: float = field(default_factory=time.time)
+    abandoned: bool = False  # aborted or failed: the next Start begins a new trial
 
     @property
     def done(self) -> bool:
@@ -237,8 +238,11 @@ class Session:
             status = "error"
             traceback.print_exc()
             self.message(f"{name}: internal error: {type(e).__name__}: {e}", "error")
-        if status in ("aborted", "error") and self.module is not None:
-            self._park()
+        if status in ("aborted", "error"):
+            if self.trial is not None and not self.trial.done:
+                self.trial.abandoned = True
+            if self.module is not None:
+                self._park()
         with self._lock:
             self.last_status = f"{name}: {status}"
             self._runner = None
@@ -316,6 +320,8 @@ class Session:
             self.check_abort()
             if not self._prompt_ok:
                 raise Aborted()
+            if self.auto_operator is not None and action:  # a mock: it does what the operator confirmed
+                self.auto_operator(action)
         finally:
             with self._lock:
                 self.prompt_text = None
@@ -518,7 +524,8 @@ class Session:
         except (ValueError, ImportError) as e:
             return str(e)
         cur = self.trial
-        resume = cur is not None and not cur.done and cur.plan == plan and cur.samples == int(samples)
+        resume = (cur is not None and not cur.done and not cur.abandoned and cur.plan == plan
+                  and cur.samples == int(samples))
         if not resume:
             self._trial_count += 1
             cur = LiveTrial(self._trial_count, poses, int(samples), list(methods), truth, plan)
