@@ -182,3 +182,12 @@ def test_capture_and_monitor_replay(tmp_path):
     text = subprocess.run([sys.executable, "-m", "seres_hil", "monitor", str(cap)], capture_output=True, text=True,
                           timeout=60).stdout
     assert "Sample" in text and "index=50" in text
+
+
+def test_busy_port_is_named_in_one_line(mock_port):
+    with Module(mock_port):
+        r = subprocess.run([sys.executable, "-m", "seres_hil", "hello", "--port", mock_port], capture_output=True,
+                           text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"cannot open port {mock_port}: busy" in lines[0] and "ports that exist" in lines[0]
