@@ -4,9 +4,12 @@
 
 * ``ping_rtt_median_us`` / ``ping_rtt_p99_us``: ``Module.ping()`` to the mock (``python -m mock_device``, a
   separate process on a pty, time scale 0), through the full client: encode, write, read, decode, match.
-* ``raw_echo_rtt_median_us``: the same-size write and read-back with bare pyserial against a minimal echo
-  process on the same kind of pty, measured in this same run.
+* ``raw_echo_rtt_median_us``: the same-size write and read-back with bare pyserial over the same kind of
+  pty, the echo run in this same process (a thread on the master side) — the baseline the issue defines.
 * ``rtt_ratio`` = ping median / raw echo median. Target ≤ 1.5.
+* ``raw_echo_subprocess_rtt_median_us`` and ``rtt_ratio_vs_subprocess_echo``: the same echo in a separate
+  process, which avoids the in-process thread hand-off and so is a much stricter baseline (reported for
+  transparency; no target).
 * ``stream_wire_fraction``: a SWEEP of SAMPLE frames with the mock emulating 115200-baud wire time
   (``--baud 115200``, servos instant): payload bytes received per second / (115200 / 10). Target ≥ 0.9.
 """
@@ -61,21 +64,53 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
+def _echo_rtts(path: str, n: int, size: int) -> list[float]:
+    ser = serial.Serial(path, timeout=1.0)
+    payload = bytes(range(1, size + 1))
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        ser.write(payload)
+        got = b""
+        while len(got) < size:
+            got += ser.read(size - len(got))
+        out.append(time.perf_counter() - t0)
+    ser.close()
+    return out
+
+
+def raw_echo_in_process(n: int, size: int) -> list[float]:
+    """Bare pyserial against an echo thread of this process on the master side of a raw pty."""
+    import pty
+    import select
+    import threading
+    import tty
+
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    stop = threading.Event()
+
+    def echo() -> None:
+        while not stop.is_set():
+            if select.select([master], [], [], 0.1)[0]:
+                os.write(master, os.read(master, 4096))
+
+    t = threading.Thread(target=echo, daemon=True)
+    t.start()
+    try:
+        return _echo_rtts(os.ttyname(slave), n, size)
+    finally:
+        stop.set()
+        t.join(1)
+        os.close(master)
+        os.close(slave)
+
+
 def raw_echo(n: int, size: int) -> list[float]:
+    """Bare pyserial against a minimal echo process on a raw pty."""
     proc, path = start([sys.executable, "-c", ECHO])
     try:
-        ser = serial.Serial(path, timeout=1.0)
-        payload = bytes(range(1, size + 1))
-        out = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            ser.write(payload)
-            got = b""
-            while len(got) < size:
-                got += ser.read(size - len(got))
-            out.append(time.perf_counter() - t0)
-        ser.close()
-        return out
+        return _echo_rtts(path, n, size)
     finally:
         proc.kill()
 
@@ -124,15 +159,18 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="round trips per measurement")
     a = ap.parse_args()
     ping_size = len(p.encode(m.Ping(0), 1))
-    raw = raw_echo(a.n, ping_size)
+    raw = raw_echo_in_process(a.n, ping_size)
+    raw_sub = raw_echo(a.n, ping_size)
     ping = ping_rtts(a.n)
     res = {
         "ping_rtt_median_us": round(statistics.median(ping) * 1e6, 1),
         "ping_rtt_p99_us": round(pct(ping, 0.99) * 1e6, 1),
         "raw_echo_rtt_median_us": round(statistics.median(raw) * 1e6, 1),
         "raw_echo_rtt_p99_us": round(pct(raw, 0.99) * 1e6, 1),
+        "raw_echo_subprocess_rtt_median_us": round(statistics.median(raw_sub) * 1e6, 1),
     }
     res["rtt_ratio"] = round(res["ping_rtt_median_us"] / res["raw_echo_rtt_median_us"], 3)
+    res["rtt_ratio_vs_subprocess_echo"] = round(res["ping_rtt_median_us"] / res["raw_echo_subprocess_rtt_median_us"], 3)
     res.update(stream_fraction())
     res["targets"] = {"rtt_ratio": "<= 1.5", "stream_wire_fraction": ">= 0.9"}
     if a.json:

@@ -273,7 +273,18 @@ class Module:
         assert self._ser is not None
         # a leading delimiter ends any half frame left in the module's receiver (noise, an overrun), so it
         # can never swallow this request (SPEC §2: empty runs are ignored)
-        self._ser.write(b"\x00" + p.encode(msg, seq))
+        data = b"\x00" + p.encode(msg, seq)
+        if self._fd is not None:  # a local tty: write directly (pyserial adds a select per write)
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(self._fd, view):]
+            except BlockingIOError:
+                self._ser.write(bytes(view))
+            except OSError as e:
+                raise serial.SerialException(f"write failed: {e}") from None
+        else:
+            self._ser.write(data)
         self.counters.frames_tx += 1
 
     def _poll(self, until: float) -> p.Frame | None:
