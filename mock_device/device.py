@@ -129,6 +129,7 @@ class _Cached:
     seq: int
     type: int
     reply: bytes | None  # None: a SWEEP, never replayed
+    request: Message | None = None  # a duplicate must match in body too (a new host may reuse a seq)
 
 
 @dataclass
@@ -206,6 +207,7 @@ class MockModule:
         self._split = bytearray()
         self._pending: deque[tuple[Frame | FrameError, int]] = deque()
         self._cache: _Cached | None = None
+        self._executing: Message | None = None  # the request being executed (for the duplicate cache)
         self._sweep: _SweepState | None = None
         self._hello_pending = False
         self.bytes_lost = 0  # output bytes written while no link was attached
@@ -515,7 +517,7 @@ class MockModule:
 
     def _reply(self, seq: int, req_type: int, msg: Message) -> None:
         """Send the reply to an executed request and remember it for duplicate suppression."""
-        self._cache = _Cached(seq, req_type, self._send(msg, seq))
+        self._cache = _Cached(seq, req_type, self._send(msg, seq), self._executing)
 
     def _refuse(self, seq: int, req_type: int, code: ErrorCode, detail: int = 0) -> None:
         """Answer an executed request with ERROR (cached like any reply)."""
@@ -540,13 +542,14 @@ class MockModule:
         if sweep is not None and ((t == Sweep.TYPE and seq == sweep.seq) or (t == Abort.TYPE and seq in sweep.aborts)):
             return  # a duplicate of the running sweep or of an ABORT already taken: ignored
         cached = self._cache
-        if cached is not None and cached.seq == seq and cached.type == t:
+        if cached is not None and cached.seq == seq and cached.type == t and cached.request in (None, msg):
             if cached.reply is not None:
                 self._transmit(cached.reply)
             return
         if busy and t not in BUSY_OK:
             self._error(ErrorCode.BUSY, t, seq)
             return
+        self._executing = msg
         self._handlers[t](seq, msg)
 
     def _answer_bad_frame(self, e: FrameError) -> None:
@@ -647,7 +650,7 @@ class MockModule:
 
     def _run_sweep(self, seq: int, msg: Sweep, points: int) -> None:
         sweep = self._sweep = _SweepState(seq=seq, points=points)
-        self._cache = _Cached(seq, Sweep.TYPE, None)
+        self._cache = _Cached(seq, Sweep.TYPE, None, msg)
         for i in range(points):
             pos = msg.start_cdeg + i * msg.step_cdeg
             yaw, pitch = (pos, msg.other_cdeg) if msg.axis == 0 else (msg.other_cdeg, pos)

@@ -207,7 +207,8 @@ class Module:
         self._ser: serial.SerialBase | None = None
         self._fd: int | None = None
         self._dec = p.Decoder()
-        self._seq = 0
+        # start the numbering at random, so a new host process does not replay a dead one's sequence numbers
+        self._seq = int.from_bytes(os.urandom(2), "little") % 0xFFFF
         self._pose_cdeg: tuple[int, int] = (0, 0)
         self._lock = threading.RLock()  # one request at a time, whoever calls
         self._pending: list[p.Frame] = []
