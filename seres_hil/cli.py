@@ -41,6 +41,8 @@ def _port(args: argparse.Namespace) -> str:
 
 
 def _open(args: argparse.Namespace) -> Module:
+    if args.timeout <= 0 or args.retries < 0:
+        raise CliError(f"--timeout must be > 0 s and --retries >= 0 (got {args.timeout}, {args.retries})")
     return Module(_port(args), timeout=args.timeout, retries=args.retries, capture=args.capture).open()
 
 
@@ -62,6 +64,8 @@ def cmd_hello(args: argparse.Namespace) -> int:
 
 
 def cmd_ping(args: argparse.Namespace) -> int:
+    if args.count < 1:
+        raise CliError(f"--count {args.count} must be at least 1")
     with _open(args) as mod:
         rtts = [mod.ping() * 1e6 for _ in range(args.count)]
         rtts.sort()

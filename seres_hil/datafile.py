@@ -136,8 +136,22 @@ class RecordWriter:
 
 
 def _truncate_partial_line(path: Path) -> None:
+    """Make the file end at a line boundary: drop a partial last line, or end a complete one with a newline.
+
+    (A last record that is whole JSON but lacks its newline was read as a record, so it must be kept.)
+    """
     data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        cut = data.rfind(b"\n") + 1
-        with open(path, "r+b") as fh:
+    if not data or data.endswith(b"\n"):
+        return
+    cut = data.rfind(b"\n") + 1
+    try:
+        json.loads(data[cut:])
+        complete = True
+    except ValueError:
+        complete = False
+    with open(path, "r+b") as fh:
+        if complete:
+            fh.seek(0, os.SEEK_END)
+            fh.write(b"\n")
+        else:
             fh.truncate(cut)

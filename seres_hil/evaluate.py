@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from .grid import Grid
+from .link import LinkError
 from .trials import EIM_METHODS, GRID_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
 
 SERVO_SLOP_DEG = {"ideal": 0.0, "bench": 0.3}  # std-dev of where the servo really lands, degrees
@@ -83,7 +84,7 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
                     r = eim_lsq(poses[t], counts[t], model, **opts)
                     if r.status == "ok":
                         est[t], ok[t] = r.estimate_deg, True
-            cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1])), axis=-1)
+            cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
         else:
             fn = elfes_batch if name == "elfes" else bayes_batch
             kw = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
@@ -208,6 +209,12 @@ def main(argv: list[str]) -> int:
     try:
         if a.trials < 1:
             raise ValueError(f"--trials {a.trials} must be at least 1")
+        if not 1 <= a.samples <= 28:
+            raise ValueError(f"--samples {a.samples} is outside 1..28")
+        if a.response_table and not Path(a.response_table).is_file():
+            raise ValueError(f"{a.response_table}: no such response table")
+        if a.plot and not Path(a.plot).resolve().parent.is_dir():
+            raise ValueError(f"{a.plot}: cannot write the plot: its directory does not exist")
         if not 0 < a.source_range <= 50:
             raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
         model = None
@@ -217,8 +224,11 @@ def main(argv: list[str]) -> int:
             model = load_model(a.model)
         res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
                        a.response_table, a.raster, a.source_range, plot_path=a.plot)
-    except ValueError as e:
+    except (ValueError, LinkError) as e:
         print(f"seres-hil evaluate: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"seres-hil evaluate: {e.filename or ''}: {e.strerror}", file=sys.stderr)
         return 2
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if a.json:

@@ -204,6 +204,7 @@ class Module:
         self.identity: Identity | None = None
         self.speed_cdeg_s = DEFAULT_SPEED_CDEG_S
         self.settle_ms = DEFAULT_SETTLE_MS
+        self.adc_averaging = 1
         self._ser: serial.SerialBase | None = None
         self._fd: int | None = None
         self._dec = p.Decoder()
@@ -219,10 +220,15 @@ class Module:
 
     # -- lifecycle --------------------------------------------------------------------------------------
     def open(self, handshake: bool = True) -> "Module":
+        """Open the port and (by default) handshake; on any failure the port is closed again."""
         self._open_port()
-        if handshake:
-            self.hello()
-            self._read_config()
+        try:
+            if handshake:
+                self.hello()
+                self._read_config()
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def close(self) -> None:
@@ -262,6 +268,13 @@ class Module:
             raise port_error(self.port, reason) from None
         self._dec = p.Decoder()
         self._pending.clear()
+        if self.capture and self._capture_fh is None:
+            try:
+                self._capture_fh = open(self.capture, "ab", buffering=0)
+            except OSError as e:
+                self._ser.close()
+                self._ser = None
+                raise PortError(f"{self.capture}: cannot write the capture file: {e.strerror}") from None
         fd = getattr(self._ser, "fd", None)
         self._fd = fd if type(self._ser) is serial.Serial and isinstance(fd, int) else None
 
@@ -300,9 +313,7 @@ class Module:
             chunk = self._read_chunk()
             if not chunk:
                 continue
-            if self.capture:
-                if self._capture_fh is None:
-                    self._capture_fh = open(self.capture, "ab", buffering=0)
+            if self._capture_fh is not None:
                 self._capture_fh.write(chunk)
             for item in self._dec.feed(chunk):
                 if isinstance(item, p.FrameError):
@@ -455,9 +466,16 @@ class Module:
         return self.identity
 
     def _read_config(self) -> None:
+        """Learn what the timeouts depend on: servo speed, settle time, ADC averaging and the current pose."""
         try:
             self.speed_cdeg_s = self.config_get(m.ConfigKey.SERVO_SPEED)
             self.settle_ms = self.config_get(m.ConfigKey.SETTLE_MS)
+            self.adc_averaging = self.config_get(m.ConfigKey.ADC_AVERAGING)
+        except DeviceError:
+            pass
+        try:
+            st = self.request(m.StatusRequest(), reply=(m.Status,))
+            self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)  # type: ignore[attr-defined]
         except DeviceError:
             pass
 
@@ -474,6 +492,10 @@ class Module:
         if r.token != token:  # type: ignore[attr-defined]
             raise LinkError(f"{self.port}: PONG token mismatch")
         return rtt
+
+    def _sampling_s(self, n: int) -> float:
+        """Time the module needs to take ``n`` samples (SPEC §7: n × averaging × 0.2 ms), with a 2.5× margin."""
+        return 2.5 * n * max(self.adc_averaging, 1) * 0.0002
 
     def check_pose(self, yaw: float, pitch: float) -> None:
         """Raise ValueError if a pose (degrees) is outside the module's servo limits."""
@@ -505,7 +527,7 @@ class Module:
         faces = self.identity.dock_faces if self.identity else 4
         if not 0 <= face < faces:
             raise ValueError(f"face {face} does not exist; this module has faces 0..{faces - 1}")
-        r = self.request(m.Read(face, n), extra_s=n * 0.0005, reply=(m.ReadingRaw, m.ReadingStats))
+        r = self.request(m.Read(face, n), extra_s=self._sampling_s(n), reply=(m.ReadingRaw, m.ReadingStats))
         if isinstance(r, m.ReadingRaw):
             s = np.asarray(r.samples, dtype=float)
             return Reading(r.face, len(r.samples), float(s.mean()), float(s.std()), int(s.min()), int(s.max()),
@@ -537,6 +559,8 @@ class Module:
             self.speed_cdeg_s = v
         elif key == m.ConfigKey.SETTLE_MS:
             self.settle_ms = v
+        elif key == m.ConfigKey.ADC_AVERAGING:
+            self.adc_averaging = v
         return v
 
     def abort(self) -> None:
@@ -570,16 +594,20 @@ class Module:
             raise ValueError(f"step {step}° does not lead from {start}° to {stop}°")
         if not 1 <= samples <= m.MAX_SWEEP_SAMPLES:
             raise ValueError(f"samples per point {samples} is outside 1..{m.MAX_SWEEP_SAMPLES}")
+        faces = self.identity.dock_faces if self.identity else 4
+        if not 0 <= face < faces:
+            raise ValueError(f"face {face} does not exist; this module has faces 0..{faces - 1}")
         s0, s1, st, oc = deg_to_cdeg(start), deg_to_cdeg(stop), deg_to_cdeg(step), deg_to_cdeg(other)
+        if st == 0:
+            raise ValueError(f"step {step}° is smaller than the protocol's 0.01° resolution")
         n_points = (s1 - s0) // st + 1
         for i in (0, n_points - 1):
             pos = s0 + i * st
             y, pt = (pos, oc) if ax == m.Axis.YAW else (oc, pos)
             self.check_pose(cdeg_to_deg(y), cdeg_to_deg(pt))
-        per_point_s = (abs(st) / max(self.speed_cdeg_s, 1)) + settle_ms / 1000.0 + samples * 0.0005
+        per_point_s = (abs(st) / max(self.speed_cdeg_s, 1)) + settle_ms / 1000.0 + self._sampling_s(samples)
         done = 0  # points delivered so far
         stalls = 0
-        self._abort_event.clear()
         finished = False
         try:
             while done < n_points:
@@ -610,8 +638,15 @@ class Module:
                     pass
 
     def request_abort(self) -> None:
-        """Ask a running sweep (in another thread) to stop after the current point. Thread-safe."""
+        """Ask a running sweep (in another thread) to stop after the current point. Thread-safe.
+
+        The request stays set until ``clear_abort()``, so one made just before a sweep starts still counts.
+        """
         self._abort_event.set()
+
+    def clear_abort(self) -> None:
+        """Forget an earlier ``request_abort`` (a runner calls this as it starts or resumes)."""
+        self._abort_event.clear()
 
     def _sweep_attempt(self, ax, face, s0, st, oc, samples, settle_ms, first_index, done, n_points, per_point_s):
         """One SWEEP request covering points done..n_points-1. Returns (points delivered, end status)."""
@@ -622,7 +657,8 @@ class Module:
         expected = done
         try:
             self._send(m.Sweep(ax, face, start_c, stop_c, st, oc, samples, settle_ms, first_index + done), seq)
-            first_wait = abs(start_c - (self._pose_cdeg[0] if ax == m.Axis.YAW else self._pose_cdeg[1]))
+            first_pose = (start_c, oc) if ax == m.Axis.YAW else (oc, start_c)
+            first_wait = max(abs(first_pose[0] - self._pose_cdeg[0]), abs(first_pose[1] - self._pose_cdeg[1]))
             deadline = time.monotonic() + self.timeout + per_point_s + first_wait / max(self.speed_cdeg_s, 1)
             while True:
                 frame = self._poll(deadline)
@@ -666,6 +702,7 @@ class Module:
 
     def _recover_sweep(self) -> None:
         """Bring the module back to idle after a broken stream: reconnect if needed, else ABORT."""
+        park_s = self._motion_s(0, 0)
         self._pose_cdeg = (0, 0)  # an abort parks, a reset boots at the park pose
         if self._needs_reconnect:
             self._needs_reconnect = False
@@ -676,4 +713,4 @@ class Module:
             self.hello()
             self._restore_config()
             return
-        self.request(m.Abort(), extra_s=1.0, reply=(m.Ack,))
+        self.request(m.Abort(), extra_s=park_s + 0.5, reply=(m.Ack,))

@@ -80,8 +80,25 @@ class SweepPlan:
             raise ValueError(f"repeats {self.repeats} must be at least 1")
         if self.settle_ms < 0 or self.settle_ms > 5000:
             raise ValueError(f"settle time {self.settle_ms} ms is outside 0..5000")
-        if self.axis != "raster" and (self.step <= 0 or not math.isfinite(self.step)):
-            raise ValueError(f"step {self.step}° must be a positive number of degrees")
+        if self.axis != "raster":
+            for name, v in (("start", self.start), ("stop", self.stop), ("step", self.step)):
+                if not math.isfinite(v):
+                    raise ValueError(f"{name} {v}° is not a finite number of degrees")
+                if abs(v * 100 - round(v * 100)) > 1e-6:
+                    raise ValueError(f"{name} {v}° is not a whole number of centidegrees (the protocol's 0.01°)")
+            if self.step < 0.01:
+                raise ValueError(f"step {self.step}° must be at least 0.01°")
+            if self.stop < self.start:
+                raise ValueError(f"stop {self.stop}° lies before start {self.start}° (sweep low to high; "
+                                 "--both-directions adds the way back)")
+        else:
+            if self.n_cells < 1:
+                raise ValueError(f"raster of {self.n_cells} cells: need at least 1")
+            if not (math.isfinite(self.cell_deg) and self.cell_deg > 0):
+                raise ValueError(f"cell size {self.cell_deg}° must be a positive number of degrees")
+        for v in self.reference:
+            if not math.isfinite(v):
+                raise ValueError(f"reference {list(self.reference)} is not finite")
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from protocol.messages import ConfigKey
+
 from . import __version__
 from .link import LinkError, Module, SweepAborted
 from .plans import LineSegment, PlannedPoint, PointSegment, SweepPlan
@@ -75,6 +77,7 @@ class SweepRunner:
         self._pause.set()  # set = running
         self._abort = threading.Event()
         self.status = "idle"
+        self.error: str | None = None  # the link error that ended the run, if one did
 
     # -- control (thread-safe) -----------------------------------------------------------------------------
     def pause(self) -> None:
@@ -133,10 +136,16 @@ class SweepRunner:
     def run(self, write_start: bool = True) -> str:
         """Execute the plan; returns the exit status: complete | aborted | interrupted | error."""
         self.plan.check_limits(*self._limits())
+        faces = self.module.identity.dock_faces if self.module.identity else 4
+        if not 0 <= self.plan.face < faces:
+            raise ValueError(f"face {self.plan.face} does not exist; this module has faces 0..{faces - 1}")
         if write_start:
             self._emit(self.start_record())
         self.status = "running"
+        if not self._abort.is_set():
+            self.module.clear_abort()
         status, error = "complete", None
+        settle_restore = self._apply_point_settle()
         try:
             for seg in self.plan.segments():
                 todo = [p for p in seg.points if p.index not in self.done_indices]
@@ -161,6 +170,11 @@ class SweepRunner:
                 self.module.abort()  # parks the servos
             except LinkError:
                 pass
+        if settle_restore is not None:
+            try:
+                self.module.config_set(ConfigKey.SETTLE_MS, settle_restore)
+            except LinkError:
+                pass
         stop = {"record": "stop", "status": status, "points": len(self.done_indices),
                 "n_points": self.plan.n_points, "link": self.module.counters.to_dict(),
                 "host_time": round(time.time(), 4)}
@@ -168,9 +182,20 @@ class SweepRunner:
             stop["error"] = error
         self._emit(stop)
         self.status = status
+        self.error = error
         if status == "interrupted":
             raise KeyboardInterrupt
         return status
+
+    def _apply_point_settle(self) -> int | None:
+        """MOVE + READ points settle for the module's SETTLE_MS: set it to the plan's; return the old value."""
+        if not any(isinstance(s, PointSegment) for s in self.plan.segments()):
+            return None
+        old = self.module.settle_ms
+        if old == self.plan.settle_ms:
+            return None
+        self.module.config_set(ConfigKey.SETTLE_MS, self.plan.settle_ms)
+        return old
 
     def _limits(self) -> tuple[tuple[float, float], tuple[float, float]]:
         ident = self.module.identity
@@ -207,6 +232,7 @@ class SweepRunner:
                 self._pause.wait()
                 if self._abort.is_set():
                     raise
+                self.module.clear_abort()  # the pause's own abort request is spent
             todo = [p for p in todo if p.index not in self.done_indices]
 
     def _run_point(self, pt: PlannedPoint) -> None:

@@ -73,6 +73,9 @@ def main(argv: list[str]) -> int:
     except (ValueError, LinkError) as e:  # DataFileError is a ValueError
         print(f"seres-hil sweep: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"seres-hil sweep: {e.filename or a.out}: {e.strerror}", file=sys.stderr)
+        return 2
 
 
 def _run(a: argparse.Namespace) -> int:
@@ -91,13 +94,14 @@ def _run(a: argparse.Namespace) -> int:
         start = res.records[0]
         try:
             plan = SweepPlan.from_dict(start["plan"])
+            beacon, distance = tuple(start["beacon"]), float(start["distance_cm"])
         except (KeyError, TypeError, ValueError) as e:
-            raise DataFileError(f"{out_path}:1: start record has no usable plan ({e})") from None
+            raise DataFileError(f"{out_path}:1: start record has no usable plan, beacon or distance ({e})") from None
         if start.get("axis") != a.axis:
             raise ValueError(f"{out_path}: is a {start.get('axis')} sweep, not {a.axis}")
         check_fields(out_path, res.records, "point", {"index": int, "samples": list})
         done = {r["index"] for r in res.records if r["record"] == "point"}
-        setup = RunSetup(beacon=tuple(start["beacon"]), distance_cm=start["distance_cm"],
+        setup = RunSetup(beacon=beacon, distance_cm=distance,
                          module_id=start.get("module_id"), operator=start.get("operator", ""),
                          notes=start.get("notes", ""), seed=seed_from_port(a.port or ""))
         resume_note = (f"resuming {out_path}: {len(done)}/{plan.n_points} points recorded"
@@ -122,9 +126,14 @@ def _run(a: argparse.Namespace) -> int:
     with Module(a.port, timeout=a.timeout, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
         if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
             raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
+        if a.resume and setup.module_id is not None and mod.identity and mod.identity.module_id != setup.module_id:
+            raise ValueError(f"{out_path}: was recorded on module {setup.module_id}, but {a.port} is module "
+                             f"{mod.identity.module_id}; resume on the same module")
         ident = mod.identity
         assert ident is not None
         plan.check_limits(ident.yaw_limits, ident.pitch_limits)
+        if not 0 <= plan.face < ident.dock_faces:
+            raise ValueError(f"--face {plan.face} does not exist; this module has faces 0..{ident.dock_faces - 1}")
         with RecordWriter(out_path, append=bool(a.resume)) as writer:
             subs = [writer.write]
             if not a.no_progress and not a.json:
@@ -139,9 +148,15 @@ def _run(a: argparse.Namespace) -> int:
                 signal.signal(signal.SIGTERM, old)
         counters = mod.counters.to_dict()
     if a.csv:
-        export_csv(out_path, out_path.with_suffix(".csv"))
+        export_csv(out_path, csv_path_for(out_path))
     summary = {"file": str(out_path), "status": status, "points": len(runner.done_indices),
                "n_points": plan.n_points, "link": counters}
+    if status == "error":
+        print(f"seres-hil sweep: {runner.error}; {len(runner.done_indices)}/{plan.n_points} points kept in "
+              f"{out_path}", file=sys.stderr)
+        if a.json:
+            print(json.dumps(summary | {"error": runner.error}))
+        return 2
     if a.json:
         print(json.dumps(summary))
     elif status != "complete":
@@ -176,9 +191,18 @@ CSV_COLUMNS = ("index", "repeat", "direction", "cmd_yaw", "cmd_pitch", "yaw", "p
                "pitch_offset", "face", "n", "mean", "std", "samples", "host_time", "device_time_ms")
 
 
+def csv_path_for(src: Path) -> Path:
+    """The CSV beside a data file: FILE.jsonl -> FILE.csv, and never the data file itself."""
+    return src.with_name(src.name + ".csv") if src.suffix == ".csv" else src.with_suffix(".csv")
+
+
 def export_csv(src: Path, dst: Path) -> int:
     """Write the point records of a sweep file as CSV (samples space-separated). Returns the row count."""
+    if dst.resolve() == src.resolve():
+        raise ValueError(f"{dst}: is the data file itself; choose another CSV name")
     recs = read_records(src, kind="sweep", tolerate_partial=True)
+    check_fields(src, recs, "point", {"index": int, "samples": list, "cmd_yaw": (int, float),
+                                      "cmd_pitch": (int, float), "yaw": (int, float), "pitch": (int, float)})
     rows = 0
     with open(dst, "w", newline="") as fh:
         w = csv.writer(fh)
@@ -204,11 +228,14 @@ def export_main(argv: list[str]) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON summary object")
     a = ap.parse_args(argv)
     src = Path(a.file)
-    dst = Path(a.out) if a.out else src.with_suffix(".csv")
+    dst = Path(a.out) if a.out else csv_path_for(src)
     try:
         n = export_csv(src, dst)
     except ValueError as e:
         print(f"seres-hil export: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"seres-hil export: {e.filename or dst}: {e.strerror}", file=sys.stderr)
         return 2
     print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
     return 0

@@ -82,14 +82,15 @@ def load_plan(spec: str, grid: Grid) -> list[tuple[float, float]]:
         raise ValueError(f"{p}: cannot read plan: {e.strerror}") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}:{e.lineno}: plan is not valid JSON ({e.msg})") from None
-    if isinstance(d, dict) and "cells" in d:
-        poses = [grid.cell_to_deg(int(c[0]), int(c[1])) for c in d["cells"]]
-    else:
-        poses = d["poses"] if isinstance(d, dict) else d
     try:
+        if isinstance(d, dict) and "cells" in d:
+            poses = [grid.cell_to_deg(int(c[0]), int(c[1])) for c in d["cells"]]
+        else:
+            poses = d["poses"] if isinstance(d, dict) else d
         out = [(float(a), float(b)) for a, b in poses]
-    except (TypeError, ValueError):
-        raise ValueError(f"{p}: plan must be a list of [yaw, pitch] pairs in degrees") from None
+    except (TypeError, ValueError, KeyError, IndexError):
+        raise ValueError(f"{p}: plan must be a list of [yaw, pitch] pairs in degrees, {{\"poses\": [...]}} "
+                         "or {\"cells\": [[i_yaw, i_pitch], ...]}") from None
     if not out:
         raise ValueError(f"{p}: plan has no poses")
     return out
@@ -147,8 +148,8 @@ def summarize(name: str, result: Any, grid: Grid, truth: tuple[float, float] | N
     if truth is not None and d["estimate_deg"] is not None:
         e = d["estimate_deg"]
         d["error_deg"] = round(math.hypot(e[0] - truth[0], e[1] - truth[1]), 3)
-        tc = grid.deg_to_cell(*truth)
-        ec = d["peak_cell"] if name in GRID_METHODS else grid.deg_to_cell(*e)
+        tc = grid.deg_to_cell(*truth)  # the truth lies in the workspace: clip as the paper does (±50° -> 0, 23)
+        ec = d["peak_cell"] if name in GRID_METHODS else grid.deg_to_cell(*e, clip=False)  # an EIM estimate may leave it
         d["error_cells"] = int(max(abs(int(ec[0]) - int(tc[0])), abs(int(ec[1]) - int(tc[1]))))
     if truth is not None:
         d["verdict"] = verdict(d["error_cells"])
@@ -225,6 +226,9 @@ def trial_main(argv: list[str]) -> int:
     except (ValueError, LinkError) as e:
         print(f"seres-hil trial: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"seres-hil trial: {e.filename or a.log}: {e.strerror}", file=sys.stderr)
+        return 2
 
 
 def _trial(a: argparse.Namespace) -> int:
@@ -234,6 +238,8 @@ def _trial(a: argparse.Namespace) -> int:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
     if not 1 <= a.samples <= 28:
         raise ValueError(f"--samples {a.samples} is outside 1..28")
+    if a.sigma_deg is not None and not a.sigma_deg > 0:
+        raise ValueError(f"--sigma-deg {a.sigma_deg} must be a positive number of degrees")
     methods = expand_methods(a.method)
     model = load_model(a.model)
     grid = Grid()

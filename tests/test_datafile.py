@@ -82,3 +82,12 @@ def test_missing_and_empty_files(tmp_path):
     (tmp_path / "e.jsonl").write_text("")
     with pytest.raises(DataFileError, match="empty"):
         read_records(tmp_path / "e.jsonl")
+
+
+def test_append_keeps_a_complete_last_record_without_newline(tmp_path):
+    p = tmp_path / "a.jsonl"
+    p.write_text(json.dumps(START) + "\n" + json.dumps({"record": "point", "index": 0}))  # no final newline
+    assert len(read_records(p)) == 2
+    with RecordWriter(p, append=True) as w:
+        w.write({"record": "point", "index": 1})
+    assert [r.get("index") for r in read_records(p)] == [None, 0, 1]

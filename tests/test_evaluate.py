@@ -69,8 +69,8 @@ def test_trial_b_a_converges_on_the_fourth_reading(far_model):
     for name, r in res.items():
         peak = np.array(r.peak_cells[-1])
         assert np.abs(peak - (16, 16)).max() <= 2, (name, peak)
-        # and not before: after three blind readings the peak is somewhere else
-        assert np.abs(np.array(r.peak_cells[2]) - (16, 16)).max() > 2 or r.beliefs[2].max() < 2 * r.beliefs[3].max()
+        # and not before: the fourth reading is what concentrates the belief (its peak rises several-fold)
+        assert r.beliefs[3].max() > 3 * r.beliefs[2].max(), (name, r.beliefs[2].max(), r.beliefs[3].max())
 
 
 def test_halving_ring_sigma_sharpens_the_peak(far_model):

@@ -20,7 +20,9 @@ def hello_only(frame):
     if isinstance(frame.msg, m.HelloRequest):
         return [(GOOD_HELLO, frame.seq)]
     if isinstance(frame.msg, m.ConfigGet):
-        return [(m.Config(frame.msg.key, 20000 if frame.msg.key == 1 else 30), frame.seq)]
+        return [(m.Config(frame.msg.key, {1: 20000, 2: 30, 3: 1}[frame.msg.key]), frame.seq)]
+    if isinstance(frame.msg, m.StatusRequest):
+        return [(m.Status(), frame.seq)]
     return []
 
 
@@ -48,7 +50,7 @@ def test_silent_device_times_out_naming_port_and_command(fake_device):
 
 def test_garbage_before_reply_is_skipped_and_counted(fake_device):
     def respond(f):
-        if isinstance(f.msg, (m.HelloRequest, m.ConfigGet)):
+        if isinstance(f.msg, (m.HelloRequest, m.ConfigGet, m.StatusRequest)):
             return hello_only(f)
         if isinstance(f.msg, m.Ping):
             return [(b"\x13\x37garbage\x00\xff\xff\x00", 0), (m.Pong(f.msg.token, 5), f.seq)]
@@ -70,13 +72,14 @@ def test_stale_reply_with_other_seq_is_ignored(fake_device):
 
     dev = fake_device(respond)
     with Module(dev.path) as mod:
+        before = mod.counters.stale_frames  # the handshake's own STATUS got one too
         assert mod.status()["yaw"] == 1.5
-        assert mod.counters.stale_frames == 1
+        assert mod.counters.stale_frames == before + 1
 
 
 def test_error_reply_raises_device_error(fake_device):
     def respond(f):
-        if isinstance(f.msg, (m.HelloRequest, m.ConfigGet)):
+        if isinstance(f.msg, (m.HelloRequest, m.ConfigGet, m.StatusRequest)):
             return hello_only(f)
         return [(m.Error(m.ErrorCode.BUSY, type(f.msg).TYPE, f.seq, 0), f.seq)]
 

@@ -101,4 +101,5 @@ def test_interrupt_then_resume_completes_without_duplicates(tmp_path, mock_facto
     assert [p["index"] for p in final] == list(range(101))  # none lost, none duplicated, in order
     assert read_records(out)[-1]["status"] == "complete"
     cmd = [p["cmd_pitch"] for p in final]
-    assert cmd == [float(v) for v in range(-50, 51)]  # each index at its own pose
+    assert cmd == [float(v) for v in range(-50, 51)]  # each index at its own planned pose ...
+    assert all(abs(p["pitch"] - p["cmd_pitch"]) < 1.5 for p in final)  # ... and really measured there
