@@ -13,7 +13,6 @@ import json
 import os
 import statistics
 import sys
-import time
 from typing import Callable, Sequence
 
 from . import __version__

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from .grid import Grid
-from .link import LinkError
-from .trials import EIM_METHODS, GRID_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
+from .errors import guarded
+from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
 
 SERVO_SLOP_DEG = {"ideal": 0.0, "bench": 0.3}  # std-dev of where the servo really lands, degrees
 POSE_QUANT_DEG = {"ideal": 0.01, "bench": 0.1}
@@ -206,30 +205,27 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
-    try:
-        if a.trials < 1:
-            raise ValueError(f"--trials {a.trials} must be at least 1")
-        if not 1 <= a.samples <= 28:
-            raise ValueError(f"--samples {a.samples} is outside 1..28")
-        if a.response_table and not Path(a.response_table).is_file():
-            raise ValueError(f"{a.response_table}: no such response table")
-        if a.plot and not Path(a.plot).resolve().parent.is_dir():
-            raise ValueError(f"{a.plot}: cannot write the plot: its directory does not exist")
-        if not 0 < a.source_range <= 50:
-            raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
-        model = None
-        if a.model:
-            from calibration import load_model
+    return guarded("seres-hil evaluate", lambda: _evaluate_cli(a))
 
-            model = load_model(a.model)
-        res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
-                       a.response_table, a.raster, a.source_range, plot_path=a.plot)
-    except (ValueError, LinkError) as e:
-        print(f"seres-hil evaluate: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"seres-hil evaluate: {e.filename or ''}: {e.strerror}", file=sys.stderr)
-        return 2
+
+def _evaluate_cli(a: argparse.Namespace) -> int:
+    if a.trials < 1:
+        raise ValueError(f"--trials {a.trials} must be at least 1")
+    if not 1 <= a.samples <= 28:
+        raise ValueError(f"--samples {a.samples} is outside 1..28")
+    if a.response_table and not Path(a.response_table).is_file():
+        raise ValueError(f"{a.response_table}: no such response table")
+    if a.plot and not Path(a.plot).resolve().parent.is_dir():
+        raise ValueError(f"{a.plot}: cannot write the plot: its directory does not exist")
+    if not 0 < a.source_range <= 50:
+        raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
+    model = None
+    if a.model:
+        from calibration import load_model
+
+        model = load_model(a.model)
+    res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
+                   a.response_table, a.raster, a.source_range, plot_path=a.plot)
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if a.json:
         print(json.dumps(res))

@@ -16,8 +16,9 @@ import sys
 from pathlib import Path
 
 from .argtypes import pose
+from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
-from .link import LinkError, Module
+from .link import Module
 from .plans import SweepPlan
 from .runner import Progress, RunSetup, SweepRunner, seed_from_port
 
@@ -68,14 +69,7 @@ def plan_from_args(a: argparse.Namespace) -> SweepPlan:
 
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
-    try:
-        return _run(a)
-    except (ValueError, LinkError) as e:  # DataFileError is a ValueError
-        print(f"seres-hil sweep: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"seres-hil sweep: {e.filename or a.out}: {e.strerror}", file=sys.stderr)
-        return 2
+    return guarded("seres-hil sweep", lambda: _run(a))
 
 
 def _run(a: argparse.Namespace) -> int:
@@ -229,13 +223,10 @@ def export_main(argv: list[str]) -> int:
     a = ap.parse_args(argv)
     src = Path(a.file)
     dst = Path(a.out) if a.out else csv_path_for(src)
-    try:
+
+    def run() -> int:
         n = export_csv(src, dst)
-    except ValueError as e:
-        print(f"seres-hil export: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"seres-hil export: {e.filename or dst}: {e.strerror}", file=sys.stderr)
-        return 2
-    print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
-    return 0
+        print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
+        return 0
+
+    return guarded("seres-hil export", run)

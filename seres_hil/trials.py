@@ -23,9 +23,10 @@ from typing import Any, Callable
 import numpy as np
 
 from .argtypes import pose
+from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
-from .link import LinkError, Module
+from .link import Module
 
 METHOD_NAMES = ("eim", "eim-lsq", "bayes-ring", "bayes-forward", "elfes")
 GRID_METHODS = ("bayes-ring", "bayes-forward", "elfes")
@@ -221,14 +222,7 @@ def method_options(a: argparse.Namespace) -> dict[str, dict]:
 
 def trial_main(argv: list[str]) -> int:
     a = trial_parser().parse_args(argv)
-    try:
-        return _trial(a)
-    except (ValueError, LinkError) as e:
-        print(f"seres-hil trial: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"seres-hil trial: {e.filename or a.log}: {e.strerror}", file=sys.stderr)
-        return 2
+    return guarded("seres-hil trial", lambda: _trial(a))
 
 
 def _trial(a: argparse.Namespace) -> int:

@@ -9,7 +9,6 @@ The mock's parser gets the same stream in ``test_mock_faults.py`` / ``test_fuzz_
 from __future__ import annotations
 
 import random
-import struct
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
