@@ -706,6 +706,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="start the CPU at once instead of when a client opens the pty")
     ap.add_argument("--eeprom", metavar="FILE", help="keep the module's EEPROM in FILE across runs")
     ap.add_argument("-v", "--verbose", action="store_true", help="show the harness's log on stderr")
+    ap.add_argument("--json", action="store_true",
+                    help="print one JSON object (port, preset, source, seed) instead of the bare pty path")
     args = ap.parse_args(argv)
     if args.speed < 0:
         ap.error("--speed must be >= 0")
@@ -729,8 +731,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             port = sim.start()
         except SimError as e:
             print(f"seres-hil sim: {e}", file=sys.stderr)
-            return 1
-        print(port, flush=True)
+            return 2
+        if args.json:
+            import json
+
+            print(json.dumps({"port": port, "preset": args.preset, "source": list(args.source), "seed": args.seed,
+                              "distance_cm": args.distance_cm}), flush=True)
+        else:
+            print(port, flush=True)
         print(f"seres-hil sim: firmware on simulated ATmega128 at {port} (preset {args.preset}, "
               f"source {args.source[0]:g},{args.source[1]:g}, seed {args.seed}); Ctrl-C to stop",
               file=sys.stderr, flush=True)
