@@ -34,6 +34,8 @@ METHOD_COLORS = {  # RGB of each method's estimate marker
     "elfes": (20, 170, 120),
 }
 EMPTY_TILE = (70, 72, 84)
+MAX_3D_MAPS_PER_S = 5.0  # 3D heat-map redraws per second at most (the flat map in the panel takes every one)
+FLAT_PX = 4  # pixels per cell edge of the flat map image
 HEAT_SUB = 4  # heat-map points per cell edge (the map is a square-point cloud: exact, unlit colours)
 PLOT_MAX_POINTS = 240  # per series; sweeps of any length are decimated to this many points
 PLOT_PERIOD_S = 0.2  # at most 5 plot pushes per second
@@ -62,6 +64,8 @@ class Dashboard:
         self._lock = threading.RLock()
         self._dirty: set[str] = set()
         self._belief_seq = 0
+        self._last_3d = 0.0  # monotonic time of the last 3D heat-map push
+        self._pending_3d: threading.Timer | None = None
         self._belief_label = "no map yet"
         self._last_plot = 0.0
         self._last_counters = 0.0
@@ -290,16 +294,47 @@ class Dashboard:
 
     def show_colors(self, colors: np.ndarray, label: str) -> int:
         """Push one heat-map update (``colors`` (n_cells, 3) uint8, ``[i_yaw, i_pitch]`` row-major) and its
-        sequence number, in one message window. Returns the sequence number."""
+        sequence number. Returns the sequence number.
+
+        Every update goes at once to the flat map in the panel (an image: cheap for any browser) with its
+        sequence number, in one message window. The 3D workspace is redrawn at most ``MAX_3D_MAPS_PER_S``
+        times a second — a software-rendered browser needs 100–200 ms per 3D frame — and always ends on the
+        newest map (a trailing update)."""
         with self._lock:
             self._belief_seq += 1
             seq = self._belief_seq
             self._belief_label = label
             self._cell_colors = colors
         with self.server.atomic():
-            self.tiles.colors = np.repeat(colors, HEAT_SUB * HEAT_SUB, axis=0)
+            self.flat_map.image = self._flat_image(colors)
             self.belief_seq_html.content = self._seq_html(seq, label)
+        self._push_3d()
         return seq
+
+    def _flat_image(self, colors: np.ndarray) -> np.ndarray:
+        """The map as an image: yaw to the right, pitch up, each cell FLAT_PX pixels square."""
+        g = self.grid
+        img = colors.reshape(g.n_yaw, g.n_pitch, 3).transpose(1, 0, 2)[::-1]
+        return np.repeat(np.repeat(img, FLAT_PX, axis=0), FLAT_PX, axis=1)
+
+    def _push_3d(self) -> None:
+        """Send the newest map to the 3D tiles now, or once the rate limit allows (one pending timer)."""
+        with self._lock:
+            wait = self._last_3d + 1.0 / MAX_3D_MAPS_PER_S - time.monotonic()
+            if wait > 0:
+                if self._pending_3d is None:
+                    self._pending_3d = threading.Timer(wait, self._flush_3d)
+                    self._pending_3d.daemon = True
+                    self._pending_3d.start()
+                return
+            self._last_3d = time.monotonic()
+            colors = self._cell_colors
+        self.tiles.colors = np.repeat(colors, HEAT_SUB * HEAT_SUB, axis=0)
+
+    def _flush_3d(self) -> None:
+        with self._lock:
+            self._pending_3d = None
+        self._push_3d()
 
     @staticmethod
     def _seq_html(seq: int, label: str) -> str:
@@ -313,6 +348,9 @@ class Dashboard:
         gui.main_panel.set_width(400)
         self.status_md = gui.add_markdown("**Idle.** Connect to a module to begin.")
         self.belief_seq_html = gui.add_html(self._seq_html(0, "no map yet"))
+        g = self.grid
+        self.flat_map = gui.add_image(self._flat_image(np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))),
+                                      label="flat map", format="png")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Connection", viser.Icon.PLUG):
             self._gui_connection(port_hint)
@@ -736,3 +774,6 @@ class Dashboard:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._lock:
+            if self._pending_3d is not None:
+                self._pending_3d.cancel()
