@@ -129,46 +129,29 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return monitor(args)
 
 
-def cmd_mock(args: argparse.Namespace, rest: list[str]) -> int:
-    from mock_device.cli import main as mock_main
-
-    return mock_main(rest)
-
-
-def _delegate(module: str, func: str) -> Callable[[argparse.Namespace, list[str]], int]:
-    def run(args: argparse.Namespace, rest: list[str]) -> int:
-        import importlib
-
-        return getattr(importlib.import_module(module), func)(rest)
-
-    return run
-
-
-# Commands whose argument parsing lives in their own module (they get the raw argv after the name).
-DELEGATED: dict[str, tuple[Callable[[argparse.Namespace, list[str]], int], str]] = {
-    "mock": (cmd_mock, "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
+# Commands whose argument parsing lives in their own module: name -> (module, function, help). The
+# function takes the raw argv after the command name and returns the exit code.
+DELEGATED: dict[str, tuple[str, str, str]] = {
+    "mock": ("mock_device.cli", "main", "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
+    "sweep": ("seres_hil.sweep", "main", "run a calibration sweep (1D yaw/pitch or a 2D raster)"),
+    "calibrate": ("seres_hil.calibrate", "calibrate_main", "fit a sensor model from sweep files"),
+    "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
+    "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
+    "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
+    "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
+    "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
+    "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
+    "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
+    "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
 }
 
 
-def _register_delegates() -> None:
-    """Add delegated commands whose modules exist in this checkout."""
-    import importlib.util
+def run_delegated(name: str, rest: list[str]) -> int:
+    """Import the command's module only when it is run, and hand it the rest of the argv."""
+    import importlib
 
-    candidates = {
-        "sweep": ("seres_hil.sweep", "main", "run a calibration sweep (1D yaw/pitch or a 2D raster)"),
-        "calibrate": ("seres_hil.calibrate", "calibrate_main", "fit a sensor model from sweep files"),
-        "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
-        "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
-        "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
-        "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
-        "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
-        "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
-        "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
-        "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
-    }
-    for name, (mod, func, help_) in candidates.items():
-        if importlib.util.find_spec(mod) is not None:
-            DELEGATED[name] = (_delegate(mod, func), help_)
+    module, func, _ = DELEGATED[name]
+    return getattr(importlib.import_module(module), func)(rest)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -210,9 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("capture", nargs="?", help="capture file of raw bytes (omit to listen on --port)")
     sp.add_argument("--duration", type=float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
     sp.add_argument("--send-hello", action="store_true", help="send HELLO_REQ first so a live port says something")
-    for name, (func, help_) in DELEGATED.items():
-        sp = sub.add_parser(name, help=help_, add_help=False)
-        sp.set_defaults(delegate=func)
+    for name, (_, _, help_) in DELEGATED.items():
+        sub.add_parser(name, help=help_, add_help=False)
     return parser
 
 
@@ -226,11 +208,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    _register_delegates()
     parser = build_parser()
     if argv and argv[0] in DELEGATED:
         try:
-            return DELEGATED[argv[0]][0](argparse.Namespace(), argv[1:])
+            return run_delegated(argv[0], argv[1:])
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             return EXIT_FAIL

@@ -326,7 +326,7 @@ class Module:
                     continue
                 self.counters.frames_rx += 1
                 if item.seq == 0 and isinstance(item.msg, m.Hello):
-                    self._on_reset(item.msg)
+                    self._on_reset()
                 self._pending.append(item)
             if self._pending:
                 return self._pending.pop(0)
@@ -348,7 +348,7 @@ class Module:
         waiting = self._ser.in_waiting
         return self._ser.read(waiting if waiting else 1)
 
-    def _on_reset(self, hello: m.Hello) -> None:
+    def _on_reset(self) -> None:
         self.counters.resets_seen += 1
         self._reset_flag = True
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from calibration import CalibrationResult, PointSet, calibrate
+from calibration import CalibrationResult, calibrate
 
 from .calibrate import read_sweep
 from .datafile import RecordWriter
@@ -62,4 +62,4 @@ def calibrate_on_module(module: Module, out_dir: Path, setup: RunSetup | None = 
     return SessionCalibration(res, files)
 
 
-__all__ = ["SessionCalibration", "calibrate_on_module", "run_sweep", "PointSet"]
+__all__ = ["SessionCalibration", "calibrate_on_module", "run_sweep"]

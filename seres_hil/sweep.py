@@ -160,7 +160,7 @@ def _run(a: argparse.Namespace) -> int:
 
 
 def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
-    speed, settle, limits = 200.0, None, ((-50.0, 50.0), (-50.0, 50.0))
+    speed, limits = 200.0, ((-50.0, 50.0), (-50.0, 50.0))
     source = "defaults (no --port)"
     if a.port:
         with Module(a.port, timeout=a.timeout) as mod:
@@ -169,7 +169,7 @@ def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
             limits = (mod.identity.yaw_limits, mod.identity.pitch_limits)
             source = f"module on {a.port}"
     plan.check_limits(*limits)
-    est = plan.estimate_s(speed, settle)
+    est = plan.estimate_s(speed)
     d = {"points": plan.n_points, "expected_s": round(est, 2), "servo_speed_deg_s": speed,
          "settle_ms": plan.settle_ms, "samples": plan.samples, "limits": [list(limits[0]), list(limits[1])],
          "config_from": source}

@@ -53,18 +53,17 @@ class TrialReadings:
 
 def paper_plan(grid: Grid) -> list[tuple[float, float]]:
     """The paper's four sample cells (12,12), (5,12), (14,6), (14,14), as poses in degrees."""
-    from .localize import PAPER_PLAN_CELLS
+    from .localize import PAPER_PLAN_CELLS, plan_poses_deg
 
-    return [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in PAPER_PLAN_CELLS]
+    return [(float(y), float(p)) for y, p in plan_poses_deg(PAPER_PLAN_CELLS, grid)]
 
 
 def eim_subset(poses: np.ndarray, grid: Grid) -> np.ndarray:
     """Indices of the readings EIM uses: the paper's triangle when the plan contains it, else all."""
-    from .localize import EIM_TRIANGLE_CELLS
+    from .localize import EIM_TRIANGLE_CELLS, plan_poses_deg
 
-    tri = [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in EIM_TRIANGLE_CELLS]
     idx = []
-    for t in tri:
+    for t in plan_poses_deg(EIM_TRIANGLE_CELLS, grid):
         d = np.hypot(poses[:, 0] - t[0], poses[:, 1] - t[1])
         if d.min() > 1e-6:
             return np.arange(len(poses))
