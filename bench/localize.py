@@ -4,9 +4,15 @@
     python bench/localize.py --json     one JSON object
 
 Figures (best of several timeit repeats, one process, one core):
-    eim_triangle_us          one EIM triangle with the default solver (closed form), readings -> estimate
-    eim_speedup_vs_newton    time of the paper-faithful Newton solver / default solver, same triangles,
-                             same back-substitution and clustering; both reach ~1e-12 deg
+    eim_triangle_us          one EIM triangle with the default solver (closed form), readings -> estimate,
+                             over 300 triangles of noisy readings of beacons anywhere in the workspace
+    eim_speedup_vs_newton    root finding per ellipse pair (the step the solvers differ in; same code as
+                             the scalar EIM path): the paper-faithful Newton / the closed form + polish.
+                             "Equal accuracy": the Newton configuration is the fastest of NEWTON_LADDER
+                             (starts x iterations) that finds the same real roots (1e-9) as the closed
+                             form on every pair of the workload; the ladder is printed
+    eim_triangle_speedup_vs_newton
+                             the same ratio over whole triangles (shared steps included)
     eim_batch_per_s          triangles per second through eim_batch (vectorized closed form)
     bayes24_update_us        one ring-likelihood Bayes update (likelihood + multiply + normalize), 24 x 24
     bayes400_ratio_to_floor  the same update on 400 x 400 (0.25 deg cells) divided by the time numpy
@@ -38,6 +44,8 @@ from seres_hil.localize import (
     ring_likelihood,
 )
 from seres_hil.localize.eim import eim
+
+E = sys.modules["seres_hil.localize.eim"]  # the module (the package re-exports a function `eim`)
 
 TARGETS = {
     "eim_triangle_us": ("<=", 100.0),
@@ -83,39 +91,80 @@ def best(fn, number: int, repeat: int = 7) -> float:
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number
 
 
+#: Newton configurations tried for the equal-accuracy baseline: (starting guesses, iterations per start).
+NEWTON_LADDER = ((8, 25), (8, 50), (8, 200), (12, 25), (12, 50), (16, 25), (16, 50), (16, 200), (24, 25))
+
+
+def eim_workload(model, rng, n: int = 300) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Triangle readings as a trial sees them: beacons anywhere in the workspace, noisy ADC counts."""
+    poses = plan_poses_deg(EIM_TRIANGLE_CELLS, Grid())
+    src = rng.uniform(-50.0, 46.0, (n, 2))
+    mu = model.brightness(src[:, None, 0] - poses[None, :, 0], src[:, None, 1] - poses[None, :, 1])
+    counts = np.clip(np.round(mu + model.sigma(mu) * rng.standard_normal(mu.shape)), 0, model.adc_max)
+    return poses, list(counts)
+
+
+def _pairs_of(model, poses, counts) -> list:
+    """Every proper ellipse pair (the ones that reach root finding) of the given triangles."""
+    from seres_hil.localize import ellipses_from_readings
+
+    out = []
+    for c in counts:
+        h, k, a, b, _ = ellipses_from_readings(poses, c, model)
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            if min(a[i], b[i], a[j], b[j]) <= E._ZERO_AXIS:
+                continue
+            p = E._Pair(h[i], k[i], a[i], b[i], h[j], k[j], a[j], b[j])
+            if p.kind in ("quart", "quad"):
+                out.append(p)
+    return out
+
+
 def bench_eim(model, rng) -> dict:
-    grid = Grid()
-    poses = plan_poses_deg(EIM_TRIANGLE_CELLS, grid)
-    # sources every tri-pose sees (in range, not saturated)
-    src = []
-    while len(src) < 64:
-        s = rng.uniform(-25, 25, 2)
-        c = model.brightness(s[0] - poses[:, 0], s[1] - poses[:, 1])
-        if np.all((c > model.floor_counts) & (c < model.saturation_counts)):
-            src.append(s)
-    src = np.array(src)
-    counts = [model.brightness(s[0] - poses[:, 0], s[1] - poses[:, 1]) for s in src]
-
-    def run(solver):
-        return [eim(poses, c, model, solver=solver) for c in counts]
-
-    out = {}
+    poses, counts = eim_workload(model, rng)
     n = len(counts)
-    t_comp = best(lambda: run("companion"), 3) / n
-    t_closed = best(lambda: run("closed"), 3) / n
-    t_newton = best(lambda: run("newton"), 2, 5) / n
-    ref, nwt = run("closed"), run("newton")
-    same = [len(a.intersections) == len(b.intersections) for a, b in zip(ref, nwt)]
-    diffs = [float(np.max(np.abs(a.estimate_deg - b.estimate_deg)))
-             for a, b, s in zip(ref, nwt, same) if s and a.ok and b.ok]
-    t_defl = best(lambda: [eim(poses, c, model, solver="newton", deflate=True) for c in counts], 1, 5) / n
-    out["eim_triangle_us"] = t_closed * 1e6
-    out["eim_triangle_companion_us"] = t_comp * 1e6
-    out["eim_newton_triangle_us"] = t_newton * 1e6
-    out["eim_speedup_vs_newton"] = t_newton / t_closed
-    out["eim_speedup_vs_newton_deflating"] = t_defl / t_closed
-    out["eim_newton_same_fraction"] = float(np.mean(same))
-    out["eim_newton_max_estimate_diff_deg"] = max(diffs) if diffs else float("nan")
+    prs = _pairs_of(model, poses, counts)
+
+    # root finding per pair, the step the solvers differ in (same code as the scalar EIM path)
+    def roots(solver, ns=8, mi=200):
+        return [E._pair_roots(p, solver, None, ns, False, mi) for p in prs]
+
+    ref = roots("closed")
+
+    def mismatches(got) -> int:
+        return sum(len(g) != len(r) or any(abs(x - y) > 1e-9 for x, y in zip(sorted(g), sorted(r)))
+                   for g, r in zip(got, ref))
+
+    t_roots_closed = best(lambda: roots("closed"), 3, 5)
+    ladder = []
+    for ns, mi in NEWTON_LADDER:
+        miss = mismatches(roots("newton", ns, mi))
+        ladder.append({"n_starts": ns, "max_iter": mi, "mismatched_pairs": miss,
+                       "roots_us_per_pair": round(best(lambda ns=ns, mi=mi: roots("newton", ns, mi), 1, 3)
+                                                     / len(prs) * 1e6, 2)})
+    equal = [c for c in ladder if c["mismatched_pairs"] == 0]
+    base = min(equal or ladder, key=lambda c: (c["mismatched_pairs"], c["roots_us_per_pair"]))
+    t_roots_newton = base["roots_us_per_pair"] * 1e-6 * len(prs)
+    # whole triangles, readings -> estimate, with that same Newton configuration
+    ns, mi = base["n_starts"], base["max_iter"]
+    t_closed = best(lambda: [eim(poses, c, model) for c in counts], 2, 5) / n
+    t_comp = best(lambda: [eim(poses, c, model, solver="companion") for c in counts], 2, 5) / n
+    t_newton = best(lambda: [eim(poses, c, model, solver="newton", n_starts=ns, max_iter=mi)
+                             for c in counts], 1, 3) / n
+    out = {
+        "eim_triangle_us": t_closed * 1e6,
+        "eim_triangle_companion_us": t_comp * 1e6,
+        "eim_speedup_vs_newton": t_roots_newton / t_roots_closed,
+        "eim_closed_roots_us_per_pair": t_roots_closed / len(prs) * 1e6,
+        "eim_newton_roots_us_per_pair": base["roots_us_per_pair"],
+        "eim_newton_equal_accuracy": bool(equal),
+        "eim_newton_n_starts": ns,
+        "eim_newton_max_iter": mi,
+        "eim_pairs": len(prs),
+        "eim_newton_ladder": ladder,
+        "eim_newton_triangle_us": t_newton * 1e6,
+        "eim_triangle_speedup_vs_newton": t_newton / t_closed,
+    }
 
     # batched: T triangles from random sources (exact ellipses, random aspect ratios)
     T = 20000
@@ -128,37 +177,7 @@ def bench_eim(model, rng) -> dict:
     eim_batch(h[:100], k[:100], a[:100], b[:100])
     t_batch = best(lambda: eim_batch(h, k, a, b), 1, 5)
     out["eim_batch_per_s"] = T / t_batch
-    out["eim_batch_speedup_vs_newton"] = t_newton / (t_batch / T)
-    out["eim_rootfind_speedup_vs_newton"] = _rootfind_ratio(model, poses, counts)
     return out
-
-
-def _rootfind_ratio(model, poses, counts) -> float:
-    """Root finding alone (per pair): paper-style multi-start Newton / closed form + polish."""
-    import sys as _sys
-
-    from seres_hil.localize import ellipses_from_readings
-
-    E = _sys.modules["seres_hil.localize.eim"]
-    prs = []
-    for c in counts:
-        h, k, a, b, _ = ellipses_from_readings(poses, c, model)
-        for i, j in ((0, 1), (0, 2), (1, 2)):
-            p = E._Pair(h[i], k[i], a[i], b[i], h[j], k[j], a[j], b[j])
-            if p.kind == "quart":
-                prs.append(p)
-
-    def closed():
-        for p in prs:
-            for z in E._py_quartic_closed(p.poly):
-                if abs(z.imag) <= 1e-3 * (1 + abs(z.real)):
-                    E._py_polish(p.poly, z.real)
-
-    def newton():
-        for p in prs:
-            E._newton_scalar(p.poly, p.lo - 1e-6, p.hi + 1e-6, 8, False)
-
-    return best(newton, 3) / best(closed, 3)
 
 
 def bench_bayes(model, rng) -> dict:
@@ -234,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.items()}))
         return 0
     for k, v in res.items():
+        if not isinstance(v, (int, float)):
+            print(f"{k:36s} {json.dumps(v)}")
+            continue
         tgt = TARGETS.get(k)
         mark = ""
         if tgt:

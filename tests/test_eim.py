@@ -355,3 +355,25 @@ def test_methods_registry_eim():
 def test_unknown_solver_rejected():
     with pytest.raises(ValueError):
         intersect_ellipses((0, 0, 1, 1), (1, 0, 1, 1), solver="bisect")
+
+
+def test_scalar_ferrari_finds_every_real_root():
+    """The real-arithmetic Ferrari of the scalar path against quartics with known roots."""
+    from seres_hil.localize.eim import _py_polish, _py_quartic_closed
+
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n_real = (0, 2, 4)[trial % 3]
+        real = np.sort(rng.uniform(-3, 3, n_real))
+        pairs = [complex(rng.uniform(-3, 3), rng.uniform(0.05, 2)) for _ in range((4 - n_real) // 2)]
+        roots = list(real) + [z for c in pairs for z in (c, c.conjugate())]
+        coef = list(np.real(np.poly(roots)) * rng.uniform(0.1, 10))
+        got = np.sort([_py_polish(coef, x) for x in _py_quartic_closed(coef)])
+        if n_real and np.min(np.diff(real, prepend=-np.inf)) > 1e-3:
+            assert len(got) == n_real and np.allclose(got, real, atol=1e-9), (roots, got)
+        elif not n_real:
+            assert len(got) == 0
+    # a double root (tangency) is returned as a candidate, not lost to rounding
+    coef = list(np.poly([1.0, 1.0, -2.0, 0.5]))
+    got = [_py_polish(coef, x) for x in _py_quartic_closed(coef)]
+    assert min(abs(g - 1.0) for g in got) < 1e-6

@@ -30,8 +30,8 @@ quartic has no real roots at all (e.g. centres (0,0), (10,5): roots -5 +- 10i, 5
 module intersects the true ellipses Q_i - 1 = 0: the ``-1`` is in r(phi).
 
 Root finding (``solver=``):
-    "closed"     closed-form Ferrari solution (pure Python for single triangles, vectorized in
-                 `eim_batch`); the default;
+    "closed"     closed-form Ferrari solution, the default: real arithmetic in pure Python for single
+                 triangles, complex and vectorized in `eim_batch`;
     "companion"  eigenvalues of the companion matrix (batched ``np.linalg.eigvals``);
     "newton"     the paper's way: Newton-Raphson on the quartic from several starting points across
                  the feasible pitch interval (optionally deflating found roots), pure Python scalars as a
@@ -63,7 +63,6 @@ radial distance, degrees, to every ellipse) and works when the ellipses do not m
 
 from __future__ import annotations
 
-import cmath
 import math
 from itertools import combinations
 from typing import Any
@@ -101,6 +100,7 @@ _RES_TOL = 1e-6  # |ellipse equation| accepted as "on the ellipse" (dimensionles
 _DUP_TOL = 1e-6  # normalized distance under which two intersections are the same point
 _EQUAL_H = 1e-12  # |h1 - h2| (normalized) under which yaw centres are equal
 _STEP2D = 1e-5  # largest correction of the final 2-D Newton polish (normalized)
+_PREFILTER = 1e-2  # candidates this far outside the pitch interval are dropped before polishing
 _LOWDEG = 1e-7  # |A2| relative to |A1|,|A0| under which the phi^4, phi^3 terms are dropped
 _SOLVERS = ("companion", "closed", "newton")
 
@@ -267,49 +267,78 @@ def _py_quad_roots(c2: float, c1: float, c0: float) -> list[float]:
     return [r / c2, c0 / r]
 
 
-_W1 = complex(-0.5, 0.8660254037844386)
-_W2 = complex(-0.5, -0.8660254037844386)
+def _py_cbrt(x: float) -> float:
+    return math.copysign(abs(x) ** (1.0 / 3.0), x)
 
 
-def _py_quartic_closed(c: list[float]) -> list[complex]:
-    """Ferrari's solution of c0 x^4 + ... + c4 = 0 (c0 != 0), complex roots."""
-    B, C, D, E = c[1] / c[0], c[2] / c[0], c[3] / c[0], c[4] / c[0]
+def _py_quartic_closed(c: list[float], imag_tol: float = _IMAG_TOL) -> list[float]:
+    """Real-root candidates of c0 x^4 + ... + c4 = 0 (c0 != 0) by Ferrari's method in real arithmetic.
+
+    Depress to y^4 + p y^2 + q y + r (x = y - c1/(4 c0)); take the largest real root m of the resolvent
+    cubic m^3 - (p/2) m^2 - r m + (p r/2 - q^2/8), so that s^2 = 2m - p > 0 and the quartic splits into
+    y^2 -+ s y + (m +- q/(2s)). A quadratic whose discriminant is negative by at most the square of
+    ``imag_tol`` (a root pair with |Im| <= imag_tol: near tangency) yields its double-root candidate;
+    the residual test of back-substitution decides. Unpolished: callers polish on the exact polynomial.
+    """
+    c0 = c[0]
+    B, C, D, E = c[1] / c0, c[2] / c0, c[3] / c0, c[4] / c0
     B2 = B * B
     p = C - 0.375 * B2
     q = D - 0.5 * B * C + 0.125 * B2 * B
     r = E - 0.25 * B * D + 0.0625 * B2 * C - 0.01171875 * B2 * B2
-    a2, a1, a0 = p, 0.25 * p * p - r, -0.125 * q * q
-    P3 = a1 - a2 * a2 / 3.0
-    Q3 = 2.0 * a2 ** 3 / 27.0 - a2 * a1 / 3.0 + a0
-    dsc = cmath.sqrt(0.25 * Q3 * Q3 + P3 ** 3 / 27.0)
-    u = -0.5 * Q3 + dsc
-    u2 = -0.5 * Q3 - dsc
-    if abs(u2) > abs(u):
-        u = u2
-    best = 0j
-    if u != 0:
-        U = cmath.exp(cmath.log(u) / 3.0)
-        for w in (1.0, _W1, _W2):
-            Uw = U * w
-            m = Uw - P3 / (3.0 * Uw) - a2 / 3.0
-            if abs(m) > abs(best):
-                best = m
-    else:
-        best = complex(-a2 / 3.0)
-    m = best
-    sm = cmath.sqrt(2.0 * m)
-    if abs(sm) < 1e-12 * (1.0 + abs(p)):
-        sq = cmath.sqrt(p * p - 4.0 * r)
-        ya = cmath.sqrt(0.5 * (-p + sq))
-        yb = cmath.sqrt(0.5 * (-p - sq))
-        ys = [ya, -ya, yb, -yb]
-    else:
-        qs = q / sm
-        d1 = cmath.sqrt(-2.0 * p - 2.0 * m - 2.0 * qs)
-        d2 = cmath.sqrt(-2.0 * p - 2.0 * m + 2.0 * qs)
-        ys = [0.5 * (sm + d1), 0.5 * (sm - d1), 0.5 * (-sm + d2), 0.5 * (-sm - d2)]
     sh = 0.25 * B
-    return [y - sh for y in ys]
+    out: list[float] = []
+    scale = 1.0 + abs(p) + math.sqrt(abs(r))
+    tol2 = imag_tol * imag_tol
+    if abs(q) <= 1e-14 * scale ** 1.5:  # biquadratic: z^2 + p z + r with z = y^2
+        disc = p * p - 4.0 * r
+        if disc < 0.0:
+            if disc < -4.0 * tol2 * scale * scale:
+                return out
+            disc = 0.0
+        sq = math.sqrt(disc)
+        for z in (0.5 * (-p + sq), 0.5 * (-p - sq)):
+            if z >= 0.0:
+                y = math.sqrt(z)
+                out += [y - sh, -y - sh]
+            elif z > -tol2 * scale:
+                out.append(-sh)
+        return out
+    a = -0.5 * p  # resolvent m^3 + a m^2 + b m + cc, depressed by m = t - a/3 to t^3 + P t + Q
+    b = -r
+    cc = 0.5 * p * r - 0.125 * q * q
+    a3 = a / 3.0
+    P = b - a * a3
+    Q = 2.0 * a3 * a3 * a3 - a3 * b + cc
+    disc = 0.25 * Q * Q + P * P * P / 27.0
+    if disc > 0.0:  # one real root (Cardano), the larger cube root taken for accuracy
+        sd = math.sqrt(disc)
+        u = _py_cbrt(-0.5 * Q + (sd if Q <= 0.0 else -sd))
+        m = u - P / (3.0 * u) - a3 if u != 0.0 else -a3
+    else:  # three real roots (trigonometric form): the largest
+        rr = math.sqrt(max(-P / 3.0, 0.0))
+        if rr == 0.0:
+            m = -a3
+        else:
+            m = 2.0 * rr * math.cos(math.acos(max(-1.0, min(1.0, 1.5 * Q / (P * rr)))) / 3.0) - a3
+    f = ((m + a) * m + b) * m + cc  # one Newton step on the resolvent
+    df = (3.0 * m + 2.0 * a) * m + b
+    if df != 0.0:
+        m -= f / df
+    s2 = 2.0 * m - p
+    if s2 <= 0.0:
+        return out
+    s = math.sqrt(s2)
+    t = q / (2.0 * s)
+    for hb, k0 in ((0.5 * s, m + t), (-0.5 * s, m - t)):  # y^2 - 2 hb y + k0 = 0
+        dq = hb * hb - k0
+        if dq < 0.0:
+            if dq < -tol2 * (1.0 + abs(hb - sh)) ** 2:
+                continue
+            dq = 0.0
+        sq = math.sqrt(dq)
+        out += [hb + sq - sh, hb - sq - sh]
+    return out
 
 
 def _newton_scalar(coef: list[float], lo: float, hi: float, n_starts: int, deflate: bool,
@@ -417,8 +446,30 @@ def _py_backsub(pr: _Pair, phis: list[float]) -> list[tuple[float, float]]:
     return [(x * s + hc, y * s + kc) for x, y in out]
 
 
+def _pair_roots(pr: _Pair, solver: str, eig: list[float] | None, n_starts: int, deflate: bool,
+                max_iter: int) -> list[float]:
+    """Real roots (normalized pitches) of a proper pair's resultant inside its feasible pitch interval.
+
+    ``eig``: the companion solver's real eigenvalues for this pair (computed batched by the caller)."""
+    if solver == "newton":
+        cs = pr.quad if pr.quad is not None and pr.poly[0] == 0.0 else pr.poly
+        phis = _newton_scalar(cs, pr.lo - 1e-6, pr.hi + 1e-6, n_starts, deflate, max_iter=max_iter)
+    else:
+        if pr.kind == "quad":
+            phis = _py_quad_roots(*pr.quad)
+        elif solver == "companion":
+            phis = eig or []
+        else:
+            phis = _py_quartic_closed(pr.poly)
+        wlo, whi = pr.lo - _PREFILTER, pr.hi + _PREFILTER  # only roots that can land in range
+        phis = [_py_polish(pr.poly, x) for x in phis if wlo <= x <= whi]
+    lo, hi = pr.lo - 1e-7, pr.hi + 1e-7
+    return [x for x in phis if lo <= x <= hi]
+
+
 def _intersect_list_py(ell: list[tuple[float, float, float, float]], pairs: list[tuple[int, int]],
-                       solver: str, point_tol: float, n_starts: int, deflate: bool):
+                       solver: str, point_tol: float, n_starts: int, deflate: bool,
+                       max_iter: int = 200):
     """Scalar path (pure Python floats, one numpy call for the companion eigenvalues).
 
     Returns (points: list of (yaw, pitch) deg, owners: list of pair positions, coincident, degenerate)."""
@@ -459,20 +510,7 @@ def _intersect_list_py(ell: list[tuple[float, float, float, float]], pairs: list
         elif pr.kind == "none":
             continue
         else:
-            if solver == "newton":
-                cs = pr.quad if pr.quad is not None and pr.poly[0] == 0.0 else pr.poly
-                phis = _newton_scalar(cs, pr.lo - 1e-6, pr.hi + 1e-6, n_starts, deflate)
-            else:
-                if pr.kind == "quad":
-                    phis = _py_quad_roots(*pr.quad)
-                elif solver == "companion":
-                    phis = eig[n]
-                else:
-                    phis = [z.real for z in _py_quartic_closed(pr.poly)
-                            if abs(z.imag) <= _IMAG_TOL * (1 + abs(z.real))]
-                phis = [_py_polish(pr.poly, x) for x in phis]
-            lo, hi = pr.lo - 1e-7, pr.hi + 1e-7
-            phis = [x for x in phis if lo <= x <= hi]
+            phis = _pair_roots(pr, solver, eig.get(n), n_starts, deflate, max_iter)
             ps = _py_backsub(pr, phis)
         points.extend(ps)
         owners.extend([n] * len(ps))
@@ -537,6 +575,10 @@ def _quartic_roots_companion(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m[:, 1, 0] = m[:, 2, 1] = m[:, 3, 2] = 1.0
     z = np.linalg.eigvals(m)
     return z.real, np.abs(z.imag) <= _IMAG_TOL * (1.0 + np.abs(z.real))
+
+
+_W1 = complex(-0.5, 0.8660254037844386)  # cube roots of unity
+_W2 = complex(-0.5, -0.8660254037844386)
 
 
 def _quartic_roots_closed(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -794,14 +836,15 @@ def _intersect_degenerate(e1, e2, point_tol: float) -> tuple[list[tuple[float, f
 
 
 def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "closed",
-                       point_tol: float = 1e-6, n_starts: int = 8, deflate: bool = False) -> np.ndarray:
+                       point_tol: float = 1e-6, n_starts: int = 8, deflate: bool = False,
+                       max_iter: int = 200) -> np.ndarray:
     """Real intersection points of two axis-parallel ellipses.
 
     Args:
         e1, e2: (h, k, a, b): centre yaw/pitch and semi-axes, degrees.
         solver: "closed" (default), "companion" or "newton" (see module docstring).
         point_tol: tolerance for a zero-size ellipse (a point) to count as lying on the other one.
-        n_starts, deflate: Newton solver only.
+        n_starts, deflate, max_iter: Newton solver only (see `eim`).
     Returns:
         (M, 2) (yaw, pitch) degrees, M in 0..4. Identical ellipses give M = 0.
     """
@@ -809,7 +852,7 @@ def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "closed",
         raise ValueError(f"unknown solver {solver!r}; choose one of {_SOLVERS}")
     ell = [tuple(float(v) for v in np.ravel(e)) for e in (e1, e2)]
     pts, _, _, _ = _intersect_list_py([(e[0], e[1], abs(e[2]), abs(e[3])) for e in ell], [(0, 1)],
-                                      solver, point_tol, n_starts, deflate)
+                                      solver, point_tol, n_starts, deflate, max_iter)
     return np.array(pts, dtype=float).reshape(-1, 2)
 
 
@@ -903,6 +946,7 @@ def eim_ellipses(
     point_tol: float = 1e-6,
     n_starts: int = 8,
     deflate: bool = False,
+    max_iter: int = 200,
 ) -> EIMResult:
     """EIM on given ellipses (h, k, a, b), each (N,), degrees. See `eim` for the options."""
     if solver not in _SOLVERS:
@@ -913,18 +957,19 @@ def eim_ellipses(
     ell_arr = np.empty((len(hh), 4))
     ell_arr[:, 0], ell_arr[:, 1], ell_arr[:, 2], ell_arr[:, 3] = hh, kk, np.abs(aa), np.abs(bb)
     oor = np.zeros(len(hh), dtype=bool) if out_of_range is None else np.asarray(out_of_range, dtype=bool)
-    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate)
+    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate, max_iter)
 
 
 def _eim_core(ell_arr: np.ndarray, oor: np.ndarray, solver: str, min_intersections: int,
-              rounds: int | None, point_tol: float, n_starts: int, deflate: bool) -> EIMResult:
+              rounds: int | None, point_tol: float, n_starts: int, deflate: bool,
+              max_iter: int) -> EIMResult:
     if solver not in _SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {_SOLVERS}")
     n = ell_arr.shape[0]
     ell = [tuple(e) for e in ell_arr.tolist()]
     pairs = _PAIRS.get(n) or list(combinations(range(n), 2))
     pts, owners, coincident, degenerate = _intersect_list_py(ell, pairs, solver, point_tol,
-                                                             n_starts, deflate)
+                                                             n_starts, deflate, max_iter)
     info: dict = {"solver": solver, "rounds": rounds}
     if coincident:
         info["coincident_pairs"] = [pairs[o] for o in coincident]
@@ -959,6 +1004,7 @@ def eim(
     point_tol: float = 1e-6,
     n_starts: int = 8,
     deflate: bool = False,
+    max_iter: int = 200,
 ) -> EIMResult:
     """Elliptical Intersection Method on N >= 2 readings (the paper uses a triangle of 3).
 
@@ -972,7 +1018,8 @@ def eim(
         min_intersections: fewer intersections than this -> status "insufficient".
         rounds: clustering passes, 1 = paper; None = until stable (see `cluster_intersections`).
         point_tol: tolerance for a zero-size (saturated) ellipse to lie on another ellipse.
-        n_starts, deflate: Newton solver only: starting guesses per pair, and deflation.
+        n_starts, deflate, max_iter: Newton solver only: starting guesses per pair, deflation of found
+            roots, and iterations per start before giving up.
     Returns:
         `EIMResult` (estimate_deg is None unless status == "ok").
     """
@@ -983,7 +1030,7 @@ def eim(
     ell_arr[:, :2] = poses
     ell_arr[:, 2] = a
     ell_arr[:, 3] = b
-    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate)
+    return _eim_core(ell_arr, oor, solver, min_intersections, rounds, point_tol, n_starts, deflate, max_iter)
 
 
 def eim_batch(
