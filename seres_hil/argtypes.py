@@ -4,10 +4,29 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+
+_NEGATIVE_PAIR = re.compile(r"^-(\d+\.?\d*|\.\d+)(,[-+]?(\d+\.?\d*|\.\d+))+$")
+
+
+def join_negative_pairs(argv: list[str]) -> list[str]:
+    """Let ``--truth -30,25`` mean ``--truth=-30,25``.
+
+    argparse takes ``-30,25`` for an option (it only recognises plain negative numbers), so a pose with a
+    negative yaw would need the ``=`` form. A token like ``-30,25`` can never be an option name, so it is
+    joined to the option before it. Single numbers (``move -30 20``) already work and are left alone.
+    """
+    out: list[str] = []
+    for tok in argv:
+        if out and _NEGATIVE_PAIR.match(tok) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
 
 
 def pose(text: str) -> tuple[float, float]:
-    """``YAW,PITCH`` in degrees, both finite. (Write ``--opt=-30,25`` for a negative first value.)"""
+    """``YAW,PITCH`` in degrees, both finite."""
     try:
         y, p = (float(v) for v in text.split(","))
     except ValueError:

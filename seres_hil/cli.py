@@ -16,6 +16,7 @@ import sys
 from typing import Callable, Sequence
 
 from . import __version__
+from .argtypes import join_negative_pairs
 from .link import LinkError, Module, available_ports
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -207,7 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = join_negative_pairs(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     if argv and argv[0] in DELEGATED:
         try:

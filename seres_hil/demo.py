@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed 3  (what CI runs).",
     )
     ap.add_argument("--source", type=_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
-                    "--seed); write --source=-20,10 when the yaw is negative")
+                    "--seed), e.g. --source -20,10")
     ap.add_argument("--seed", type=int, help="seed of the mock's noise and of the drawn beacon (default: random, "
                     "printed)")
     ap.add_argument("--preset", default="bench", choices=("bench", "ideal"), help="mock preset (default bench)")

@@ -198,7 +198,8 @@ def trial_parser() -> argparse.ArgumentParser:
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
     ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)) or a JSON file")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per pose, 1..28 (default 8)")
-    ap.add_argument("--truth", type=pose, help="beacon direction YAW,PITCH (degrees) as measured on the bench; write --truth=-30,25 for negatives")
+    ap.add_argument("--truth", type=pose,
+                    help="beacon direction YAW,PITCH (degrees) as measured on the bench, e.g. --truth -30,25")
     ap.add_argument("--sigma-deg", type=float, default=None, help="ring likelihood σ, degrees (bayes-ring, elfes)")
     ap.add_argument("--oor", type=pose, default=None, metavar="A,B",
                     help="EIM out-of-range semi-axes, degrees (paper: 45,36 or 50,50; default: the model's)")

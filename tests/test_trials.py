@@ -49,14 +49,24 @@ def test_trial_all_methods_json_and_log(model, tmp_path):
     assert len(trial["details"]["bayes-ring"]["beliefs"]) == 4  # the belief after every reading
     assert len(trial["details"]["eim"]["ellipses"]) == 3
     # a second trial appends to the same log; the table shows both
-    r = cli("trial", "--port", "mock://?preset=bench&seed=6&time_scale=0&source=0,0", "--model", str(model),
-            "--method", "bayes-ring,eim", "--truth", "0,0", "--log", str(log), "--name", "T-2")
-    assert r.returncode == 0, r.stderr
+    r = cli("trial", "--port", "mock://?preset=bench&seed=6&time_scale=0&source=-8.4,0", "--model", str(model),
+            "--method", "bayes-ring,eim", "--truth", "-8.4,0", "--log", str(log), "--name", "T-2")
+    assert r.returncode == 0, r.stderr  # a negative yaw needs no "--truth=" form
+    assert read_records(log, kind="trials")[-1]["truth_deg"] == [-8.4, 0.0]
     t = cli("trials", "table", str(log), "--json")
     tables = json.loads(t.stdout)
     assert [row["trial"] for row in tables["table2"] if row["method"] == "bayes-ring"] == ["T-1", "T-2"]
     text = cli("trials", "table", str(log)).stdout
     assert "Table 1" in text and "Table 2" in text and "T-2" in text
+
+
+def test_negative_pose_values_join_their_option():
+    from seres_hil.argtypes import join_negative_pairs
+
+    assert join_negative_pairs(["trial", "--truth", "-30,25", "--json"]) == ["trial", "--truth=-30,25", "--json"]
+    assert join_negative_pairs(["--source", "-.5,-2.5e"]) == ["--source", "-.5,-2.5e"]  # not a pose: left alone
+    assert join_negative_pairs(["move", "-30", "20"]) == ["move", "-30", "20"]
+    assert join_negative_pairs(["--truth=-30,25"]) == ["--truth=-30,25"]
 
 
 def test_trial_bad_input(model, tmp_path):
