@@ -342,7 +342,7 @@ class MockModule:
             "uptime_ms": self._uptime_ms() if self.boot_count else 0,
             "busy": self._sweep is not None,
             "counters": asdict(self.counters),
-            "bytes_lost": self.bytes_lost,
+            "bytes_lost": self.bytes_lost + self._wire.bytes_failed,  # no link attached, or the link failed
             "watchdog_resets": self.watchdog_resets,
             "faults": self.faults.describe(),
             "truth": self.truth(),

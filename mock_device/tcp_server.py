@@ -57,6 +57,8 @@ class TcpServer:
 
     # ---- Link interface ---------------------------------------------------------------------------------
     def write(self, data: bytes) -> None:
+        """Send to the client. A client that does not read for ``write_timeout_s`` (or whose connection
+        failed) is dropped: part of a frame may have gone out, and the stream would stay garbled."""
         with self._lock:
             conn = self._conn
             if conn is None:
@@ -64,8 +66,10 @@ class TcpServer:
                 return
             try:
                 conn.sendall(data)
+                return
             except OSError:
                 self.bytes_dropped += len(data)
+        self._drop_client()
 
     def disconnect(self) -> None:
         """Fault: drop the current client."""

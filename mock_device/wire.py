@@ -18,6 +18,7 @@ rate and no latency, and nothing in flight, ``send`` calls the sink directly ins
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections import deque
@@ -44,6 +45,8 @@ class Wire:
         self._last_release = 0.0
         self._closed = False
         self.bytes_sent = 0
+        self.bytes_failed = 0  # bytes the sink raised on (lost)
+        self._sink_failed = False
         self._thread: threading.Thread | None = None  # started by the first send
 
     def byte_seconds(self, n: int) -> float:
@@ -125,5 +128,8 @@ class Wire:
         try:
             self._sink(data)
             self.bytes_sent += len(data)
-        except Exception:  # noqa: BLE001 - a broken sink must not kill the wire
-            pass
+        except Exception as e:  # noqa: BLE001 - a broken sink must not kill the wire; count and say so once
+            self.bytes_failed += len(data)
+            if not self._sink_failed:
+                self._sink_failed = True
+                print(f"mock_device: output lost, the transport failed: {e!r}", file=sys.stderr)

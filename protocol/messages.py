@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import binascii
 import struct
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import ClassVar
 
@@ -331,7 +331,3 @@ def schema_text() -> str:
 
 
 SCHEMA_HASH: int = binascii.crc32(schema_text().encode("ascii")) & 0xFFFFFFFF
-
-
-def field_names(cls: type[Message]) -> list[str]:
-    return [f.name for f in fields(cls)]

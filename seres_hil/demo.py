@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -26,15 +25,7 @@ from typing import Any
 
 import numpy as np
 
-
-def _pose(text: str) -> tuple[float, float]:
-    try:
-        y, p = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YAW,PITCH in degrees, got {text!r}") from None
-    if not (math.isfinite(y) and math.isfinite(p)) or abs(y) > 50 or abs(p) > 50:
-        raise argparse.ArgumentTypeError(f"source {text!r} must be finite and inside the ±50° workspace")
-    return y, p
+from .argtypes import workspace_pose
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples: seres-hil demo  (then open the printed URL);  seres-hil demo --headless --json "
         "--seed 3  (what CI runs).",
     )
-    ap.add_argument("--source", type=_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
+    ap.add_argument("--source", type=workspace_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
                     "--seed), e.g. --source -20,10")
     ap.add_argument("--seed", type=int, help="seed of the mock's noise and of the drawn beacon (default: random, "
                     "printed)")

@@ -7,8 +7,8 @@
    For each, simulate the plan's readings with the mock's own light physics, vectorized over all trials at
    once: the servo lands within its slop of the commanded pose, the detector sees the beacon at that true
    pose, the ADC adds noise and quantization, and the localizer sees the mean of ``--samples`` samples and
-   the reported (quantized) pose. This is the one place in ``seres_hil`` that reads the mock's truth, as
-   evaluation must.
+   the reported (quantized) pose. The beacon directions are drawn here, so the truth is known without
+   asking a mock: evaluation uses the mock's physics functions, never a module's ``truth()``.
 3. **Localize.** Every method runs batched over all trials (``eim_batch``, ``bayes_batch``, ``elfes_batch``;
    ``eim-lsq`` per trial).
 4. **Report.** Per method: median and p90 error in degrees and in cells, the fractions within 1 and 2 cells
@@ -31,8 +31,16 @@ from .grid import Grid
 from .errors import guarded
 from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
 
-SERVO_SLOP_DEG = {"ideal": 0.0, "bench": 0.3}  # std-dev of where the servo really lands, degrees
-POSE_QUANT_DEG = {"ideal": 0.01, "bench": 0.1}
+
+def servo_error_deg(preset: str) -> tuple[float, float]:
+    """(std-dev of where a servo really lands, reported-pose quantum), degrees, from the mock's preset.
+
+    The batched simulation has no move history, so the backlash (a ±half-play offset that depends on the
+    direction of approach) is folded into the random error: std = hypot(slop, backlash / 2)."""
+    from mock_device.servo import SERVO_PRESETS
+
+    sp = SERVO_PRESETS.get(preset, SERVO_PRESETS["bench"])
+    return float(np.hypot(sp.slop_deg, sp.backlash_deg / 2)), float(sp.quantum_deg)
 
 
 @dataclass
@@ -176,8 +184,7 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
     rng = np.random.default_rng(seed)
     sources = rng.uniform(-source_range, source_range, size=(trials, 2))
     poses = np.array(load_plan(plan, grid), float)
-    sim = simulate(physics, poses, sources, samples, rng, SERVO_SLOP_DEG.get(preset, 0.3),
-                   POSE_QUANT_DEG.get(preset, 0.1))
+    sim = simulate(physics, poses, sources, samples, rng, *servo_error_deg(preset))
     est = localize_all(sim, model, methods, grid, options)
     stats = score(sim, est, grid)
     if plot_path:

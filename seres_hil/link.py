@@ -279,12 +279,17 @@ class Module:
         self._fd = fd if type(self._ser) is serial.Serial and isinstance(fd, int) else None
 
     # -- framing ------------------------------------------------------------------------------------------
+    def _require_open(self) -> None:
+        """Raise LinkError if the port is closed (e.g. closed by another thread at shutdown)."""
+        if self._ser is None:
+            raise LinkError(f"{self.port}: port is not open")
+
     def _next_seq(self) -> int:
         self._seq = self._seq % 0xFFFF + 1  # 1..65535, never 0
         return self._seq
 
     def _send(self, msg: m.Message, seq: int) -> None:
-        assert self._ser is not None
+        self._require_open()
         # a leading delimiter ends any half frame left in the module's receiver (noise, an overrun), so it
         # can never swallow this request (SPEC §2: empty runs are ignored)
         data = b"\x00" + p.encode(msg, seq)
@@ -305,7 +310,7 @@ class Module:
         """The next good frame received before the monotonic deadline ``until``, or None."""
         if self._pending:
             return self._pending.pop(0)
-        assert self._ser is not None
+        self._require_open()
         while True:
             if time.monotonic() >= until:
                 return None
@@ -344,7 +349,7 @@ class Module:
             if not data:
                 raise serial.SerialException("device disconnected (read returned nothing)")
             return data
-        assert self._ser is not None
+        self._require_open()
         waiting = self._ser.in_waiting
         return self._ser.read(waiting if waiting else 1)
 
@@ -365,8 +370,7 @@ class Module:
             return out
 
     def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None) -> m.Message:
-        if self._ser is None:
-            raise LinkError(f"{self.port}: port is not open")
+        self._require_open()
         seq = self._next_seq()
         attempts = 1 + (self.retries if type(msg) in m.IDEMPOTENT else 0)
         name = type(msg).__name__

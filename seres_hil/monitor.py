@@ -8,6 +8,7 @@ import os
 import sys
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import serial
 
@@ -45,7 +46,7 @@ def monitor(args: argparse.Namespace) -> int:
 
     if args.capture:
         try:
-            data = open(args.capture, "rb").read()
+            data = Path(args.capture).read_bytes()
         except OSError as e:
             raise ValueError(f"{args.capture}: cannot read capture: {e.strerror}") from None
         show(data + b"\x00")  # a capture may end without a delimiter

@@ -14,7 +14,7 @@ point. Angles in degrees, settle times in milliseconds.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Iterator, Literal
 
 Axis = Literal["yaw", "pitch", "raster"]
@@ -176,12 +176,3 @@ class SweepPlan:
                 t += (12 + 2 * self.samples) / wire_bytes_per_s
             pose = (pt.cmd_yaw, pt.cmd_pitch)
         return t
-
-
-@dataclass(frozen=True)
-class TrialPlan:
-    """A localization trial: the poses (degrees) to sample and the samples per pose."""
-
-    poses: tuple[tuple[float, float], ...] = field(default_factory=tuple)
-    samples: int = 8
-    face: int = 0

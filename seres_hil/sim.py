@@ -17,7 +17,7 @@ builds the firmware if needed, prints the pty path as the first line and serves 
 
 Also here: the host side of the firmware's optional on-board computation messages (types 0x10-0x1F,
 documented in ``firmware/README.md``): dataclasses, a small raw client, and numpy references (the EIM in
-float64 and the fixed-point Bayes update bit for bit) that the tests and ``bench/avr.py`` compare with.
+float64 and the fixed-point Bayes update bit for bit) that the tests compare with.
 """
 
 from __future__ import annotations

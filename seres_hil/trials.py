@@ -241,16 +241,10 @@ def _trial(a: argparse.Namespace) -> int:
         if not all(-50.0 <= v <= 50.0 for v in a.truth):
             raise ValueError(f"--truth {list(a.truth)} is outside the ±50° workspace")
     poses = load_plan(a.plan, grid)
-    writer = None
-    if a.log:
-        log = Path(a.log)
-        if log.exists() and log.stat().st_size:
-            read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
-            writer = RecordWriter(log, append=True)
-        else:
-            writer = RecordWriter(log)
-            writer.write({"record": "start", "kind": "trials", "schema": 1, "model": str(a.model),
-                          "host_time": round(time.time(), 3)})
+    log = Path(a.log) if a.log else None
+    appending = bool(log and log.exists() and log.stat().st_size)
+    if appending:
+        read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
     with Module(a.port) as mod:
         readings = measure(mod, poses, a.samples)
         ident = mod.identity
@@ -260,13 +254,19 @@ def _trial(a: argparse.Namespace) -> int:
                            "readings": readings.to_dict(),
                            "methods": {n: summarize(n, r, grid, a.truth) for n, r in results.items()}}
     out["truth_cell"] = [int(v) for v in out["truth_cell"]] if out["truth_cell"] else None
-    if writer:
+    if log is not None:  # opened only now: a port that fails leaves no half-made log behind
         rec = {"record": "trial", "name": a.name, "host_time": round(time.time(), 3), "port": a.port,
                "module_id": ident.module_id if ident else None, "plan": [list(p) for p in poses],
                "samples": a.samples, **out,
                "details": {n: detail(n, r) for n, r in results.items()}}
-        writer.write(rec)
-        writer.close()
+        writer = RecordWriter(log, append=appending)
+        try:
+            if not appending:
+                writer.write({"record": "start", "kind": "trials", "schema": 1, "model": str(a.model),
+                              "host_time": round(time.time(), 3)})
+            writer.write(rec)
+        finally:
+            writer.close()
     if a.json:
         print(json.dumps(out))
     else:

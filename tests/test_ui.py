@@ -70,11 +70,11 @@ def test_cell_points_cover_every_cell_in_grid_order():
 
 def test_ellipse_segments_lie_on_the_ellipse_and_are_clipped():
     segs = geo.ellipse_segments(np.array([[0.0, 0.0, 20.0, 10.0], [40.0, 0.0, 30.0, 30.0], [0, 0, 0, 0]]),
-                                "flat", 0.0, 50.4)
+                                "flat", 0.0, (-52.5, 48.3, -52.5, 48.3))
     pts = np.degrees(segs[0].reshape(-1, 3)[:, 1:] / geo.FLAT_SCALE)
     assert np.allclose((pts[:, 0] / 20.0) ** 2 + (pts[:, 1] / 10.0) ** 2, 1.0, atol=1e-9)
     far = np.degrees(segs[1].reshape(-1, 3)[:, 1:] / geo.FLAT_SCALE)
-    assert len(far) and far[:, 0].max() <= 50.4  # the part beyond the workspace edge is dropped
+    assert len(far) and far[:, 0].max() <= 48.3  # the part beyond the workspace edge is dropped
     assert len(segs[2]) == 0
 
 

@@ -120,9 +120,8 @@ def ui_main(argv: list[str]) -> int:
     if device is not None:
         from .mockpanel import MockPanel
 
-        q = device.describe()
-        MockPanel(server, dash, device, instance, preset=q.get("preset", "bench"), seed=q.get("seed"),
-                  time_scale=float(q.get("time_scale", 0.0)))
+        MockPanel(server, dash, device, instance, preset=device.preset, seed=device.seed,
+                  time_scale=float(device.clock.time_scale))
     if a.model:
         msg = session.load_model(a.model)
         if msg.startswith("Could not"):

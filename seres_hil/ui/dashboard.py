@@ -60,7 +60,7 @@ class Dashboard:
         self.view: str = "sphere"
         self.map_method: str = "bayes-ring"
         self.map_scale: str = "log"
-        self.limit_deg = (self.grid.n_yaw - self.grid.centre_yaw - 0.5) * self.grid.cell_deg  # 50.4
+        self.extent_deg = self.grid.extent_deg  # outer cell edges: -52.5..48.3 deg on the paper's grid
         self._lock = threading.RLock()
         self._dirty: set[str] = set()
         self._belief_seq = 0
@@ -121,13 +121,14 @@ class Dashboard:
 
     def _draw_static_unlocked(self) -> None:
         """Grids, labels, detector: everything that depends on the projection only."""
-        sc, g, v, L = self.server.scene, self.grid, self.view, self.limit_deg
+        sc, g, v = self.server.scene, self.grid, self.view
+        lo, hi = self.extent_deg[0], self.extent_deg[1]  # the grid is square: the same span on both axes
         pts, _ = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, v, HEAT_SUB)
         self.tiles.points = pts.astype(np.float32)
         edges = (np.arange(g.n_yaw + 1) - g.centre_yaw - 0.5) * g.cell_deg
         # few, long chords (within ~2 px of the true circles): every segment costs frame time in a software-GL
         # browser; on the flat map the lines are straight, one segment each
-        cells = geo.grid_lines(edges, (-L, L), v, 0.012, step_deg=g.cell_deg if v == "sphere" else 2 * L)
+        cells = geo.grid_lines(edges, (lo, hi), v, 0.012, step_deg=g.cell_deg if v == "sphere" else hi - lo)
         sc.add_line_segments("/workspace/cells/lines", cells, (150, 152, 165), thickness=LINE_TH["cell"],
                              thickness_units="screen")
         degs = np.arange(-50.0, 50.1, 10.0)
@@ -137,14 +138,14 @@ class Dashboard:
         # few labels: each costs start-up time in the browser (text rendering)
         ticks = ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°"))
         for d, yname, pname in ticks:
-            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, -L - 4.0, v, 0.01)),
+            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, lo - 4.0, v, 0.01)),
                          anchor="top-center" if d else "top-left")
-            sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(-L - 2.0, d, v, 0.01)),
+            sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(lo - 2.0, d, v, 0.01)),
                          anchor="center-right")
-        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(-L - 3.0, -L - 3.0, v, 0.01)),
+        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(lo - 3.0, lo - 3.0, v, 0.01)),
                      anchor="top-right")
         sc.add_label("/workspace/labels/c2323", f"({g.n_yaw - 1},{g.n_pitch - 1})",
-                     position=tuple(geo.project(L + 1.0, L + 1.0, v, 0.01)), anchor="bottom-left")
+                     position=tuple(geo.project(hi + 1.0, hi + 1.0, v, 0.01)), anchor="bottom-left")
         if v == "sphere":
             sc.add_icosphere("/workspace/detector", radius=0.035, color=(40, 40, 40), position=(0.0, 0.0, 0.0))
         else:
@@ -222,7 +223,7 @@ class Dashboard:
                 self._show_map(None, f"{self.map_method}: {tr.errors.get(self.map_method, 'no map')}")
             eim = tr.results.get("eim")
             if eim is not None:
-                segs = geo.ellipse_segments(eim.ellipses, v, 0.02, self.limit_deg)
+                segs = geo.ellipse_segments(eim.ellipses, v, 0.02, self.extent_deg)
                 allseg = [s for s in segs if len(s)]
                 if allseg:
                     sc.add_line_segments("/trial/eim/ellipses", np.concatenate(allseg), (255, 120, 60),

@@ -71,9 +71,10 @@ def grid_lines(values_deg: np.ndarray, span_deg: tuple[float, float], view: View
     return _concat(segs)
 
 
-def ellipse_segments(ellipses: np.ndarray, view: View, lift: float, limit_deg: float,
-                     n: int = 96) -> list[np.ndarray]:
-    """Segments of each ellipse (h, k, a, b) in degrees, clipped to |yaw|, |pitch| <= ``limit_deg``.
+def ellipse_segments(ellipses: np.ndarray, view: View, lift: float,
+                     extent_deg: tuple[float, float, float, float], n: int = 96) -> list[np.ndarray]:
+    """Segments of each ellipse (h, k, a, b) in degrees, clipped to ``extent_deg``
+    (yaw_min, yaw_max, pitch_min, pitch_max, degrees: ``Grid.extent_deg``).
 
     Returns one (M_i, 2, 3) array per ellipse (empty for a degenerate ellipse with a = b = 0).
     """
@@ -85,7 +86,8 @@ def ellipse_segments(ellipses: np.ndarray, view: View, lift: float, limit_deg: f
             continue
         th = h + a * np.cos(t)
         ph = k + b * np.sin(t)
-        keep = (np.abs(th) <= limit_deg) & (np.abs(ph) <= limit_deg)
+        y0, y1, p0, p1 = extent_deg
+        keep = (th >= y0) & (th <= y1) & (ph >= p0) & (ph <= p1)
         out.append(polyline_segments(project(th, ph, view, lift), keep))
     return out
 

@@ -93,8 +93,9 @@ class MockPanel:
 
         def move(_e: viser.GuiEvent) -> None:
             self.trial_source = (float(self.yaw.value), float(self.pitch.value))
-            if not self.dash.session.job.startswith("calibrate") or not self.dash.session.busy:
-                self.device.set_source(*self.trial_source)  # during a calibration the beacon stays at 0°, 0°
+            if not self.dash.session.busy:  # mid-job the beacon stays put (a calibration wants it at 0°, 0°;
+                self.device.set_source(*self.trial_source)  # a trial's readings must share one beacon): the
+            # next trial's prompt places it where the sliders say
             self.update_truth()
 
         self.yaw.on_update(move)

@@ -501,11 +501,6 @@ class Session:
         self.emit("model", source=self.model_source)
         return f"Loaded the model from {path}"
 
-    def set_model(self, model: Any, source: str, calibration: Any = None) -> None:
-        with self._lock:
-            self.model, self.calibration, self.model_source = model, calibration, source
-        self.emit("model", source=source)
-
     # -- trials ----------------------------------------------------------------------------------------------------
     def start_trial(self, methods: list[str], plan: str, samples: int, truth_text: str, step: bool = False,
                     client: Any = None) -> str | None:
