@@ -42,3 +42,55 @@ def workspace_pose(text: str) -> tuple[float, float]:
     if abs(y) > 50 or abs(p) > 50:
         raise argparse.ArgumentTypeError(f"{text!r} is outside the ±50° workspace")
     return y, p
+
+
+def seed(text: str) -> int:
+    """A random seed: an integer ≥ 0 (numpy's generators take no negative seed)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer ≥ 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
+    return v
+
+
+def tcp_port(text: str) -> int:
+    """A TCP port number, 0..65535 (0 = any free port)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be 0..65535, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number ≥ 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text!r}")
+    return v
+
+
+def semi_axes(text: str) -> tuple[float, float]:
+    """``A,B``: two semi-axes in degrees, both > 0."""
+    a, b = pose(text)
+    if not (a > 0 and b > 0):
+        raise argparse.ArgumentTypeError(f"semi-axes A,B must both be > 0 degrees, got {text!r}")
+    return a, b

@@ -16,7 +16,7 @@ import sys
 from typing import Callable, Sequence
 
 from . import __version__
-from .argtypes import join_negative_pairs
+from .argtypes import join_negative_pairs, non_negative_float
 from .link import LinkError, Module, available_ports
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("abort", cmd_abort, "stop any sweep and park the servos")
     sp = add("monitor", cmd_monitor, "decode and print frames from a capture file or a live port")
     sp.add_argument("capture", nargs="?", help="capture file of raw bytes (omit to listen on --port)")
-    sp.add_argument("--duration", type=float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
+    sp.add_argument("--duration", type=non_negative_float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
     sp.add_argument("--send-hello", action="store_true", help="send HELLO_REQ first so a live port says something")
     for name, (_, _, help_) in DELEGATED.items():
         sub.add_parser(name, help=help_, add_help=False)

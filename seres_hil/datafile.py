@@ -113,9 +113,12 @@ class RecordWriter:
             _truncate_partial_line(self.path)
             self._fh = open(self.path, "a", encoding="utf-8")
         else:
+            if self.path.is_dir():
+                raise DataFileError(f"{self.path}: is a directory; give a file name")
             if not append and self.path.exists() and self.path.stat().st_size > 0:
                 raise DataFileError(f"{self.path}: exists; pass --resume to continue it or choose another --out")
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if not self.path.parent.is_dir():  # a typo must not create a directory tree
+                raise DataFileError(f"{self.path.parent}: no such directory")
             self._fh = open(self.path, "w", encoding="utf-8")
 
     def write(self, record: dict[str, Any]) -> None:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .argtypes import seed as seed_arg
 from .argtypes import workspace_pose
 
 
@@ -38,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--source", type=workspace_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
                     "--seed), e.g. --source -20,10")
-    ap.add_argument("--seed", type=int, help="seed of the mock's noise and of the drawn beacon (default: random, "
+    ap.add_argument("--seed", type=seed_arg, help="seed of the mock's noise and of the drawn beacon (default: random, "
                     "printed)")
     ap.add_argument("--preset", default="bench", choices=("bench", "ideal"), help="mock preset (default bench)")
     ap.add_argument("--noise", default="preset", choices=("preset", "none", "half", "double"),

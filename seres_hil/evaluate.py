@@ -20,13 +20,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
+from .argtypes import seed as seed_arg
 from .grid import Grid
 from .errors import guarded
 from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
@@ -68,8 +70,13 @@ def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int,
 
 
 def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
-                 options: dict[str, dict] | None = None) -> dict[str, dict[str, np.ndarray]]:
-    """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,)."""
+                 options: dict[str, dict] | None = None,
+                 progress: Callable[[str], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,).
+
+    ``progress`` gets a short line per method, and every tenth of the trials for ``eim-lsq``, the one
+    method that runs trial by trial."""
+    say = progress or (lambda _text: None)
     from .localize import bayes_batch, eim_batch, eim_lsq, elfes_batch, ellipses_from_readings
 
     options = options or {}
@@ -88,6 +95,8 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
                 est = np.full((T, 2), np.nan)
                 ok = np.zeros(T, bool)
                 for t in range(T):
+                    if t and t % max(T // 10, 1) == 0:
+                        say(f"{name}: {t}/{T} trials")
                     r = eim_lsq(poses[t], counts[t], model, **opts)
                     if r.status == "ok":
                         est[t], ok[t] = r.estimate_deg, True
@@ -100,6 +109,7 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
             est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
             ok = np.ones(T, bool)
         out[name] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
+        say(f"{name}: done")
     return out
 
 
@@ -172,20 +182,23 @@ def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster
 def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: list[str] | None = None,
              plan: str = "paper", samples: int = 8, model: Any = None, response_table: str | None = None,
              raster: bool = False, source_range: float = 50.0, options: dict[str, dict] | None = None,
-             plot_path: str | None = None) -> dict:
+             plot_path: str | None = None, progress: Callable[[str], None] | None = None) -> dict:
     """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``)."""
     from mock_device.physics import from_preset
 
     methods = methods or list(METHOD_NAMES)
     grid = Grid()
+    physics = from_preset(preset, response_table=response_table)  # first: a bad table is named at once
+    say = progress or (lambda _text: None)
     if model is None:
+        say(f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''})")
         model = calibrate_on_mock(preset, response_table, seed + 1000, raster)
-    physics = from_preset(preset, response_table=response_table)
+    say(f"simulating {trials} trials")
     rng = np.random.default_rng(seed)
     sources = rng.uniform(-source_range, source_range, size=(trials, 2))
     poses = np.array(load_plan(plan, grid), float)
     sim = simulate(physics, poses, sources, samples, rng, *servo_error_deg(preset))
-    est = localize_all(sim, model, methods, grid, options)
+    est = localize_all(sim, model, methods, grid, options, progress)
     stats = score(sim, est, grid)
     if plot_path:
         plot(sim, est, plot_path, f"{preset}: {trials} trials, plan {plan}, {samples} samples per pose")
@@ -204,13 +217,14 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--model", help="calibration file to use instead of calibrating on the mock")
     ap.add_argument("--raster", action="store_true", help="calibrate with the 24 × 24 raster too")
     ap.add_argument("--trials", type=int, default=500, help="number of trials (default 500)")
-    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--seed", type=seed_arg, default=0, help="random seed (default 0)")
     ap.add_argument("--methods", default="all", help="comma list of methods, or all")
     ap.add_argument("--plan", default="paper", help="paper or a JSON plan file")
     ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
     ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
     ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     a = ap.parse_args(argv)
     return guarded("seres-hil evaluate", lambda: _evaluate_cli(a))
 
@@ -232,7 +246,8 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
 
         model = load_model(a.model)
     res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
-                   a.response_table, a.raster, a.source_range, plot_path=a.plot)
+                   a.response_table, a.raster, a.source_range, plot_path=a.plot,
+                   progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True))
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if a.json:
         print(json.dumps(res))

@@ -505,9 +505,12 @@ class Module:
         """Raise ValueError if a pose (degrees) is outside the module's servo limits."""
         ylo, yhi = self.identity.yaw_limits if self.identity else (-50.0, 50.0)
         plo, phi = self.identity.pitch_limits if self.identity else (-50.0, 50.0)
-        if not (math.isfinite(yaw) and ylo <= yaw <= yhi):
+        for name, v in (("yaw", yaw), ("pitch", pitch)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name} {v} is not a finite angle in degrees")
+        if not ylo <= yaw <= yhi:
             raise ValueError(f"yaw {yaw}° is outside the servo limits [{ylo}°, {yhi}°]")
-        if not (math.isfinite(pitch) and plo <= pitch <= phi):
+        if not plo <= pitch <= phi:
             raise ValueError(f"pitch {pitch}° is outside the servo limits [{plo}°, {phi}°]")
 
     def _motion_s(self, yaw_cdeg: int, pitch_cdeg: int, settle_ms: float | None = None) -> float:

@@ -96,6 +96,13 @@ class SweepPlan:
                 raise ValueError(f"raster of {self.n_cells} cells: need at least 1")
             if not (math.isfinite(self.cell_deg) and self.cell_deg > 0):
                 raise ValueError(f"cell size {self.cell_deg}° must be a positive number of degrees")
+            c = self.n_cells // 2
+            lo_c, hi_c = -c * self.cell_deg, (self.n_cells - 1 - c) * self.cell_deg  # outer cell centres
+            lo, hi = self.limits
+            if lo_c < lo - self.cell_deg / 2 or hi_c > hi + self.cell_deg / 2:  # more than the edge cell clipped
+                raise ValueError(f"raster of {self.n_cells} cells of {self.cell_deg:g}° reaches "
+                                 f"{lo_c:g}°..{hi_c:g}°, beyond the servo limits {lo:g}°..{hi:g}° by more than "
+                                 "half a cell; use fewer or smaller cells")
         for v in self.reference:
             if not math.isfinite(v):
                 raise ValueError(f"reference {list(self.reference)} is not finite")

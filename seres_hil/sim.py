@@ -41,6 +41,8 @@ import numpy as np
 from protocol import codec as pc
 from protocol import messages as pm
 
+from .argtypes import seed as seed_arg
+
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE_DIR = ROOT / "firmware"
 ELF = FIRMWARE_DIR / "build" / "seres.elf"
@@ -697,7 +699,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--preset", choices=("ideal", "bench"), default="bench", help="light physics preset")
     ap.add_argument("--source", type=_parse_source, default=(0.0, 0.0), metavar="YAW,PITCH",
                     help="beacon direction in degrees (default 0,0)")
-    ap.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    ap.add_argument("--seed", type=seed_arg, default=0, help="noise seed (default 0)")
     ap.add_argument("--response-table", metavar="CSV", help="measured response table (mock format)")
     ap.add_argument("--distance-cm", type=float, default=30.0, help="beacon distance (default 30 cm)")
     ap.add_argument("--speed", type=float, default=1.0,

@@ -7,15 +7,17 @@ valid file whose stop record says ``interrupted``; ``--resume`` continues it fro
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
 import os
+import shlex
 import signal
 import sys
 from pathlib import Path
 
-from .argtypes import pose
+from .argtypes import pose, positive_float
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
 from .link import Module
@@ -35,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--axis", choices=("yaw", "pitch", "raster"), required=True, help="what to sweep")
     ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
     ap.add_argument("--beacon", type=pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
-    ap.add_argument("--distance", type=float, default=30.0, help="beacon distance, cm (default 30)")
+    ap.add_argument("--distance", type=positive_float, default=30.0, help="beacon distance, cm (default 30)")
     ap.add_argument("--start", type=float, default=-50.0, help="1D sweep start, deg (default −50)")
     ap.add_argument("--stop", type=float, default=50.0, help="1D sweep stop, deg (default +50)")
     ap.add_argument("--step", type=float, default=1.0, help="1D sweep step, deg (default 1)")
@@ -72,9 +74,30 @@ def main(argv: list[str]) -> int:
     return guarded("seres-hil sweep", lambda: _run(a))
 
 
+#: options that shape the plan or the file header: (dest, the plan's field or None for the header)
+_PLAN_OPTIONS = (("start", "start"), ("stop", "stop"), ("step", "step"), ("cells", "n_cells"),
+                 ("cell_deg", "cell_deg"), ("samples", "samples"), ("settle_ms", "settle_ms"),
+                 ("repeats", "repeats"), ("both_directions", "both_directions"), ("face", "face"))
+
+
+def _refuse_conflicts(a: argparse.Namespace, plan: SweepPlan, beacon: tuple, distance: float) -> None:
+    """A resumed sweep keeps the file's plan: refuse a plan option given with another value."""
+    ap = build_parser()
+    given = [(d, f, getattr(a, d), getattr(plan, f)) for d, f in _PLAN_OPTIONS]
+    given += [("beacon", None, tuple(a.beacon), tuple(beacon)), ("distance", None, a.distance, distance)]
+    for dest, _, value, recorded in given:
+        default = ap.get_default(dest)
+        if value != (tuple(default) if isinstance(default, tuple) else default) and value != recorded:
+            opt = "--" + dest.replace("_", "-")
+            raise ValueError(f"{opt} {value} differs from the file being resumed ({recorded}): a resumed sweep "
+                             f"keeps its plan; drop {opt}, or start a new file with --out")
+
+
 def _run(a: argparse.Namespace) -> int:
     out = a.out
     if isinstance(a.resume, str):
+        if a.out and Path(a.out) != Path(a.resume):
+            raise ValueError(f"--out {a.out} and --resume {a.resume} name different files; give one")
         out = a.resume
     if not out:
         raise ValueError("--out FILE is required")
@@ -93,6 +116,7 @@ def _run(a: argparse.Namespace) -> int:
             raise DataFileError(f"{out_path}:1: start record has no usable plan, beacon or distance ({e})") from None
         if start.get("axis") != a.axis:
             raise ValueError(f"{out_path}: is a {start.get('axis')} sweep, not {a.axis}")
+        _refuse_conflicts(a, plan, beacon, distance)
         check_fields(out_path, res.records, "point", {"index": int, "samples": list})
         done = {r["index"] for r in res.records if r["record"] == "point"}
         setup = RunSetup(beacon=beacon, distance_cm=distance,
@@ -109,6 +133,8 @@ def _run(a: argparse.Namespace) -> int:
         return _dry_run(a, plan)
     if not a.port:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
+    if out_path.is_dir():
+        raise ValueError(f"{out_path}: is a directory; give a file name with --out")
     if not a.resume and out_path.exists() and out_path.stat().st_size:
         raise ValueError(f"{out_path}: exists; pass --resume to continue it or choose another --out")
     if resume_note:
@@ -153,9 +179,11 @@ def _run(a: argparse.Namespace) -> int:
         return 2
     if a.json:
         print(json.dumps(summary))
-    elif status != "complete":
-        print(f"{out_path}: {status}; continue with: seres-hil sweep --axis {plan.axis} --resume {out_path} "
-              f"--port {a.port}", file=sys.stderr)
+    elif status == "complete":
+        print(f"{out_path}: complete, {len(runner.done_indices)}/{plan.n_points} points", file=sys.stderr)
+    else:
+        print(f"{out_path}: {status}; continue with: seres-hil sweep --axis {plan.axis} "
+              f"--resume {shlex.quote(str(out_path))} --port {shlex.quote(a.port)}", file=sys.stderr)
     return 0 if status == "complete" else 1
 
 
@@ -190,15 +218,16 @@ def csv_path_for(src: Path) -> Path:
     return src.with_name(src.name + ".csv") if src.suffix == ".csv" else src.with_suffix(".csv")
 
 
-def export_csv(src: Path, dst: Path) -> int:
-    """Write the point records of a sweep file as CSV (samples space-separated). Returns the row count."""
-    if dst.resolve() == src.resolve():
+def export_csv(src: Path, dst: Path | None) -> int:
+    """Write the point records of a sweep file as CSV (samples space-separated) to ``dst``, or to stdout
+    when ``dst`` is None. Returns the row count."""
+    if dst is not None and dst.resolve() == src.resolve():
         raise ValueError(f"{dst}: is the data file itself; choose another CSV name")
     recs = read_records(src, kind="sweep", tolerate_partial=True)
     check_fields(src, recs, "point", {"index": int, "samples": list, "cmd_yaw": (int, float),
                                       "cmd_pitch": (int, float), "yaw": (int, float), "pitch": (int, float)})
     rows = 0
-    with open(dst, "w", newline="") as fh:
+    with (open(dst, "w", newline="") if dst is not None else contextlib.nullcontext(sys.stdout)) as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in recs:
@@ -218,15 +247,19 @@ def export_csv(src: Path, dst: Path) -> int:
 def export_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="seres-hil export", description="Convert a sweep JSONL file to CSV.")
     ap.add_argument("file", help="sweep JSON Lines file")
-    ap.add_argument("-o", "--out", help="CSV file (default: FILE with .csv)")
+    ap.add_argument("-o", "--out", help="CSV file (default: FILE with .csv; - for standard output)")
     ap.add_argument("--json", action="store_true", help="print one JSON summary object")
     a = ap.parse_args(argv)
     src = Path(a.file)
-    dst = Path(a.out) if a.out else csv_path_for(src)
+    to_stdout = a.out == "-"
+    dst = None if to_stdout else Path(a.out) if a.out else csv_path_for(src)
+    if to_stdout and a.json:
+        ap.error("--json: the CSV itself goes to standard output with -o -")
 
     def run() -> int:
         n = export_csv(src, dst)
-        print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
+        if not to_stdout:
+            print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
         return 0
 
     return guarded("seres-hil export", run)

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .argtypes import pose
+from .argtypes import pose, semi_axes
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
@@ -192,7 +192,8 @@ def trial_parser() -> argparse.ArgumentParser:
         prog="seres-hil trial",
         description="Sample a plan of poses on the module and localize the beacon with each method.",
         epilog="Example: seres-hil trial --port mock://?preset=bench&source=17,17 --model model.json "
-        "--method all --truth 17,17. The truth is what the operator measured on the bench.")
+        "--method all --truth 17,17. The truth is what the operator measured on the bench. Exit codes: 0 done, "
+        "1 the truth was given and every method's verdict is FAIL, 2 usage, port, file or device error.")
     ap.add_argument("--port", default=__import__("os").environ.get("SERES_PORT"), help="device path or URL")
     ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
@@ -201,7 +202,7 @@ def trial_parser() -> argparse.ArgumentParser:
     ap.add_argument("--truth", type=pose,
                     help="beacon direction YAW,PITCH (degrees) as measured on the bench, e.g. --truth -30,25")
     ap.add_argument("--sigma-deg", type=float, default=None, help="ring likelihood σ, degrees (bayes-ring, elfes)")
-    ap.add_argument("--oor", type=pose, default=None, metavar="A,B",
+    ap.add_argument("--oor", type=semi_axes, default=None, metavar="A,B",
                     help="EIM out-of-range semi-axes, degrees (paper: 45,36 or 50,50; default: the model's)")
     ap.add_argument("--name", default="", help="trial name for the log and tables (e.g. B-a)")
     ap.add_argument("--log", help="append the trial to this JSON Lines trials log")
@@ -242,6 +243,8 @@ def _trial(a: argparse.Namespace) -> int:
             raise ValueError(f"--truth {list(a.truth)} is outside the ±50° workspace")
     poses = load_plan(a.plan, grid)
     log = Path(a.log) if a.log else None
+    if log is not None and (log.is_dir() or not log.parent.is_dir()):  # refuse before moving, not after
+        raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))
     appending = bool(log and log.exists() and log.stat().st_size)
     if appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
@@ -256,6 +259,7 @@ def _trial(a: argparse.Namespace) -> int:
     out["truth_cell"] = [int(v) for v in out["truth_cell"]] if out["truth_cell"] else None
     if log is not None:  # opened only now: a port that fails leaves no half-made log behind
         rec = {"record": "trial", "name": a.name, "host_time": round(time.time(), 3), "port": a.port,
+               "model": str(a.model),
                "module_id": ident.module_id if ident else None, "plan": [list(p) for p in poses],
                "samples": a.samples, **out,
                "details": {n: detail(n, r) for n, r in results.items()}}
@@ -271,7 +275,8 @@ def _trial(a: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(format_trial(out))
-    return 0
+    verdicts = [d.get("verdict") for d in out["methods"].values()]
+    return 1 if verdicts and all(v == "FAIL" for v in verdicts) else 0
 
 
 def format_trial(out: dict) -> str:

@@ -96,3 +96,16 @@ def test_evaluate_cli_json(tmp_path):
     r = subprocess.run([sys.executable, "-m", "seres_hil", "evaluate", "--methods", "magic"], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and "unknown method 'magic'" in r.stderr
+
+
+def test_evaluate_bad_input_names_the_thing_at_fault(tmp_path):
+    def ev(*args):
+        return subprocess.run([sys.executable, "-m", "seres_hil", "evaluate", "--trials", "5", *args],
+                              capture_output=True, text=True, timeout=60)
+
+    r = ev("--seed", "-1")
+    assert r.returncode == 2 and "argument --seed: must be ≥ 0" in r.stderr and "Traceback" not in r.stderr
+    bad = tmp_path / "model.json"
+    bad.write_text("{}\n")
+    r = ev("--response-table", str(bad))
+    assert r.returncode == 2 and f"{bad}: response table needs columns" in r.stderr and "port" not in r.stderr

@@ -70,6 +70,30 @@ def test_refuses_to_overwrite_and_bad_port(tmp_path):
     assert r.returncode == 2 and "cannot open port /dev/ttyNOPE" in r.stderr
 
 
+def test_refuses_bad_files_and_plans_before_moving(tmp_path):
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--out", str(tmp_path))
+    assert r.returncode == 2 and "is a directory" in r.stderr
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--out", str(tmp_path / "typo" / "y.jsonl"))
+    assert r.returncode == 2 and "no such directory" in r.stderr and not (tmp_path / "typo").exists()
+    r = sweep("--axis", "raster", "--cells", "30", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
+    assert r.returncode == 2 and "beyond the servo limits" in r.stderr  # not silently clamped onto ±50°
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--distance", "-3", "--out", str(tmp_path / "d.jsonl"))
+    assert r.returncode == 2 and "--distance" in r.stderr and not (tmp_path / "d.jsonl").exists()
+
+
+def test_resume_keeps_the_files_plan_and_export_to_stdout(tmp_path):
+    out = tmp_path / "y.jsonl"
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--out", str(out), "--step", "10", "--no-progress")
+    assert r.returncode == 0 and "complete, 11/11 points" in r.stderr
+    before = out.read_text()
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--resume", str(out), "--samples", "2")
+    assert r.returncode == 2 and "--samples 2 differs from the file being resumed (8)" in r.stderr
+    r = sweep("--port", MOCK_URL, "--axis", "yaw", "--resume", str(out), "--step", "10")  # the same: fine
+    assert r.returncode == 0 and out.read_text() == before
+    r = subprocess.run([sys.executable, "-m", "seres_hil", "export", str(out), "-o", "-"], capture_output=True,
+                       text=True, timeout=60)
+    rows = list(csv.DictReader(r.stdout.splitlines()))
+    assert r.returncode == 0 and len(rows) == 11 and not (tmp_path / "-").exists()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])

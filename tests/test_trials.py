@@ -69,6 +69,18 @@ def test_negative_pose_values_join_their_option():
     assert join_negative_pairs(["--truth=-30,25"]) == ["--truth=-30,25"]
 
 
+def test_trial_exit_code_says_every_verdict_failed(model, tmp_path):
+    url = "mock://?preset=bench&seed=5&time_scale=0&source=8.4,8.4"
+    r = cli("trial", "--port", url, "--model", str(model), "--method", "bayes-ring", "--truth", "-40,-40")
+    assert r.returncode == 1 and "FAIL" in r.stdout  # the truth the operator gave is far from the beacon
+    r = cli("trial", "--port", url, "--model", str(model), "--method", "bayes-ring", "--truth", "8.4,8.4")
+    assert r.returncode == 0, r.stderr
+    r = cli("trial", "--port", url, "--model", str(model), "--log", str(tmp_path / "no" / "t.jsonl"))
+    assert r.returncode == 2 and "no such directory" in r.stderr
+    r = cli("trial", "--port", url, "--model", str(model), "--oor", "0,10")
+    assert r.returncode == 2 and "--oor" in r.stderr
+
+
 def test_trial_bad_input(model, tmp_path):
     r = cli("trial", "--port", "mock://?preset=bench&time_scale=0", "--model", str(model), "--method", "magic")
     assert r.returncode == 2 and "unknown method 'magic'" in r.stderr

@@ -16,6 +16,8 @@ import sys
 import time
 from typing import Any
 
+from ..argtypes import tcp_port
+
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
@@ -31,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="device path or URL to connect at start (default $SERES_PORT; else choose in the page)")
     ap.add_argument("--host", default="127.0.0.1",
                     help="address to bind the web server to (default 127.0.0.1: this machine only)")
-    ap.add_argument("--http-port", type=int, default=8080, help="web server port (default 8080; 0 = any free port)")
+    ap.add_argument("--http-port", type=tcp_port, default=8080, help="web server port (default 8080; 0 = any free port)")
     ap.add_argument("--model", help="calibration file to load at start")
     ap.add_argument("--model-out", default="model.json", help="default path of the Save model button")
     ap.add_argument("--data-dir", default="seres-hil-data",

@@ -140,6 +140,8 @@ class Session:
                  max_history: int = 200):
         self.grid = grid or Grid()
         self.data_dir = Path(data_dir) if data_dir else None
+        if self.data_dir is not None:
+            self.data_dir.mkdir(parents=True, exist_ok=True)  # --data-dir names a directory to log into
         self.auto_prompts = auto_prompts  # skip operator prompts (the mock needs nobody to move a beacon)
         # With auto_prompts, called with each prompt's action instead of asking a person, e.g.
         # {"beacon": (0.0, 0.0)} or {"beacon": "trial"}: the demo's / mock panel's stand-in for the operator.
