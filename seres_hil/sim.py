@@ -715,6 +715,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--speed must be >= 0")
     if args.response_table and not Path(args.response_table).is_file():
         ap.error(f"--response-table {args.response_table}: no such file")
+    if args.eeprom and not Path(args.eeprom).resolve().parent.is_dir():
+        ap.error(f"--eeprom {args.eeprom}: no such directory {Path(args.eeprom).parent}")
     try:
         sim = Simulator(preset=args.preset, source=args.source, seed=args.seed, response_table=args.response_table,
                         distance_cm=args.distance_cm, speed=args.speed, hold=not args.no_hold,

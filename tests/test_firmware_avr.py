@@ -19,6 +19,7 @@ import pytest
 from protocol import codec as pc
 from protocol import messages as m
 from seres_hil import sim as S
+from seres_hil.link import Module
 
 pytestmark = pytest.mark.avr
 
@@ -523,3 +524,16 @@ def test_watchdog_resets_a_stalled_main_loop(sim, client):
     assert st.uptime_ms < boots.uptime_ms and st.frames_rx == 1  # RAM state is gone
     assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 30)
     assert sim.resets, "the harness saw no restart"
+
+
+def test_eeprom_file_keeps_the_boot_count_across_runs(built, tmp_path):
+    ee = tmp_path / "module.eeprom"
+    counts = []
+    for _ in range(2):
+        s = S.Simulator(preset="ideal", seed=1, eeprom=ee, do_build=False)
+        s.start()
+        with Module(s.port, timeout=2.0) as mod:
+            counts.append(mod.identity.boot_count)
+        assert s.stop() == 0, s.stderr_tail
+        assert ee.stat().st_size == 4096  # the ATmega128's whole EEPROM, saved on exit
+    assert counts[1] == counts[0] + 1

@@ -266,12 +266,11 @@ static void eeprom_io(int save)
     static uint8_t ee[4096];
     avr_eeprom_desc_t d = { .ee = ee, .offset = 0, .size = sizeof ee };
     if (save) {
-        if (avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d) < 0 || !d.ee) return;
+        /* simavr's EEPROM ioctl returns -1 even when it has copied the data: do not trust the result */
+        avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d);
         FILE *f = fopen(opt_eeprom, "wb");
-        if (f) {
-            fwrite(d.ee, 1, d.size, f);
-            fclose(f);
-        }
+        if (!f || fwrite(d.ee, 1, d.size, f) != d.size || fclose(f) != 0)
+            fprintf(stderr, "seres-sim: %s: cannot save the EEPROM: %s\n", opt_eeprom, strerror(errno));
     } else {
         FILE *f = fopen(opt_eeprom, "rb");
         if (!f) return;
