@@ -298,7 +298,7 @@ def format_trial(out: dict) -> str:
 
 def trials_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="seres-hil trials", description="Work with trials logs.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="table", title="commands")
     t = sub.add_parser("table", help="print the trials as the paper's Table 1 (EIM) and Table 2 (grid methods)")
     t.add_argument("log", help="trials log (JSON Lines) written by seres-hil trial --log")
     t.add_argument("--json", action="store_true", help="print the tables as JSON")
