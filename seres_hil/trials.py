@@ -349,8 +349,8 @@ def tables(trials: list[dict]) -> tuple[list[dict], list[dict]]:
 
 
 def format_tables(t1: list[dict], t2: list[dict]) -> str:
-    def deg(v):
-        return f"({v[0]:.0f}°, {v[1]:.0f}°)" if v else "—"
+    def deg(v):  # rounded first, then + 0.0: no "-0°" for a value that rounds to zero
+        return f"({round(v[0]) + 0.0:.0f}°, {round(v[1]) + 0.0:.0f}°)" if v else "—"
 
     lines = ["Table 1. Elliptical Intersection trials.",
              f"{'Trial':12s} {'Method':8s} {'Actual position (θ, φ)':30s} {'Cluster center (θ, φ)':22s} {'Out-of-range offsets':20s}"]
