@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+from typing import Callable
 
 _NEGATIVE_PAIR = re.compile(r"^-(\d+\.?\d*|\.\d+)(,[-+]?(\d+\.?\d*|\.\d+))+$")
 
@@ -44,48 +45,30 @@ def workspace_pose(text: str) -> tuple[float, float]:
     return y, p
 
 
-def seed(text: str) -> int:
-    """A random seed: an integer ≥ 0 (numpy's generators take no negative seed)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer ≥ 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
-    return v
+def _number(convert: Callable[[str], float], ok: Callable[[float], bool], expected: str, must: str,
+            doc: str) -> Callable[[str], float]:
+    """An argparse type: ``convert`` the text, then require ``ok`` (messages: "expected ..." / "must be ...")."""
+    def parse(text: str) -> float:
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {must}, got {text!r}")
+        return v
+
+    parse.__doc__ = doc
+    return parse
 
 
-def tcp_port(text: str) -> int:
-    """A TCP port number, 0..65535 (0 = any free port)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be 0..65535, got {v}")
-    return v
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return v
-
-
-def non_negative_float(text: str) -> float:
-    """A finite number ≥ 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text!r}")
-    return v
+seed = _number(int, lambda v: v >= 0, "an integer ≥ 0", "≥ 0",
+               "A random seed: an integer ≥ 0 (numpy's generators take no negative seed).")
+tcp_port = _number(int, lambda v: 0 <= v <= 65535, "a port number 0..65535", "0..65535",
+                   "A TCP port number, 0..65535 (0 = any free port).")
+positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a number", "a finite number > 0",
+                         "A finite number > 0.")
+non_negative_float = _number(float, lambda v: math.isfinite(v) and v >= 0, "a number", "a finite number ≥ 0",
+                             "A finite number ≥ 0.")
 
 
 def semi_axes(text: str) -> tuple[float, float]:

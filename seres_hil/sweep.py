@@ -74,20 +74,19 @@ def main(argv: list[str]) -> int:
     return guarded("seres-hil sweep", lambda: _run(a))
 
 
-#: options that shape the plan or the file header: (dest, the plan's field or None for the header)
+#: options that shape the plan: (argparse dest, SweepPlan field)
 _PLAN_OPTIONS = (("start", "start"), ("stop", "stop"), ("step", "step"), ("cells", "n_cells"),
                  ("cell_deg", "cell_deg"), ("samples", "samples"), ("settle_ms", "settle_ms"),
                  ("repeats", "repeats"), ("both_directions", "both_directions"), ("face", "face"))
 
 
 def _refuse_conflicts(a: argparse.Namespace, plan: SweepPlan, beacon: tuple, distance: float) -> None:
-    """A resumed sweep keeps the file's plan: refuse a plan option given with another value."""
+    """A resumed sweep keeps the file's plan and header: refuse such an option given with another value."""
     ap = build_parser()
-    given = [(d, f, getattr(a, d), getattr(plan, f)) for d, f in _PLAN_OPTIONS]
-    given += [("beacon", None, tuple(a.beacon), tuple(beacon)), ("distance", None, a.distance, distance)]
-    for dest, _, value, recorded in given:
-        default = ap.get_default(dest)
-        if value != (tuple(default) if isinstance(default, tuple) else default) and value != recorded:
+    given = [(dest, getattr(a, dest), getattr(plan, field)) for dest, field in _PLAN_OPTIONS]
+    given += [("beacon", tuple(a.beacon), tuple(beacon)), ("distance", a.distance, distance)]
+    for dest, value, recorded in given:
+        if value != ap.get_default(dest) and value != recorded:
             opt = "--" + dest.replace("_", "-")
             raise ValueError(f"{opt} {value} differs from the file being resumed ({recorded}): a resumed sweep "
                              f"keeps its plan; drop {opt}, or start a new file with --out")
