@@ -1,6 +1,6 @@
 """Link benchmark: protocol round trips against a bare pty echo, and sweep streaming against wire capacity.
 
-    python bench/link.py [--json] [--n 2000]
+    python bench/link.py [--json] [--n 2000] [--rounds 5] [--no-pin]
 
 * ``ping_rtt_median_us`` / ``ping_rtt_p99_us``: ``Module.ping()`` to the mock (``python -m mock_device``, a
   separate process on a pty, time scale 0), through the full client: encode, write, read, decode, match.
@@ -12,6 +12,13 @@
   transparency; no target).
 * ``stream_wire_fraction``: a SWEEP of SAMPLE frames with the mock emulating 115200-baud wire time
   (``--baud 115200``, servos instant): payload bytes received per second / (115200 / 10). Target ≥ 0.9.
+
+Conditions. The host side (this process's main thread) runs on one CPU and every device side (the echo
+thread, the echo process, the mock) on another, as with real hardware, where the module is a processor of
+its own (``pinned`` in the output; ``--no-pin`` leaves placement to the scheduler). Unpinned, the kernel
+sometimes puts both ends on one core and sometimes not, and a round trip costs about 11 µs or 60–90 µs
+accordingly, so an unpinned ratio says more about placement than about the code. The echo and the ping
+are measured in alternating rounds and pooled, so both see the same spells of load.
 """
 
 from __future__ import annotations
@@ -49,8 +56,22 @@ while True:
 """
 
 
+def cpu_pair() -> tuple[int, int] | None:
+    """(host CPU, device CPU): two CPUs this process may run on, or None if it has only one."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return (cpus[0], cpus[1]) if len(cpus) >= 2 else None
+
+
+DEVICE_CPU: int | None = None  # set by main(): where device-side processes and threads run
+
+
+def _pin_device_side() -> None:
+    if DEVICE_CPU is not None:
+        os.sched_setaffinity(0, {DEVICE_CPU})
+
+
 def start(cmd: list[str]) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_pin_device_side)
     assert proc.stdout is not None
     line = proc.stdout.readline().strip()
     if not line:
@@ -64,8 +85,8 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def _echo_rtts(path: str, n: int, size: int) -> list[float]:
-    ser = serial.Serial(path, timeout=1.0)
+def echo_rtts(ser: serial.Serial, n: int, size: int) -> list[float]:
+    """``n`` round trips of ``size`` bytes with bare pyserial: write, read back. Seconds."""
     payload = bytes(range(1, size + 1))
     out = []
     for _ in range(n):
@@ -75,56 +96,66 @@ def _echo_rtts(path: str, n: int, size: int) -> list[float]:
         while len(got) < size:
             got += ser.read(size - len(got))
         out.append(time.perf_counter() - t0)
-    ser.close()
     return out
 
 
-def raw_echo_in_process(n: int, size: int) -> list[float]:
-    """Bare pyserial against an echo thread of this process on the master side of a raw pty."""
-    import pty
-    import select
-    import threading
-    import tty
+class EchoThread:
+    """An echo on the master side of a raw pty, run by a thread of this process; ``path`` is the slave."""
 
-    master, slave = pty.openpty()
-    tty.setraw(slave)
-    stop = threading.Event()
+    def __init__(self) -> None:
+        import pty
+        import threading
+        import tty
 
-    def echo() -> None:
-        while not stop.is_set():
-            if select.select([master], [], [], 0.1)[0]:
-                os.write(master, os.read(master, 4096))
+        self.master, self.slave = pty.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
 
-    t = threading.Thread(target=echo, daemon=True)
-    t.start()
+    def _run(self) -> None:
+        import select
+
+        if DEVICE_CPU is not None:
+            import threading
+
+            os.sched_setaffinity(threading.get_native_id(), {DEVICE_CPU})
+        while not self._stop.is_set():
+            if select.select([self.master], [], [], 0.1)[0]:
+                os.write(self.master, os.read(self.master, 4096))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def round_trips(n: int, rounds: int, size: int) -> dict[str, list[float]]:
+    """PING through ``Module`` to the mock, and the two bare echoes, in ``rounds`` alternating batches."""
+    echo_thread = EchoThread()
+    echo_proc, echo_path = start([sys.executable, "-c", ECHO])
+    mock, mock_path = start([sys.executable, "-m", "mock_device", "--preset", "ideal", "--time-scale", "0"])
+    out: dict[str, list[float]] = {"ping": [], "echo": [], "echo_subprocess": []}
     try:
-        return _echo_rtts(os.ttyname(slave), n, size)
-    finally:
-        stop.set()
-        t.join(1)
-        os.close(master)
-        os.close(slave)
-
-
-def raw_echo(n: int, size: int) -> list[float]:
-    """Bare pyserial against a minimal echo process on a raw pty."""
-    proc, path = start([sys.executable, "-c", ECHO])
-    try:
-        return _echo_rtts(path, n, size)
-    finally:
-        proc.kill()
-
-
-def ping_rtts(n: int) -> list[float]:
-    proc, path = start([sys.executable, "-m", "mock_device", "--preset", "ideal", "--time-scale", "0"])
-    try:
-        with Module(path) as mod:
-            for _ in range(50):
+        with (serial.Serial(echo_thread.path, timeout=1.0) as ser_t, serial.Serial(echo_path, timeout=1.0) as ser_p,
+              Module(mock_path) as mod):  # fmt: skip
+            for _ in range(50):  # warm-up
                 mod.ping()
-            return [mod.ping() for _ in range(n)]
+            echo_rtts(ser_t, 50, size)
+            echo_rtts(ser_p, 50, size)
+            per = max(1, n // rounds)
+            for _ in range(rounds):
+                out["echo"] += echo_rtts(ser_t, per, size)
+                out["ping"] += [mod.ping() for _ in range(per)]
+                out["echo_subprocess"] += echo_rtts(ser_p, per, size)
     finally:
-        proc.terminate()
-        proc.wait(5)
+        echo_thread.close()
+        echo_proc.kill()
+        mock.terminate()
+        mock.wait(5)
+    return out
 
 
 def stream_fraction(baud: int = 115200) -> dict:
@@ -154,15 +185,22 @@ def stream_fraction(baud: int = 115200) -> dict:
 
 
 def main() -> int:
+    global DEVICE_CPU
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--n", type=int, default=2000, help="round trips per measurement")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating batches the round trips are split into")
+    ap.add_argument("--no-pin", action="store_true", help="do not pin host and device sides to separate CPUs")
     a = ap.parse_args()
+    pair = None if a.no_pin else cpu_pair()
+    if pair is not None:
+        os.sched_setaffinity(0, {pair[0]})
+        DEVICE_CPU = pair[1]
     ping_size = len(p.encode(m.Ping(0), 1))
-    raw = raw_echo_in_process(a.n, ping_size)
-    raw_sub = raw_echo(a.n, ping_size)
-    ping = ping_rtts(a.n)
-    res = {
+    rt = round_trips(a.n, a.rounds, ping_size)
+    ping, raw, raw_sub = rt["ping"], rt["echo"], rt["echo_subprocess"]
+    res: dict = {
+        "pinned": {"host_cpu": pair[0], "device_cpu": pair[1]} if pair else None,
         "ping_rtt_median_us": round(statistics.median(ping) * 1e6, 1),
         "ping_rtt_p99_us": round(pct(ping, 0.99) * 1e6, 1),
         "raw_echo_rtt_median_us": round(statistics.median(raw) * 1e6, 1),

@@ -1,8 +1,10 @@
 """The firmware of the mock SeReS module: protocol v1 exactly as ``protocol/SPEC.md`` describes it.
 
-``MockModule`` is fed the bytes a host sends (``feed``) and writes its frames to whatever transport is
-attached (``attach(link)``; a link has ``write(bytes)`` and ``disconnect()``). One firmware thread runs the
-main loop of a real module:
+``MockModule`` receives the bytes a host sends and writes its frames to whatever transport is attached
+(``attach(link)``; a link has ``write(bytes)`` and ``disconnect()``). A transport either pushes what it
+receives with ``feed`` from its own thread (TCP, ``mock://``), or is *polled*: it has ``receive(timeout)``
+and ``wake()``, and the firmware thread reads it itself whenever it waits (the pty, which saves a thread
+hand-off per request). One firmware thread runs the main loop of a real module:
 
 * bytes are split into delimited runs, passed through fault injection, decoded and counted at once (as an
   interrupt-driven UART receiver would); frames that need an answer wait in a queue of ``RX_BUFFER_BYTES``
@@ -97,7 +99,12 @@ OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPOR
 
 
 class Link(Protocol):
-    """A transport the module writes to. ``disconnect`` is the fault 'the cable goes away'."""
+    """A transport the module writes to. ``disconnect`` is the fault 'the cable goes away'.
+
+    A polled link also has ``receive(timeout_s: float) -> bytes`` (what the host sent, waiting at most
+    ``timeout_s`` real seconds; ``b""`` if nothing came or it was woken) and ``wake()`` (make a pending or
+    the next ``receive`` return at once). The firmware thread calls ``receive`` whenever it waits.
+    """
 
     def write(self, data: bytes) -> None: ...
 
@@ -252,6 +259,7 @@ class MockModule:
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
+        self._wake_link(self._link)
         self._wire.close()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
@@ -265,17 +273,31 @@ class MockModule:
     def attach(self, link: Link) -> None:
         """Connect a transport: the module's output goes to ``link.write`` from now on."""
         with self._cond:
-            self._link = link
+            old, self._link = self._link, link
             self._cond.notify_all()
+        self._wake_link(old)  # the firmware may be waiting in the old link's receive
 
     def detach(self, link: Link | None = None) -> None:
         """Disconnect ``link`` (or whatever is attached); output is lost until the next ``attach``."""
         with self._cond:
-            if link is None or self._link is link:
+            old = self._link
+            if link is None or old is link:
                 self._link = None
+                self._cond.notify_all()
+            else:
+                old = None
+        self._wake_link(old)
+
+    @staticmethod
+    def _wake_link(link: Link | None) -> None:
+        """Interrupt the firmware thread's wait in a polled link's ``receive``."""
+        wake = getattr(link, "wake", None)
+        if wake is not None:
+            wake()
 
     def feed(self, data: bytes) -> None:
-        """Bytes received from the host. Beyond the receive buffer they are lost (``overruns``)."""
+        """Bytes received from the host (from a pushing transport's thread, or from a polled link by the
+        firmware thread). Beyond the receive buffer they are lost (``overruns``)."""
         if not data:
             return
         with self._cond:
@@ -297,6 +319,7 @@ class MockModule:
         with self._cond:
             self._reset_armed = True
             self._cond.notify_all()
+        self._wake_link(self._link)
 
     # ---- truth (Python only, never on the wire) ----------------------------------------------------------
     @property
@@ -374,8 +397,11 @@ class MockModule:
         self._wire.clear()
         now = self.clock.now()
         self._sleep(self.servos.command(0.0, 0.0, now) - now)  # home the servos; the UART is not up yet
+        receive = getattr(self._link, "receive", None)
+        if receive is not None:
+            receive(0.0)  # whatever arrived while booting is lost: the UART was off
         with self._cond:
-            self._rx.clear()  # whatever arrived while booting is lost
+            self._rx.clear()
             self._pending_bytes = 0
             self._reset_armed = False
         self._decoder = Decoder()
@@ -385,7 +411,7 @@ class MockModule:
         self._hello_sent.clear()
 
     def _idle_step(self) -> None:
-        self._service(busy=False)
+        self._service(busy=False, receive=False)  # this step ends in a wait that receives
         if self._hello_pending and self._link is not None:
             self._hello_pending = False
             self._send(self._hello(), 0)
@@ -394,18 +420,33 @@ class MockModule:
         if self._pending:
             self._dispatch(self._pop_pending(), busy=False)
             return
-        with self._cond:
-            if not self._rx and not self._stopping and not self._reset_armed:
-                if not (self._hello_pending and self._link is not None):
-                    self._cond.wait(0.5)
+        if not (self._hello_pending and self._link is not None):
+            self._block(0.5)
 
-    def _service(self, busy: bool) -> None:
+    def _block(self, timeout: float) -> None:
+        """Wait up to ``timeout`` real seconds for input, a stop, a reset or a new link; a polled link's
+        bytes are received here."""
+        with self._cond:
+            if self._rx or self._stopping or self._reset_armed:
+                return
+            receive = getattr(self._link, "receive", None)
+            if receive is None:
+                self._cond.wait(timeout)
+                return
+        data = receive(timeout)  # stop(), reset() and attach() wake it
+        if data:
+            self.feed(data)
+
+    def _service(self, busy: bool, receive: bool = True) -> None:
         """Receive what has arrived; while busy, also answer it. Unwinds on stop or reset."""
+        if receive and (poll := getattr(self._link, "receive", None)) is not None:
+            data = poll(0.0)
+            if data:
+                self.feed(data)
+        self._pump()
         with self._cond:
             if self._stopping:
                 raise _Stop
-        self._pump()
-        with self._cond:
             if self._reset_armed:
                 self._reset_armed = False
                 raise _Reset
@@ -424,10 +465,8 @@ class MockModule:
             return
         end = self.clock.now() + seconds
         while (remaining := end - self.clock.now()) > 0:
-            with self._cond:
-                if not self._rx and not self._stopping and not self._reset_armed:
-                    self._cond.wait(self.clock.real_seconds(remaining))
-            self._service(busy)
+            self._block(self.clock.real_seconds(remaining))
+            self._service(busy, receive=False)
 
     def _sleep(self, seconds: float) -> None:
         """Let virtual time pass without receiving anything (the UART is off). Unwinds only on stop."""
@@ -454,6 +493,8 @@ class MockModule:
         while (end := self._split.find(0)) >= 0:
             run = bytes(self._split[: end + 1])
             del self._split[: end + 1]
+            if end == 0:
+                continue  # a lone delimiter (hosts lead with one) carries nothing: SPEC §2
             for r in self.faults.on_rx(run):
                 for item in self._decoder.feed(r):
                     self._receive(item, len(r))

@@ -140,6 +140,7 @@ class FaultInjector:
         self.spec = spec
         self._rx_rng, self._tx_rng, self._lat_rng = rng.spawn(3)
         self.frames_received = 0
+        self.frames_sent = 0
         self.counts: dict[str, int] = {
             "drop_rx": 0, "drop_tx": 0, "flip_rx": 0, "flip_tx": 0, "dup_rx": 0, "dup_tx": 0,
             "garbage": 0, "delayed": 0, "resets": 0, "disconnects": 0,
@@ -216,7 +217,7 @@ class FaultInjector:
 
     def on_frame_sent(self) -> list[str]:
         """Count one frame sent; returns the events that fire now (the frame is then not sent)."""
-        self.frames_sent = getattr(self, "frames_sent", 0) + 1
+        self.frames_sent += 1
         events = []
         if self.spec.reset_after_tx is not None and self.frames_sent == self.spec.reset_after_tx:
             self.counts["resets"] += 1

@@ -1,15 +1,18 @@
 """Serve a ``MockModule`` on a pseudo-terminal, as a USB-serial adapter would appear.
 
-The slave path (``/dev/pts/N``) is what a host opens with pyserial. The server
+The slave path (``/dev/pts/N``) is what a host opens with pyserial. The server is a *polled* link (see
+``device.Link``): it has no thread of its own; the module's firmware thread reads the master side in
+``receive`` whenever it waits, so a request reaches the firmware with no hand-off between threads. It
 
 * puts both sides in raw mode (a fresh pty is cooked, and would echo and translate bytes);
 * keeps a slave fd open itself, so the master never sees EIO when a client closes: any number of clients
   may open and close the port in turn (each open flushes what the mock sent in between, as pyserial does);
 * never blocks the module for long: if nobody reads and the pty buffer (~20 KB) is full, output is dropped
   after ``write_timeout_s``, like bytes sent down a cable with nothing at the other end;
-* on the fault ``disconnect`` replaces the pty by a new one (the old master is closed, so a client sees the
-  port vanish: pyserial raises ``SerialException``), calls ``on_path`` with the new path, and keeps the
-  optional symlink ``link_path`` pointing at the current pty, like ``/dev/serial/by-id/...``.
+* on the fault ``disconnect`` replaces the pty by a new one at the next ``receive`` (the old master is
+  closed, so a client sees the port vanish: pyserial raises ``SerialException``), calls ``on_path`` with
+  the new path, and keeps the optional symlink ``link_path`` pointing at the current pty, like
+  ``/dev/serial/by-id/...``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ class PtyServer:
         self.link_path = Path(link_path) if link_path is not None else None
         self.on_path = on_path
         self.write_timeout_s = write_timeout_s
-        self._lock = threading.Lock()  # guards _master/_slave against the reader's reopen
+        self._lock = threading.Lock()  # guards _master/_slave (reopen, stop) and _receiving
+        self._quiet = threading.Condition(self._lock)  # notified when no receive() is in progress
+        self._receiving = 0
         self._master: int | None = None
         self._slave: int | None = None
         self.path = ""
@@ -48,11 +53,11 @@ class PtyServer:
         self._stop = threading.Event()
         self._reopen_requested = threading.Event()
         self._wake_r, self._wake_w = os.pipe()
-        self._thread: threading.Thread | None = None
+        os.set_blocking(self._wake_w, False)
 
     # ---- lifecycle --------------------------------------------------------------------------------------
     def start(self) -> str:
-        """Open the first pty, attach the module (starting it if needed), serve. Returns the slave path.
+        """Open the first pty, attach the module (starting it if needed). Returns the slave path.
 
         The path is announced (``on_path``) only once the module's boot HELLO is out, so every client opens
         the port after it (and pyserial's flush on open discards it: hosts start with HELLO_REQ).
@@ -63,18 +68,15 @@ class PtyServer:
         self.device.wait_ready()
         if self.on_path is not None:
             self.on_path(self.path)
-        self._thread = threading.Thread(target=self._run, name="mock-pty", daemon=True)
-        self._thread.start()
         return self.path
 
     def stop(self) -> None:
         """Stop serving: detach the module, close the pty, remove the symlink if it is ours."""
         self._stop.set()
-        os.write(self._wake_w, b"x")
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self.wake()  # a receive in progress returns
         self.device.detach(self)
         with self._lock:
+            self._quiet.wait_for(lambda: self._receiving == 0, timeout=2.0)  # its fd must not be reused
             self._close_fds(self._master, self._slave)
             self._master = self._slave = None
         if self.link_path is not None and self.link_path.is_symlink():
@@ -112,9 +114,50 @@ class PtyServer:
             self.bytes_dropped += len(view)
 
     def disconnect(self) -> None:
-        """Fault: the port goes away and comes back as a new pty (done by the reader thread)."""
+        """Fault: the port goes away and comes back as a new pty (at the next ``receive``)."""
         self._reopen_requested.set()
-        os.write(self._wake_w, b"x")
+        self.wake()
+
+    def wake(self) -> None:
+        """Make a ``receive`` in progress (or the next one) return at once."""
+        try:
+            os.write(self._wake_w, b"x")
+        except (BlockingIOError, OSError):  # already pending, or stopped
+            pass
+
+    def receive(self, timeout: float) -> bytes:
+        """What the client sent, waiting at most ``timeout`` real seconds; b"" if nothing, woken or stopped.
+
+        Called by the module's firmware thread. A requested reopen (fault ``disconnect``) happens here."""
+        if self._reopen_requested.is_set() and not self._stop.is_set():
+            self._reopen_requested.clear()
+            self._open_new()
+            return b""
+        with self._lock:
+            fd = self._master
+            if fd is None or self._stop.is_set():
+                return b""
+            self._receiving += 1
+        try:
+            try:
+                readable, _, _ = select.select([fd, self._wake_r], [], [], timeout)
+            except (OSError, ValueError):
+                return b""
+            if self._wake_r in readable:
+                os.read(self._wake_r, 64)
+            if fd not in readable:
+                return b""
+            try:
+                return os.read(fd, 4096)
+            except BlockingIOError:
+                return b""
+            except OSError:  # EIO: no slave open at all (cannot happen while we hold one): start over
+                self._reopen_requested.set()
+                return b""
+        finally:
+            with self._lock:
+                self._receiving -= 1
+                self._quiet.notify_all()
 
     # ---- internals --------------------------------------------------------------------------------------
     def _open_new(self, announce: bool = True) -> None:
@@ -145,29 +188,3 @@ class PtyServer:
                     os.close(fd)
                 except OSError:
                     pass
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            if self._reopen_requested.is_set():
-                self._reopen_requested.clear()
-                self._open_new()
-                continue
-            fd = self._master
-            if fd is None:
-                return
-            try:
-                readable, _, _ = select.select([fd, self._wake_r], [], [], 0.5)
-            except (OSError, ValueError):
-                continue
-            if self._wake_r in readable:
-                os.read(self._wake_r, 64)
-            if fd in readable:
-                try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    continue
-                except OSError:  # EIO: no slave open at all (cannot happen while we hold one); start over
-                    self._open_new()
-                    continue
-                if data:
-                    self.device.feed(data)

@@ -43,6 +43,7 @@ class Wire:
         self._uart: tuple[bytes, float, float] | None = None  # (data, latency_s, done_time)
         self._last_done = 0.0
         self._last_release = 0.0
+        self._delivering = False  # the wire thread is handing a chunk to the sink (outside the lock)
         self._closed = False
         self.bytes_sent = 0
         self.bytes_failed = 0  # bytes the sink raised on (lost)
@@ -58,7 +59,7 @@ class Wire:
         if not data:
             return
         with self._cond:
-            direct = (self.baud == 0 and latency_s <= 0 and not self._closed
+            direct = (self.baud == 0 and latency_s <= 0 and not self._closed and not self._delivering
                       and not self._tx and self._uart is None and not self._line)  # fmt: skip
         if direct:  # nothing to emulate and nothing in flight: skip the thread hop (order is kept)
             self._deliver(bytes(data))
@@ -85,7 +86,7 @@ class Wire:
     def idle(self) -> bool:
         """True when nothing is queued, on the wire or in flight."""
         with self._cond:
-            return not self._tx and self._uart is None and not self._line
+            return not self._tx and self._uart is None and not self._line and not self._delivering
 
     def close(self) -> None:
         with self._cond:
@@ -98,6 +99,7 @@ class Wire:
         while True:
             deliver: bytes | None = None
             with self._cond:
+                self._delivering = False
                 if self._closed:
                     return
                 now = time.monotonic()
@@ -117,6 +119,7 @@ class Wire:
                     continue
                 if self._line and self._line[0][0] <= now:
                     deliver = self._line.popleft()[1]
+                    self._delivering = True  # until the next turn: send() must not overtake it
                 else:
                     wake = [t for t in (self._uart[2] if self._uart else None,
                                         self._line[0][0] if self._line else None) if t is not None]  # fmt: skip

@@ -12,6 +12,7 @@ counts (uint16, 10-bit). The dataclasses keep the wire units; the client convert
 from __future__ import annotations
 
 import binascii
+import functools
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -62,7 +63,13 @@ class Message:
 
     @classmethod
     def struct(cls) -> struct.Struct:
-        return struct.Struct("<" + "".join(code for _, code in cls.LAYOUT))
+        """The fixed part of the body (little-endian), compiled once per layout."""
+        return _layout_struct(cls.LAYOUT)
+
+
+@functools.cache
+def _layout_struct(layout: tuple[tuple[str, str], ...]) -> struct.Struct:
+    return struct.Struct("<" + "".join(code for _, code in layout))
 
 
 # --- requests (host -> module), types 0x01..0x3F ----------------------------------------------------------

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import select
 import threading
 import time
@@ -489,7 +490,7 @@ class Module:
 
     def ping(self) -> float:
         """One PING round trip; returns the RTT in seconds."""
-        token = int.from_bytes(os.urandom(4), "little")
+        token = random.getrandbits(32)  # matched in the PONG; no need for a system call
         t0 = time.perf_counter()
         r = self.request(m.Ping(token), reply=(m.Pong,))
         rtt = time.perf_counter() - t0

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from seres_hil.datafile import read_file, read_records
+from seres_hil.datafile import DataFileError, read_file, read_records
 
 MOCK_URL = "mock://?preset=bench&source=0,0&seed=3&time_scale=0"
 
@@ -23,6 +23,14 @@ def sweep(*args, timeout=120):
 
 def points(path):
     return [r for r in read_records(path, tolerate_partial=True) if r["record"] == "point"]
+
+
+def points_so_far(path) -> int:
+    """Points in a file another process is writing: 0 until its start record is complete."""
+    try:
+        return len(points(path))
+    except (DataFileError, FileNotFoundError):
+        return 0
 
 
 def test_yaw_sweep_file_and_csv(tmp_path):
@@ -103,13 +111,17 @@ def test_interrupt_then_resume_completes_without_duplicates(tmp_path, mock_facto
     proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "sweep", "--port", mock.port, "--axis", "pitch",
                              "--out", str(out), "--samples", "2", "--settle-ms", "10", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if out.exists() and len(points(out)) >= 10:
-            break
-        time.sleep(0.05)
-    proc.send_signal(sig)
-    proc.wait(20)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and proc.poll() is None and points_so_far(out) < 10:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()[1]  # still sweeping
+        proc.send_signal(sig)
+        proc.wait(20)
+    finally:
+        if proc.poll() is None:  # never leave a client holding the pty (a new mock may get its number)
+            proc.kill()
+            proc.wait()
     got = points(out)
     assert 10 <= len(got) < 101
     assert [p["index"] for p in got] == list(range(len(got)))
