@@ -232,12 +232,15 @@ def _py_horner(c: list[float], x: float) -> tuple[float, float]:
 
 def _py_polish(c: list[float], x: float, iters: int = 2) -> float:
     """Guarded Newton steps (a step is kept only if it lowers |f|); stops once the step is at
-    rounding level."""
+    rounding level. A first step below 1e-9 is taken unguarded: from that close, one step lands at
+    rounding level (and a step that small cannot cost accuracy)."""
     f, df = _py_horner(c, x)
     for _ in range(iters):
         if df == 0.0 or f == 0.0:
             break
         step = f / df
+        if abs(step) <= 1e-9 * (1.0 + abs(x)):
+            return x - step
         if abs(step) >= 0.1:
             break
         xn = x - step
@@ -462,7 +465,14 @@ def _pair_roots(pr: _Pair, solver: str, eig: list[float] | None, n_starts: int, 
         else:
             phis = _py_quartic_closed(pr.poly)
         wlo, whi = pr.lo - _PREFILTER, pr.hi + _PREFILTER  # only roots that can land in range
-        phis = [_py_polish(pr.poly, x) for x in phis if wlo <= x <= whi]
+        lo, hi = pr.lo - 1e-7, pr.hi + 1e-7
+        out = []
+        for x in phis:
+            if wlo <= x <= whi:
+                x = _py_polish(pr.poly, x)
+                if lo <= x <= hi:
+                    out.append(x)
+        return out
     lo, hi = pr.lo - 1e-7, pr.hi + 1e-7
     return [x for x in phis if lo <= x <= hi]
 
