@@ -65,23 +65,23 @@ class Paper(Family):
     param_names = ("center_deg", "floor_counts", "peak_counts", "width_deg", "plateau_counts")
     formula = "floor + min(peak*max(0, 1-(u/width)^2), plateau), u=|x-center|"
 
-    def signal(self, p, u):
+    def signal(self, p: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.minimum(p[2] * np.clip(1.0 - (u / p[3]) ** 2, 0.0, None), p[4])
 
-    def peak_signal(self, p):
+    def peak_signal(self, p: np.ndarray) -> float:
         return float(min(p[2], p[4]))
 
-    def distance(self, p, sig):
+    def distance(self, p: np.ndarray, sig: np.ndarray) -> np.ndarray:
         return p[3] * np.sqrt(np.clip(1.0 - sig / p[2], 0.0, 1.0))
 
-    def nominal_width(self, p):
+    def nominal_width(self, p: np.ndarray) -> float:
         return float(p[3])
 
-    def guesses(self, center, floor, peak, hwhm):
+    def guesses(self, center: float, floor: float, peak: float, hwhm: float) -> list[np.ndarray]:
         w = max(hwhm * math.sqrt(2.0), 2.0)
         return [np.array([center, floor, peak, w, peak]), np.array([center, floor, peak * 1.05, w * 1.15, peak])]
 
-    def bounds(self, xlo, xhi, adc_max):
+    def bounds(self, xlo: float, xhi: float, adc_max: float) -> tuple[np.ndarray, np.ndarray]:
         lo = np.array([xlo, -adc_max * 0.05, 0.0, 0.5, 0.0])
         hi = np.array([xhi, adc_max, 2.0 * adc_max, 180.0, 2.0 * adc_max])
         return lo, hi
@@ -92,24 +92,24 @@ class GenGauss(Family):
     param_names = ("center_deg", "floor_counts", "amplitude_counts", "scale_deg", "beta")
     formula = "floor + A*exp(-(u/scale)^beta), u=|x-center|"
 
-    def signal(self, p, u):
+    def signal(self, p: np.ndarray, u: np.ndarray) -> np.ndarray:
         return p[2] * np.exp(-((u / p[3]) ** p[4]))
 
-    def distance(self, p, sig):
+    def distance(self, p: np.ndarray, sig: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             return p[3] * np.log(p[2] / sig) ** (1.0 / p[4])
 
-    def nominal_width(self, p):
+    def nominal_width(self, p: np.ndarray) -> float:
         return float(p[3] * math.log(1.0 / NOMINAL_ZERO_FRACTION) ** (1.0 / p[4]))
 
-    def guesses(self, center, floor, peak, hwhm):
+    def guesses(self, center: float, floor: float, peak: float, hwhm: float) -> list[np.ndarray]:
         out = []
         for beta in (1.5, 2.0, 3.0):
             s = max(hwhm, 1.0) / math.log(2.0) ** (1.0 / beta)
             out.append(np.array([center, floor, peak, s, beta]))
         return out
 
-    def bounds(self, xlo, xhi, adc_max):
+    def bounds(self, xlo: float, xhi: float, adc_max: float) -> tuple[np.ndarray, np.ndarray]:
         lo = np.array([xlo, -adc_max * 0.05, 0.0, 0.3, 0.4])
         hi = np.array([xhi, adc_max, 2.0 * adc_max, 180.0, 12.0])
         return lo, hi
@@ -120,22 +120,22 @@ class Lambert(Family):
     param_names = ("center_deg", "floor_counts", "amplitude_counts", "m")
     formula = "floor + A*cos(min(u, 90deg))^m, u=|x-center|"
 
-    def signal(self, p, u):
+    def signal(self, p: np.ndarray, u: np.ndarray) -> np.ndarray:
         return p[2] * np.cos(np.radians(np.minimum(u, 90.0))) ** p[3]
 
-    def distance(self, p, sig):
+    def distance(self, p: np.ndarray, sig: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.degrees(np.arccos(np.clip((sig / p[2]) ** (1.0 / p[3]), 0.0, 1.0)))
 
-    def nominal_width(self, p):
+    def nominal_width(self, p: np.ndarray) -> float:
         return float(math.degrees(math.acos(NOMINAL_ZERO_FRACTION ** (1.0 / p[3]))))
 
-    def guesses(self, center, floor, peak, hwhm):
+    def guesses(self, center: float, floor: float, peak: float, hwhm: float) -> list[np.ndarray]:
         h = min(max(hwhm, 1.0), 80.0)
         m = math.log(0.5) / math.log(math.cos(math.radians(h)))
         return [np.array([center, floor, peak, m]), np.array([center, floor, peak, m * 1.5])]
 
-    def bounds(self, xlo, xhi, adc_max):
+    def bounds(self, xlo: float, xhi: float, adc_max: float) -> tuple[np.ndarray, np.ndarray]:
         lo = np.array([xlo, -adc_max * 0.05, 0.0, 0.05])
         hi = np.array([xhi, adc_max, 2.0 * adc_max, 5000.0])
         return lo, hi

@@ -72,4 +72,9 @@ def monitor(args: argparse.Namespace) -> int:
     else:
         print(f"-- {dec.counts['frames']} frames, {dec.errors} dropped "
               + ", ".join(f"{k} {v}" for k, v in dec.counts.items() if k != "frames" and v), file=sys.stderr)
+    if args.capture and not dec.counts["frames"]:  # everything is printed above; now say what is wrong
+        what = "is empty" if not data else f"holds no good frame in {len(data)} bytes"
+        print(f"seres-hil monitor: {args.capture}: {what}; a capture file holds the raw bytes a command "
+              f"received with --capture FILE", file=sys.stderr)
+        return 2
     return 0

@@ -187,6 +187,15 @@ def test_capture_and_monitor_replay(tmp_path):
     assert "Sample" in text and "index=50" in text
 
 
+def test_monitor_names_a_file_that_is_not_a_capture(tmp_path):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("yaw sweep at 30 cm, beacon centred\n" * 5)
+    r = subprocess.run([sys.executable, "-m", "seres_hil", "monitor", str(notes)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    assert f"{notes}: holds no good frame in 175 bytes" in r.stderr.splitlines()[-1]
+
+
 def test_busy_port_is_named_in_one_line(mock_port):
     with Module(mock_port):
         r = subprocess.run([sys.executable, "-m", "seres_hil", "hello", "--port", mock_port], capture_output=True,
