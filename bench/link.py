@@ -134,9 +134,9 @@ class EchoThread:
 
 def round_trips(n: int, rounds: int, size: int) -> dict[str, list[float]]:
     """PING through ``Module`` to the mock, and the two bare echoes, in ``rounds`` alternating batches."""
-    echo_thread = EchoThread()
-    echo_proc, echo_path = start([sys.executable, "-c", ECHO])
+    echo_proc, echo_path = start([sys.executable, "-c", ECHO])  # processes first: no thread runs at fork
     mock, mock_path = start([sys.executable, "-m", "mock_device", "--preset", "ideal", "--time-scale", "0"])
+    echo_thread = EchoThread()
     out: dict[str, list[float]] = {"ping": [], "echo": [], "echo_subprocess": []}
     try:
         with (serial.Serial(echo_thread.path, timeout=1.0) as ser_t, serial.Serial(echo_path, timeout=1.0) as ser_p,
