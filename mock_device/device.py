@@ -307,6 +307,8 @@ class MockModule:
                 data = data[: max(room, 0)]
             self._rx += data
             self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._wake_link(self._link)  # the firmware may be waiting in a polled link's receive
 
     @property
     def rx_waiting(self) -> int:
@@ -398,8 +400,9 @@ class MockModule:
         now = self.clock.now()
         self._sleep(self.servos.command(0.0, 0.0, now) - now)  # home the servos; the UART is not up yet
         receive = getattr(self._link, "receive", None)
-        if receive is not None:
-            receive(0.0)  # whatever arrived while booting is lost: the UART was off
+        for _ in range(64 if receive is not None else 0):  # what arrived while booting is lost: the UART
+            if not receive(0.0):  # was off (bounded, should a host never pause)
+                break
         with self._cond:
             self._rx.clear()
             self._pending_bytes = 0
@@ -493,8 +496,6 @@ class MockModule:
         while (end := self._split.find(0)) >= 0:
             run = bytes(self._split[: end + 1])
             del self._split[: end + 1]
-            if end == 0:
-                continue  # a lone delimiter (hosts lead with one) carries nothing: SPEC §2
             for r in self.faults.on_rx(run):
                 for item in self._decoder.feed(r):
                     self._receive(item, len(r))

@@ -17,6 +17,7 @@ The slave path (``/dev/pts/N``) is what a host opens with pyserial. The server i
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import threading
@@ -42,9 +43,10 @@ class PtyServer:
         self.link_path = Path(link_path) if link_path is not None else None
         self.on_path = on_path
         self.write_timeout_s = write_timeout_s
-        self._lock = threading.Lock()  # guards _master/_slave (reopen, stop) and _receiving
-        self._quiet = threading.Condition(self._lock)  # notified when no receive() is in progress
+        self._lock = threading.Lock()  # guards _master/_slave (writes, reopen, stop)
+        self._busy = threading.Condition()  # guards _receiving; stop() waits on it for receive() to end
         self._receiving = 0
+        self._poller = select.poll()  # the master and the wake pipe (used by the firmware thread only)
         self._master: int | None = None
         self._slave: int | None = None
         self.path = ""
@@ -52,8 +54,10 @@ class PtyServer:
         self.bytes_dropped = 0
         self._stop = threading.Event()
         self._reopen_requested = threading.Event()
+        self._wake_lock = threading.Lock()  # wake() never writes to a closed (maybe reused) fd
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
+        self._poller.register(self._wake_r, select.POLLIN)
 
     # ---- lifecycle --------------------------------------------------------------------------------------
     def start(self) -> str:
@@ -71,12 +75,16 @@ class PtyServer:
         return self.path
 
     def stop(self) -> None:
-        """Stop serving: detach the module, close the pty, remove the symlink if it is ours."""
-        self._stop.set()
+        """Stop serving: detach the module, close the pty, remove the symlink if it is ours. Idempotent."""
+        with self._busy:
+            if self._stop.is_set():
+                return
+            self._stop.set()
         self.wake()  # a receive in progress returns
         self.device.detach(self)
+        with self._busy:
+            self._busy.wait_for(lambda: self._receiving == 0, timeout=2.0)  # its fds must not be reused
         with self._lock:
-            self._quiet.wait_for(lambda: self._receiving == 0, timeout=2.0)  # its fd must not be reused
             self._close_fds(self._master, self._slave)
             self._master = self._slave = None
         if self.link_path is not None and self.link_path.is_symlink():
@@ -85,11 +93,9 @@ class PtyServer:
                     self.link_path.unlink()
             except OSError:
                 pass
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        with self._wake_lock:
+            self._close_fds(self._wake_r, self._wake_w)
+            self._wake_r = self._wake_w = None
 
     # ---- Link interface ---------------------------------------------------------------------------------
     def write(self, data: bytes) -> None:
@@ -120,44 +126,49 @@ class PtyServer:
 
     def wake(self) -> None:
         """Make a ``receive`` in progress (or the next one) return at once."""
-        try:
-            os.write(self._wake_w, b"x")
-        except (BlockingIOError, OSError):  # already pending, or stopped
-            pass
+        with self._wake_lock:
+            if self._wake_w is None:  # stopped
+                return
+            try:
+                os.write(self._wake_w, b"x")
+            except BlockingIOError:  # the pipe is full of wake-ups already
+                pass
 
     def receive(self, timeout: float) -> bytes:
         """What the client sent, waiting at most ``timeout`` real seconds; b"" if nothing, woken or stopped.
 
         Called by the module's firmware thread. A requested reopen (fault ``disconnect``) happens here."""
-        if self._reopen_requested.is_set() and not self._stop.is_set():
-            self._reopen_requested.clear()
-            self._open_new()
-            return b""
-        with self._lock:
-            fd = self._master
-            if fd is None or self._stop.is_set():
+        with self._busy:
+            if self._stop.is_set():
                 return b""
             self._receiving += 1
         try:
+            if self._reopen_requested.is_set():
+                self._reopen_requested.clear()
+                self._open_new()
+                return b""
+            fd = self._master
             try:
-                readable, _, _ = select.select([fd, self._wake_r], [], [], timeout)
-            except (OSError, ValueError):
+                events = self._poller.poll(math.ceil(timeout * 1000.0))
+            except OSError:
                 return b""
-            if self._wake_r in readable:
-                os.read(self._wake_r, 64)
-            if fd not in readable:
-                return b""
-            try:
-                return os.read(fd, 4096)
-            except BlockingIOError:
-                return b""
-            except OSError:  # EIO: no slave open at all (cannot happen while we hold one): start over
-                self._reopen_requested.set()
-                return b""
+            data = b""
+            for efd, _ in events:
+                if efd == self._wake_r:
+                    os.read(self._wake_r, 4096)
+                elif efd == fd:
+                    try:
+                        data = os.read(fd, 4096)
+                    except BlockingIOError:
+                        pass
+                    except OSError:  # EIO: no slave open at all (cannot happen while we hold one): start over
+                        self._reopen_requested.set()
+            return data
         finally:
-            with self._lock:
+            with self._busy:
                 self._receiving -= 1
-                self._quiet.notify_all()
+                if not self._receiving:
+                    self._busy.notify_all()
 
     # ---- internals --------------------------------------------------------------------------------------
     def _open_new(self, announce: bool = True) -> None:
@@ -170,6 +181,9 @@ class PtyServer:
             old = (self._master, self._slave)
             self._master, self._slave = master, slave  # the new pty exists before the old one closes,
             self.path = path  # so its number always differs
+            if old[0] is not None:
+                self._poller.unregister(old[0])
+            self._poller.register(master, select.POLLIN)
             self._close_fds(*old)
         self.paths.append(path)
         if self.link_path is not None:

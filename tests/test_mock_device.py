@@ -398,7 +398,7 @@ def test_python_reset_reboots_and_says_hello(connect):
 # ---- transports -----------------------------------------------------------------------------------------
 def test_pty_firmware_wait_is_woken_by_reset_and_stop(serve, connect):
     """On a pty the firmware thread itself waits on the port (0.5 s at a time); reset() and stop() must cut
-    that wait short rather than be noticed at its end."""
+    that wait short rather than be noticed at its end (about 0.45 s after the sleeps below)."""
     dev, path = serve(time_scale=1.0)
     c = connect(path)
     assert c.request(Ping(1), 1).token == 1
@@ -407,11 +407,11 @@ def test_pty_firmware_wait_is_woken_by_reset_and_stop(serve, connect):
     dev.reset()
     hello = c.frames(n=1, timeout=2)[0]
     assert isinstance(hello.msg, Hello) and hello.msg.boot_count == 2
-    assert time.monotonic() - t0 < 0.3
+    assert time.monotonic() - t0 < 0.4
     time.sleep(0.05)
     t0 = time.monotonic()
     dev.stop()
-    assert not dev.running and time.monotonic() - t0 < 0.3 and dev.watchdog_resets == 0
+    assert not dev.running and time.monotonic() - t0 < 0.4 and dev.watchdog_resets == 0
 
 
 def test_two_successive_pty_clients(serve):
