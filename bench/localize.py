@@ -13,6 +13,10 @@ Figures (best of several timeit repeats, one process, one core):
                              form on every pair of the workload; the ladder is printed
     eim_triangle_speedup_vs_newton
                              the same ratio over whole triangles (shared steps included)
+    eim_batch_speedup_vs_newton
+                             the same root finding for all pairs at once, both solvers vectorized with
+                             numpy (the closed form as eim_batch runs it; Newton from the same starts,
+                             iterating only the unconverged), the same equal-accuracy rule; informative
     eim_batch_per_s          triangles per second through eim_batch (vectorized closed form)
     bayes24_update_us        one ring-likelihood Bayes update (likelihood + multiply + normalize), 24 x 24
     bayes400_ratio_to_floor  the same update on 400 x 400 (0.25 deg cells) divided by the time numpy
@@ -120,6 +124,85 @@ def _pairs_of(model, poses, counts) -> list:
     return out
 
 
+class PairArrays:
+    """The proper pairs as arrays: resultant (P, 5), the quadratic of the reduced ones, feasible interval."""
+
+    def __init__(self, prs: list) -> None:
+        self.n = len(prs)
+        self.poly = np.array([p.poly for p in prs])
+        self.is_quad = np.array([p.kind == "quad" for p in prs])
+        self.quad = np.array([p.quad if p.quad is not None else (0.0, 0.0, 0.0) for p in prs])
+        self.lo = np.array([p.lo for p in prs])
+        self.hi = np.array([p.hi for p in prs])
+
+    def in_range(self, own: np.ndarray, phi: np.ndarray, margin: float) -> np.ndarray:
+        return (phi >= self.lo[own] - margin) & (phi <= self.hi[own] + margin)
+
+
+def batch_roots_closed(pa: PairArrays) -> tuple[np.ndarray, np.ndarray]:
+    """(pair index, root) of every pair: quadratic or Ferrari, prefilter, one polish step (as eim_batch)."""
+    roots = np.zeros((pa.n, 4))
+    ok = np.zeros((pa.n, 4), dtype=bool)
+    e = np.nonzero(pa.is_quad)[0]
+    roots[e, :2], ok[e, :2] = E._quadratic_roots_vec(pa.quad[e, 0], pa.quad[e, 1], pa.quad[e, 2])
+    e = np.nonzero(~pa.is_quad)[0]
+    roots[e], ok[e] = E._quartic_roots_closed(pa.poly[e])
+    own, col = np.nonzero(ok)
+    phi = roots[own, col]
+    keep = pa.in_range(own, phi, E._PREFILTER)
+    own, phi = own[keep], E._polish_vec(pa.poly[own[keep]], phi[keep], iters=1)
+    keep = pa.in_range(own, phi, 1e-7)
+    return own[keep], phi[keep]
+
+
+def batch_roots_newton(pa: PairArrays, n_starts: int, max_iter: int,
+                       tol: float = 1e-13) -> tuple[np.ndarray, np.ndarray]:
+    """(pair index, root): Newton from ``n_starts`` guesses over each feasible interval, the scalar
+    variant's stopping rules, all starts at once; converged or failed starts leave the active set."""
+    c = np.where(pa.is_quad[:, None], np.concatenate([np.zeros((pa.n, 2)), pa.quad], axis=1), pa.poly)
+    width = pa.hi - pa.lo + 2e-6
+    x = ((pa.lo - 1e-6)[:, None] + width[:, None] * (np.arange(n_starts) + 0.5) / n_starts).ravel()
+    own = np.repeat(np.arange(pa.n), n_starts)
+    cs, ftol = c[own], 1e-15 * np.abs(c).max(axis=1)[own]
+    found = np.full(x.shape, np.nan)
+    act = np.arange(x.size)
+    for _ in range(max_iter):
+        xa, ca = x[act], cs[act]
+        f, df = E._horner_vec(ca, xa)
+        small = np.abs(f) <= ftol[act] * (1.0 + np.abs(xa)) ** 4
+        xn = xa - f / np.where(df != 0.0, df, 1.0)
+        conv = small | (np.abs(xa - xn) <= tol * (1.0 + np.abs(xn)))
+        bad = ((df == 0.0) & ~small) | (np.abs(xn) > 1e6)
+        x[act] = np.where(small, xa, xn)
+        good = conv & ~bad
+        found[act[good]] = x[act[good]]
+        act = act[~(conv | bad)]
+        if not act.size:
+            break
+    ok = ~np.isnan(found)
+    own, phi = own[ok], found[ok]
+    keep = pa.in_range(own, phi, 1e-7)
+    own, phi = own[keep], phi[keep]
+    order = np.lexsort((phi, own))
+    own, phi = own[order], phi[order]
+    first = np.ones(len(own), dtype=bool)  # one root per cluster of starts that found it
+    first[1:] = ~((own[1:] == own[:-1]) & (np.abs(phi[1:] - phi[:-1]) <= 1e-9 * (1.0 + np.abs(phi[:-1]))))
+    return own[first], phi[first]
+
+
+def mismatches_to(ref: list[list[float]], got: list[list[float]]) -> int:
+    """Pairs whose real roots differ (count, or any root by more than 1e-9)."""
+    return sum(len(g) != len(r) or any(abs(x - y) > 1e-9 for x, y in zip(sorted(g), sorted(r)))
+               for g, r in zip(got, ref))
+
+
+def _per_pair(own: np.ndarray, phi: np.ndarray, n: int) -> list[list[float]]:
+    out: list[list[float]] = [[] for _ in range(n)]
+    for o, x in zip(own.tolist(), phi.tolist()):
+        out[o].append(x)
+    return [sorted(r) for r in out]
+
+
 def bench_eim(model, rng) -> dict:
     poses, counts = eim_workload(model, rng)
     n = len(counts)
@@ -132,8 +215,7 @@ def bench_eim(model, rng) -> dict:
     ref = roots("closed")
 
     def mismatches(got) -> int:
-        return sum(len(g) != len(r) or any(abs(x - y) > 1e-9 for x, y in zip(sorted(g), sorted(r)))
-                   for g, r in zip(got, ref))
+        return mismatches_to(ref, got)
 
     t_roots_closed = best(lambda: roots("closed"), 3, 5)
     ladder = []
@@ -165,6 +247,23 @@ def bench_eim(model, rng) -> dict:
         "eim_newton_triangle_us": t_newton * 1e6,
         "eim_triangle_speedup_vs_newton": t_newton / t_closed,
     }
+
+    # the same root finding batched: both solvers vectorized, the same equal-accuracy rule
+    pa = PairArrays(prs)
+    ref_b = _per_pair(*batch_roots_closed(pa), pa.n)
+    t_b_closed = best(lambda: batch_roots_closed(pa), 10, 5)
+    b_ladder = []
+    for ns, mi in NEWTON_LADDER:
+        miss = mismatches_to(ref_b, _per_pair(*batch_roots_newton(pa, ns, mi), pa.n))
+        b_ladder.append((miss, best(lambda ns=ns, mi=mi: batch_roots_newton(pa, ns, mi), 3, 5), ns, mi))
+    b_miss, t_b_newton, b_ns, b_mi = min(b_ladder, key=lambda c: (c[0], c[1]))
+    out.update({
+        "eim_batch_closed_roots_us_per_pair": t_b_closed / pa.n * 1e6,
+        "eim_batch_newton_roots_us_per_pair": t_b_newton / pa.n * 1e6,
+        "eim_batch_newton_n_starts": b_ns,
+        "eim_batch_newton_equal_accuracy": b_miss == 0,
+        "eim_batch_speedup_vs_newton": t_b_newton / t_b_closed,
+    })
 
     # batched: T triangles from random sources (exact ellipses, random aspect ratios)
     T = 20000
