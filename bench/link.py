@@ -5,7 +5,7 @@
 * ``ping_rtt_median_us`` / ``ping_rtt_p99_us``: ``Module.ping()`` to the mock (``python -m mock_device``, a
   separate process on a pty, time scale 0), through the full client: encode, write, read, decode, match.
 * ``raw_echo_rtt_median_us``: the same-size write and read-back with bare pyserial over the same kind of
-  pty, the echo run in this same process (a thread on the master side) — the baseline the issue defines.
+  pty, the echo run in this same process (a thread on the master side): the baseline of the target.
 * ``rtt_ratio`` = ping median / raw echo median. Target ≤ 1.5.
 * ``raw_echo_subprocess_rtt_median_us`` and ``rtt_ratio_vs_subprocess_echo``: the same echo in a separate
   process, which avoids the in-process thread hand-off and so is a much stricter baseline (reported for

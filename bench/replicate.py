@@ -7,7 +7,8 @@
 2. one ``seres-hil trial --log`` per trial of the paper, the beacon placed where the paper placed it (the
    mock's ``source=``; the operator's ``--truth`` says the same), EIM trials with both out-of-range
    substitutes (50°/50° and 45°/36°), B-b with half the ring σ of B-c;
-3. ``seres-hil trials table`` prints both tables; ``seres-hil evaluate`` gives the Monte Carlo table.
+3. ``seres-hil trials table`` prints both tables; ``seres-hil evaluate`` gives the Monte Carlo rows of
+   the bench preset over the whole workspace (the other rows of docs/RESULTS.md: the commands there).
 Everything lands in ``--out`` (default ``replicate-out/``).
 """
 
@@ -20,6 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+TRIAL_DONE = (0, 1)  # `trial` exits 1 when every method's verdict is FAIL: a result, logged like any other
 EIM_TRIALS = [("I-a", (17, 17)), ("I-b", (0, 0)), ("I-c", (-50, -50)), ("I-d", (-30, 25))]
 CELL = 4.2
 GRID_TRIALS = [  # name, beacon cell, method, ring sigma (deg)
@@ -32,10 +34,10 @@ GRID_TRIALS = [  # name, beacon cell, method, ring sigma (deg)
 ]
 
 
-def run(*args: str) -> str:
+def run(*args: str, ok: tuple[int, ...] = (0,)) -> str:
     r = subprocess.run([sys.executable, "-m", "seres_hil", *args], capture_output=True, text=True, cwd=ROOT)
-    if r.returncode != 0:
-        raise SystemExit(f"seres-hil {' '.join(args)} failed:\n{r.stderr}")
+    if r.returncode not in ok:
+        raise SystemExit(f"seres-hil {' '.join(args)} failed (exit {r.returncode}):\n{r.stdout}{r.stderr}")
     return r.stdout
 
 
@@ -63,13 +65,14 @@ def main() -> int:
         for oor in ("50,50", "45,36"):
             seed += 1
             run("trial", "--port", f"{base}&seed={seed}&source={y},{p}", "--model", str(model), "--method", "eim",
-                f"--truth={y},{p}", "--oor", oor, "--name", f"{name} ({oor.replace(',', '/')})", "--log", str(log))
+                f"--truth={y},{p}", "--oor", oor, "--name", f"{name} ({oor.replace(',', '/')})", "--log", str(log),
+                ok=TRIAL_DONE)
     for name, (i, j), method, sigma in GRID_TRIALS:
         y, p = round((i - 12) * CELL, 2), round((j - 12) * CELL, 2)
         y, p = max(min(y, 50.0), -50.0), max(min(p, 50.0), -50.0)
         seed += 1
         run("trial", "--port", f"{base}&seed={seed}&source={y},{p}", "--model", str(model), "--method", method,
-            f"--truth={y},{p}", "--sigma-deg", str(sigma), "--name", name, "--log", str(log))
+            f"--truth={y},{p}", "--sigma-deg", str(sigma), "--name", name, "--log", str(log), ok=TRIAL_DONE)
     tables = run("trials", "table", str(log))
     (out / "tables.txt").write_text(tables)
     print(tables)

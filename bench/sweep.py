@@ -39,6 +39,8 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
+        for sub in ("a", "b"):
+            (Path(d) / sub).mkdir()
         inproc = two_sweeps("mock://?preset=bench&seed=1&time_scale=0", Path(d) / "a")
         proc = subprocess.Popen([sys.executable, "-m", "mock_device", "--preset", "bench", "--time-scale", "0"],
                                 stdout=subprocess.PIPE, text=True, cwd=ROOT)

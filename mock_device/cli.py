@@ -112,6 +112,11 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     return _serve(device, args, prog)
 
 
+
+def seres_hil_main(argv: list[str] | None = None) -> int:
+    """``seres-hil mock ARGS``: the same as ``python -m mock_device ARGS``, under that name."""
+    return main(argv, prog="seres-hil mock")
+
 def _join_negative_values(argv: list[str]) -> list[str]:
     """``--source -30,25`` -> ``--source=-30,25`` (argparse would take ``-30,25`` for an option)."""
     out: list[str] = []

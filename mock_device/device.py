@@ -13,8 +13,8 @@ hand-off per request). One firmware thread runs the main loop of a real module:
   requests sent meanwhile are answered afterwards, in order;
 * a SWEEP streams SAMPLE frames and a DONE. While it runs the module is *busy*: between and during points it
   serves HELLO_REQ, PING, STATUS_REQ and ABORT and answers anything else with ERROR BUSY;
-* duplicate suppression (SPEC §2.3): a request with the seq and type of the last one executed is answered
-  with the cached reply and not executed again; a SWEEP is never replayed;
+* duplicate suppression (SPEC §2.3): a request with the seq, type and body of the last one executed is
+  answered with the cached reply and not executed again; a SWEEP is never replayed;
 * at boot (power-up, ``reset()``, fault ``reset_after``) settings, counters, pose and sweep are forgotten,
   ``boot_count`` goes up, the servos are homed, and HELLO with seq 0 is sent once a link is attached.
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 from typing import Callable
 
@@ -69,6 +70,17 @@ positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a number"
                          "A finite number > 0.")
 non_negative_float = _number(float, lambda v: math.isfinite(v) and v >= 0, "a number", "a finite number ≥ 0",
                              "A finite number ≥ 0.")
+
+
+baud_rate = _number(int, lambda v: 50 <= v <= 4_000_000, "a baud rate such as 38400", "50..4000000",
+                    "A serial baud rate, 50..4000000 (ignored by ptys, sockets and mock://).")
+
+
+def add_baud(ap: argparse.ArgumentParser) -> None:
+    """``--baud`` for a command that opens a port (default ``$SERES_BAUD``, else 115200)."""
+    ap.add_argument("--baud", type=baud_rate, default=os.environ.get("SERES_BAUD", "115200"),
+                    help="serial baud rate (default $SERES_BAUD, else 115200; the reference firmware "
+                    "talks at 38400; ptys and URLs ignore it)")
 
 
 def semi_axes(text: str) -> tuple[float, float]:

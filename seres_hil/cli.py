@@ -16,7 +16,7 @@ import sys
 from typing import Callable, Sequence
 
 from . import __version__
-from .argtypes import join_negative_pairs, non_negative_float
+from .argtypes import add_baud, join_negative_pairs, non_negative_float
 from .link import LinkError, Module, available_ports
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -43,7 +43,8 @@ def _port(args: argparse.Namespace) -> str:
 def _open(args: argparse.Namespace) -> Module:
     if args.timeout <= 0 or args.retries < 0:
         raise CliError(f"--timeout must be > 0 s and --retries >= 0 (got {args.timeout}, {args.retries})")
-    return Module(_port(args), timeout=args.timeout, retries=args.retries, capture=args.capture).open()
+    return Module(_port(args), timeout=args.timeout, retries=args.retries, baudrate=args.baud,
+                  capture=args.capture).open()
 
 
 # --- commands -----------------------------------------------------------------------------------------
@@ -133,7 +134,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 # Commands whose argument parsing lives in their own module: name -> (module, function, help). The
 # function takes the raw argv after the command name and returns the exit code.
 DELEGATED: dict[str, tuple[str, str, str]] = {
-    "mock": ("mock_device.cli", "main", "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
+    "mock": ("mock_device.cli", "seres_hil_main", "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
     "sweep": ("seres_hil.sweep", "main", "run a calibration sweep (1D yaw/pitch or a 2D raster)"),
     "calibrate": ("seres_hil.calibrate", "calibrate_main", "fit a sensor model from sweep files"),
     "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
@@ -173,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         if port:
             sp.add_argument("--port", help="device path or pyserial URL (default: $SERES_PORT)")
+            add_baud(sp)
             sp.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s (default 0.25)")
             sp.add_argument("--retries", type=int, default=3, help="re-sends of idempotent requests (default 3)")
             sp.add_argument("--capture", metavar="FILE", help="append every byte received to FILE (see monitor)")

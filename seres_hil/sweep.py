@@ -17,7 +17,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .argtypes import pose, positive_float
+from .argtypes import add_baud, pose, positive_float
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
 from .link import Module
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Place the beacon at --beacon (default 0,0) and --distance (default 30 cm) first.",
     )
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or URL (default $SERES_PORT)")
+    add_baud(ap)
     ap.add_argument("--axis", choices=("yaw", "pitch", "raster"), required=True, help="what to sweep")
     ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
     ap.add_argument("--beacon", type=pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
@@ -142,7 +143,7 @@ def _run(a: argparse.Namespace) -> int:
         print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
         return 0
 
-    with Module(a.port, timeout=a.timeout, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
+    with Module(a.port, timeout=a.timeout, baudrate=a.baud, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
         if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
             raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
         if a.resume and setup.module_id is not None and mod.identity and mod.identity.module_id != setup.module_id:
@@ -190,7 +191,7 @@ def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
     speed, limits = 200.0, ((-50.0, 50.0), (-50.0, 50.0))
     source = "defaults (no --port)"
     if a.port:
-        with Module(a.port, timeout=a.timeout) as mod:
+        with Module(a.port, timeout=a.timeout, baudrate=a.baud) as mod:
             assert mod.identity is not None
             speed = mod.speed_cdeg_s / 100.0
             limits = (mod.identity.yaw_limits, mod.identity.pitch_limits)

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .argtypes import pose, semi_axes
+from .argtypes import add_baud, pose, semi_axes
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
@@ -195,6 +195,7 @@ def trial_parser() -> argparse.ArgumentParser:
         "--method all --truth 17,17. The truth is what the operator measured on the bench. Exit codes: 0 done, "
         "1 the truth was given and every method's verdict is FAIL, 2 usage, port, file or device error.")
     ap.add_argument("--port", default=__import__("os").environ.get("SERES_PORT"), help="device path or URL")
+    add_baud(ap)
     ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
     ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)) or a JSON file")
@@ -248,7 +249,7 @@ def _trial(a: argparse.Namespace) -> int:
     appending = bool(log and log.exists() and log.stat().st_size)
     if appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
-    with Module(a.port) as mod:
+    with Module(a.port, baudrate=a.baud) as mod:
         readings = measure(mod, poses, a.samples)
         ident = mod.identity
     results = apply_methods(readings, model, methods, grid, method_options(a))

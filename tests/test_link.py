@@ -203,3 +203,15 @@ def test_busy_port_is_named_in_one_line(mock_port):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"cannot open port {mock_port}: busy" in lines[0] and "ports that exist" in lines[0]
+
+
+def test_baud_rate_reaches_the_port_and_is_checked(mock_port):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "seres_hil", *args], capture_output=True, text=True, timeout=60)
+
+    with Module(mock_port, baudrate=38400) as mod:  # the reference firmware's rate (a pty ignores it)
+        assert mod._ser.baudrate == 38400 and mod.ping() > 0
+    r = run("hello", "--port", mock_port, "--baud", "38400", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["module_id"] == 1
+    r = run("hello", "--port", mock_port, "--baud", "12")
+    assert r.returncode == 2 and "--baud: must be 50..4000000" in r.stderr.strip().splitlines()[-1]

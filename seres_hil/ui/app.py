@@ -16,7 +16,7 @@ import sys
 import time
 from typing import Any
 
-from ..argtypes import tcp_port
+from ..argtypes import add_baud, tcp_port
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"),
                     help="device path or URL to connect at start (default $SERES_PORT; else choose in the page)")
+    add_baud(ap)
     ap.add_argument("--host", default="127.0.0.1",
                     help="address to bind the web server to (default 127.0.0.1: this machine only)")
     ap.add_argument("--http-port", type=tcp_port, default=8080, help="web server port (default 8080; 0 = any free port)")
@@ -111,7 +112,8 @@ def ui_main(argv: list[str]) -> int:
     except OSError as e:
         print(f"seres-hil ui: cannot serve on {a.host}:{a.http_port}: {e.strerror or e}", file=sys.stderr)
         return 2
-    session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts)
+    session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts,
+                      baudrate=a.baud)
     dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
 
     def to_console(event: str, data: dict) -> None:  # errors also go to the terminal, not only to open pages

@@ -137,8 +137,9 @@ class Session:
     """One module, one job at a time. Thread-safe; see the module docstring for events."""
 
     def __init__(self, grid: Grid | None = None, data_dir: str | Path | None = None, auto_prompts: bool = False,
-                 max_history: int = 200):
+                 max_history: int = 200, baudrate: int = 115200):
         self.grid = grid or Grid()
+        self.baudrate = baudrate  # for device paths the page connects to (ptys and URLs ignore it)
         self.data_dir = Path(data_dir) if data_dir else None
         if self.data_dir is not None:
             self.data_dir.mkdir(parents=True, exist_ok=True)  # --data-dir names a directory to log into
@@ -341,7 +342,7 @@ class Session:
 
         def job() -> str:
             self._close()
-            mod = Module(port, reconnect_s=0.0)
+            mod = Module(port, baudrate=self.baudrate, reconnect_s=0.0)
             mod.open()
             with self._lock:
                 self.module, self.port = mod, port
