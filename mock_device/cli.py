@@ -19,6 +19,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Callable
 
 from .faults import FAULT_NAMES
@@ -141,10 +142,12 @@ def _print_tree(d: dict, indent: str = "") -> None:
 
 
 def _serve(device, args: argparse.Namespace, prog: str) -> int:
-    from .pty_server import PtyServer
+    from .pty_server import LinkPathError, PtyServer
     from .tcp_server import TcpServer
 
-    stop = threading.Event()
+    # set from a signal handler: a list append takes no lock, so a second signal arriving while the first is
+    # handled cannot deadlock (threading.Event.set can: its lock is not reentrant)
+    stopping: list[int] = []
     out_lock = threading.Lock()
 
     def say(line: str) -> None:
@@ -154,7 +157,8 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
             except (BrokenPipeError, ValueError):
                 pass
 
-    restore = _install_signal_handlers(stop.set)  # before the port is announced: a client may signal at once
+    restore = _install_signal_handlers(lambda: stopping.append(1))  # before the port is announced
+    server: PtyServer | TcpServer | None = None
     try:
         if args.tcp is not None:
             server = TcpServer(device, port=int(args.tcp))
@@ -162,14 +166,17 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
         else:
             server = PtyServer(device, link_path=args.link, on_path=say)
             server.start()
-    except OSError as e:
+    except (OSError, LinkPathError) as e:
         restore()
-        print(f"{prog}: error: cannot serve: {e}", file=sys.stderr)
+        what = "--link " if isinstance(e, LinkPathError) else "cannot serve: "
+        print(f"{prog}: error: {what}{e}", file=sys.stderr)
+        if server is not None:
+            server.stop()
         device.stop()
         return 2
     try:
-        while not stop.wait(0.5):
-            pass
+        while not stopping:
+            time.sleep(0.1)
     except KeyboardInterrupt:
         pass
     finally:

@@ -12,7 +12,9 @@ The slave path (``/dev/pts/N``) is what a host opens with pyserial. The server i
 * on the fault ``disconnect`` replaces the pty by a new one at the next ``receive`` (the old master is
   closed, so a client sees the port vanish: pyserial raises ``SerialException``), calls ``on_path`` with
   the new path, and keeps the optional symlink ``link_path`` pointing at the current pty, like
-  ``/dev/serial/by-id/...``.
+  ``/dev/serial/by-id/...``. It only ever creates, replaces or removes a symlink of its own: a path that
+  is a file, a directory, or a symlink to anything that still exists (another mock's live pty) is
+  refused at ``start()`` with ``LinkPathError``; a dangling symlink (a crashed mock's) is taken over.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import sys
 import threading
 import time
 import tty
@@ -27,6 +30,10 @@ from pathlib import Path
 from typing import Callable
 
 from .device import MockModule
+
+
+class LinkPathError(ValueError):
+    """``link_path`` cannot be used; the message names it and says why."""
 
 
 class PtyServer:
@@ -66,6 +73,7 @@ class PtyServer:
         The path is announced (``on_path``) only once the module's boot HELLO is out, so every client opens
         the port after it (and pyserial's flush on open discards it: hosts start with HELLO_REQ).
         """
+        self._check_link_path()
         self._open_new(announce=False)
         self.device.attach(self)
         self.device.start()
@@ -145,7 +153,10 @@ class PtyServer:
         try:
             if self._reopen_requested.is_set():
                 self._reopen_requested.clear()
-                self._open_new()
+                try:
+                    self._open_new()
+                except LinkPathError as e:  # the new pty serves; only its symlink could not follow
+                    print(f"mock_device: warning: {e}", file=sys.stderr, flush=True)
                 return b""
             fd = self._master
             try:
@@ -188,11 +199,30 @@ class PtyServer:
         self.paths.append(path)
         if self.link_path is not None:
             tmp = self.link_path.with_name(f".{self.link_path.name}.{os.getpid()}.tmp")
-            tmp.unlink(missing_ok=True)
-            os.symlink(path, tmp)
-            os.replace(tmp, self.link_path)
+            try:
+                tmp.unlink(missing_ok=True)
+                os.symlink(path, tmp)
+                os.replace(tmp, self.link_path)  # atomic: a client never finds the link missing
+            except OSError as e:
+                tmp.unlink(missing_ok=True)
+                raise LinkPathError(f"{self.link_path}: cannot point it at {path}: {e.strerror}") from None
         if announce and self.on_path is not None:
             self.on_path(path)
+
+    def _check_link_path(self) -> None:
+        """Refuse a ``link_path`` that is not ours to replace (see the module docstring)."""
+        link = self.link_path
+        if link is None:
+            return
+        if not link.parent.is_dir():
+            raise LinkPathError(f"{link}: no such directory {link.parent}")
+        if link.is_symlink():
+            if link.exists():
+                raise LinkPathError(f"{link}: is a symlink to {os.readlink(link)}, which exists (another mock's "
+                                    "port?); not replacing it")
+        elif link.exists():
+            kind = "a directory" if link.is_dir() else "a file"
+            raise LinkPathError(f"{link}: exists and is {kind}, not a symlink; not replacing it")
 
     @staticmethod
     def _close_fds(*fds: int | None) -> None:

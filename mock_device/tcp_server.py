@@ -22,7 +22,11 @@ class TcpServer:
         self.write_timeout_s = write_timeout_s
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
+        try:
+            self._sock.bind((host, port))
+        except OSError as e:
+            self._sock.close()
+            raise OSError(f"{host}:{port}: {e.strerror}") from None
         self.port = self._sock.getsockname()[1]
         self._lock = threading.Lock()
         self._conn: socket.socket | None = None

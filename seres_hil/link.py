@@ -181,6 +181,8 @@ class Module:
     requests. ``reconnect_s``: how long to wait for a port that went away to come back (0 = fail at once).
     ``port_provider``: called with the old port when the port stays away, may return a new path.
     ``capture``: a file to which every received byte is appended, for ``seres-hil monitor`` and replay tests.
+    ``on_notice``: called with a one-line message when the port is lost and a reconnect wait begins, and
+    when it is back (a command sets it to tell the user why nothing moves; the default says nothing).
     """
 
     def __init__(
@@ -218,6 +220,7 @@ class Module:
         self._abort_event = threading.Event()
         self._reset_flag = False
         self._needs_reconnect = False
+        self.on_notice: Callable[[str], None] | None = None
 
     # -- lifecycle --------------------------------------------------------------------------------------
     def open(self, handshake: bool = True) -> "Module":
@@ -420,6 +423,8 @@ class Module:
         """
         old_id = self.identity.module_id if self.identity else None
         self.close()
+        if self.on_notice is not None:
+            self.on_notice(f"{self.port}: connection lost; waiting up to {self.reconnect_s:g} s for it to come back")
         deadline = time.monotonic() + self.reconnect_s
         last = "not tried"
         while time.monotonic() < deadline:
@@ -438,6 +443,8 @@ class Module:
         else:
             raise Disconnected(f"{self.port}: connection lost and not back after {self.reconnect_s:.1f} s ({last})")
         self.counters.reconnects += 1
+        if self.on_notice is not None:
+            self.on_notice(f"{self.port}: back, continuing")
         if old_id is not None and self.identity and self.identity.module_id != old_id:
             raise LinkError(f"{self.port}: reconnected to module {self.identity.module_id}, expected {old_id}")
         self._restore_config()

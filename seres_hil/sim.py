@@ -724,10 +724,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"seres-hil sim: {e}", file=sys.stderr)
         return 2
-    stop = threading.Event()
+    stopping: list[int] = []  # a list append takes no lock: safe however often a signal comes (not Event.set)
 
     def on_signal(signum, frame):  # noqa: ARG001
-        stop.set()
+        stopping.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -746,9 +746,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"seres-hil sim: firmware on simulated ATmega128 at {port} (preset {args.preset}, "
               f"source {args.source[0]:g},{args.source[1]:g}, seed {args.seed}); Ctrl-C to stop",
               file=sys.stderr, flush=True)
-        while not stop.is_set() and sim.running:
-            stop.wait(0.2)
-        if not sim.running and not stop.is_set():
+        while not stopping and sim.running:
+            time.sleep(0.2)
+        if not sim.running and not stopping:
             print("seres-hil sim: the harness ended: " + " | ".join(sim.stderr_tail[-5:]), file=sys.stderr)
             return 1
         return 0

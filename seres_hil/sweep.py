@@ -35,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or URL (default $SERES_PORT)")
     add_baud(ap)
-    ap.add_argument("--axis", choices=("yaw", "pitch", "raster"), required=True, help="what to sweep")
+    ap.add_argument("--axis", choices=("yaw", "pitch", "raster"),
+                    help="what to sweep (required, except with --resume: the file says)")
     ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
     ap.add_argument("--beacon", type=pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
     ap.add_argument("--distance", type=positive_float, default=30.0, help="beacon distance, cm (default 30)")
@@ -114,7 +115,9 @@ def _run(a: argparse.Namespace) -> int:
             beacon, distance = tuple(start["beacon"]), float(start["distance_cm"])
         except (KeyError, TypeError, ValueError) as e:
             raise DataFileError(f"{out_path}:1: start record has no usable plan, beacon or distance ({e})") from None
-        if start.get("axis") != a.axis:
+        if a.axis is None:
+            a.axis = start.get("axis")
+        elif start.get("axis") != a.axis:
             raise ValueError(f"{out_path}: is a {start.get('axis')} sweep, not {a.axis}")
         _refuse_conflicts(a, plan, beacon, distance)
         check_fields(out_path, res.records, "point", {"index": int, "samples": list})
@@ -125,6 +128,8 @@ def _run(a: argparse.Namespace) -> int:
         resume_note = (f"resuming {out_path}: {len(done)}/{plan.n_points} points recorded"
                        + (f"; {res.warnings[0]}" if res.warnings else ""))
     else:
+        if a.axis is None:
+            raise ValueError("--axis yaw|pitch|raster is required (unless --resume FILE)")
         plan = plan_from_args(a)
         setup = RunSetup(beacon=a.beacon, distance_cm=a.distance, module_id=a.module_id, operator=a.operator,
                          notes=a.notes, seed=seed_from_port(a.port or ""))
@@ -144,6 +149,7 @@ def _run(a: argparse.Namespace) -> int:
         return 0
 
     with Module(a.port, timeout=a.timeout, baudrate=a.baud, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
+        mod.on_notice = lambda line: print(f"\nseres-hil sweep: {line}", file=sys.stderr, flush=True)
         if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
             raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
         if a.resume and setup.module_id is not None and mod.identity and mod.identity.module_id != setup.module_id:

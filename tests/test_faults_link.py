@@ -66,9 +66,12 @@ def test_disconnect_mid_raster_reconnects_on_same_path(tmp_path, mock_factory):
     mock = mock_factory("--preset", "bench", "--seed", "14", "--time-scale", "0", "--link", str(link_path),
                         "--faults", "disconnect_after=30")
     plan = SweepPlan(axis="raster", n_cells=8, cell_deg=12.0, samples=4, settle_ms=0)
+    notices: list[str] = []
     with Module(str(link_path), timeout=0.1, reconnect_s=10) as mod:
+        mod.on_notice = notices.append
         assert run_sweep(mod, plan, tmp_path / "r.jsonl", RunSetup()) == "complete"
         assert mod.counters.reconnects >= 1
+    assert "connection lost; waiting up to 10 s" in notices[0] and notices[1].endswith("back, continuing")
     check_complete(tmp_path / "r.jsonl", plan)
     assert mock.readline().startswith("/dev/pts/")  # the mock announced its new pty
 

@@ -7,6 +7,7 @@ tested elsewhere). Almost everything runs at ``time_scale=0``, where replies are
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -523,6 +524,31 @@ def test_cli_serves_a_pty_and_exits_cleanly_on_signals(tmp_path):
             assert proc.stderr.read() == ""
         finally:
             proc.kill() if proc.poll() is None else None
+
+
+def test_cli_link_replaces_only_a_dangling_symlink(tmp_path, capsys):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("keep me")
+    taken = tmp_path / "taken"
+    taken.symlink_to(notes)  # a link to something that exists (another mock's live pty, say)
+    for link, why in ((notes, "is a file, not a symlink"), (tmp_path, "is a directory"),
+                      (taken, "which exists"), (tmp_path / "no" / "x", "no such directory")):
+        assert cli_main(["--time-scale", "0", "--link", str(link)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--link {link}: " in err and why in err
+    assert notes.read_text() == "keep me" and os.readlink(taken) == str(notes)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "taken"]  # no temporary link left
+    stale = tmp_path / "stale"
+    stale.symlink_to("/dev/pts/nonexistent")  # a crashed mock's: taken over, then removed at exit
+    proc = subprocess.Popen(_mock_cmd("--time-scale", "0", "--link", str(stale)), cwd=ROOT, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        assert os.readlink(stale) == path
+        proc.terminate()
+        assert proc.wait(timeout=5) == 0 and not os.path.lexists(stale)
+    finally:
+        proc.kill() if proc.poll() is None else None
 
 
 def test_cli_tcp_prints_the_url(tmp_path):

@@ -98,6 +98,10 @@ def test_resume_keeps_the_files_plan_and_export_to_stdout(tmp_path):
     assert r.returncode == 2 and "--samples 2 differs from the file being resumed (8)" in r.stderr
     r = sweep("--port", MOCK_URL, "--axis", "yaw", "--resume", str(out), "--step", "10")  # the same: fine
     assert r.returncode == 0 and out.read_text() == before
+    r = sweep("--port", MOCK_URL, "--resume", str(out))  # the axis is in the file
+    assert r.returncode == 0 and "already complete (11 points)" in r.stderr
+    r = sweep("--port", MOCK_URL, "--out", str(tmp_path / "n.jsonl"))
+    assert r.returncode == 2 and "--axis yaw|pitch|raster is required" in r.stderr
     r = subprocess.run([sys.executable, "-m", "seres_hil", "export", str(out), "-o", "-"], capture_output=True,
                        text=True, timeout=60)
     rows = list(csv.DictReader(r.stdout.splitlines()))
