@@ -157,26 +157,34 @@ def batch_roots_closed(pa: PairArrays) -> tuple[np.ndarray, np.ndarray]:
 
 def batch_roots_newton(pa: PairArrays, n_starts: int, max_iter: int,
                        tol: float = 1e-13) -> tuple[np.ndarray, np.ndarray]:
-    """(pair index, root): Newton from ``n_starts`` guesses over each feasible interval, the scalar
-    variant's stopping rules, all starts at once; converged or failed starts leave the active set."""
-    c = np.where(pa.is_quad[:, None], np.concatenate([np.zeros((pa.n, 2)), pa.quad], axis=1), pa.poly)
+    """(pair index, root): Newton from ``n_starts`` guesses over each feasible interval, all starts at once,
+    with the scalar variant's rules (``eim._newton_scalar``): the same polynomial (the quadratic of an
+    equal-yaw pair; leading coefficients below 1e-14 of the largest dropped), the same stops; converged
+    or failed starts leave the active set."""
+    c = np.where((pa.is_quad & (pa.poly[:, 0] == 0.0))[:, None],
+                 np.concatenate([np.zeros((pa.n, 2)), pa.quad], axis=1), pa.poly)
+    big = np.abs(c).max(axis=1, keepdims=True)
+    lead = np.cumprod(np.abs(c[:, :3]) <= 1e-14 * big, axis=1).astype(bool)  # leading ~0, up to 3 of them
+    c[:, :3][lead] = 0.0
+    degree = 4 - lead.sum(axis=1)
     width = pa.hi - pa.lo + 2e-6
     x = ((pa.lo - 1e-6)[:, None] + width[:, None] * (np.arange(n_starts) + 0.5) / n_starts).ravel()
     own = np.repeat(np.arange(pa.n), n_starts)
-    cs, ftol = c[own], 1e-15 * np.abs(c).max(axis=1)[own]
+    cs, ftol, deg = c[own], 1e-15 * big[own, 0], degree[own]
     found = np.full(x.shape, np.nan)
     act = np.arange(x.size)
     for _ in range(max_iter):
         xa, ca = x[act], cs[act]
         f, df = E._horner_vec(ca, xa)
-        small = np.abs(f) <= ftol[act] * (1.0 + np.abs(xa)) ** 4
+        small = np.abs(f) <= ftol[act] * (1.0 + np.abs(xa)) ** deg[act]  # |f| at rounding level: x is a root
+        flat = ~small & (df == 0.0)
         xn = xa - f / np.where(df != 0.0, df, 1.0)
-        conv = small | (np.abs(xa - xn) <= tol * (1.0 + np.abs(xn)))
-        bad = ((df == 0.0) & ~small) | (np.abs(xn) > 1e6)
+        stepped = ~small & ~flat & (np.abs(xa - xn) <= tol * (1.0 + np.abs(xn)))  # so small: xn is the root
+        good = small | stepped
+        bad = flat | (~good & (np.abs(xn) > 1e6))
         x[act] = np.where(small, xa, xn)
-        good = conv & ~bad
         found[act[good]] = x[act[good]]
-        act = act[~(conv | bad)]
+        act = act[~(good | bad)]
         if not act.size:
             break
     ok = ~np.isnan(found)

@@ -167,12 +167,13 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
             server = PtyServer(device, link_path=args.link, on_path=say)
             server.start()
     except (OSError, LinkPathError) as e:
-        restore()
-        what = "--link " if isinstance(e, LinkPathError) else "cannot serve: "
-        print(f"{prog}: error: {what}{e}", file=sys.stderr)
         if server is not None:
             server.stop()
         device.stop()
+        restore()
+        what = "--link " if isinstance(e, LinkPathError) else "cannot serve: "
+        print(f"{prog}: error: {what}{e.strerror if isinstance(e, OSError) and e.strerror else e}",
+              file=sys.stderr)
         return 2
     try:
         while not stopping:
@@ -180,9 +181,9 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        restore()
         server.stop()
         device.stop()
+        restore()  # only now: a second Ctrl-C during shutdown must not interrupt it
     return 0
 
 

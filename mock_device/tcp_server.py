@@ -26,7 +26,7 @@ class TcpServer:
             self._sock.bind((host, port))
         except OSError as e:
             self._sock.close()
-            raise OSError(f"{host}:{port}: {e.strerror}") from None
+            raise OSError(e.errno, f"{host}:{port}: {e.strerror}") from None
         self.port = self._sock.getsockname()[1]
         self._lock = threading.Lock()
         self._conn: socket.socket | None = None

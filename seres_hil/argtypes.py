@@ -76,11 +76,29 @@ baud_rate = _number(int, lambda v: 50 <= v <= 4_000_000, "a baud rate such as 38
                     "A serial baud rate, 50..4000000 (ignored by ptys, sockets and mock://).")
 
 
+DEFAULT_BAUD = 115200
+
+
 def add_baud(ap: argparse.ArgumentParser) -> None:
-    """``--baud`` for a command that opens a port (default ``$SERES_BAUD``, else 115200)."""
-    ap.add_argument("--baud", type=baud_rate, default=os.environ.get("SERES_BAUD", "115200"),
-                    help="serial baud rate (default $SERES_BAUD, else 115200; the reference firmware "
+    """``--baud`` for a command that opens a port; read it with :func:`baud_of`."""
+    ap.add_argument("--baud", type=baud_rate, default=None,
+                    help=f"serial baud rate (default $SERES_BAUD, else {DEFAULT_BAUD}; the reference firmware "
                     "talks at 38400; ptys and URLs ignore it)")
+
+
+def baud_of(args: argparse.Namespace) -> int:
+    """The baud rate to open a port at: ``--baud``, else ``$SERES_BAUD`` (empty = unset), else 115200.
+
+    Checked only when a port is opened, so a bad ``$SERES_BAUD`` is a ValueError that names it."""
+    if getattr(args, "baud", None) is not None:
+        return args.baud
+    env = os.environ.get("SERES_BAUD", "").strip()
+    if not env:
+        return DEFAULT_BAUD
+    try:
+        return int(baud_rate(env))
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(f"$SERES_BAUD: {e}") from None
 
 
 def semi_axes(text: str) -> tuple[float, float]:

@@ -16,7 +16,7 @@ import sys
 from typing import Callable, Sequence
 
 from . import __version__
-from .argtypes import add_baud, join_negative_pairs, non_negative_float
+from .argtypes import add_baud, baud_of, join_negative_pairs, non_negative_float
 from .link import LinkError, Module, available_ports
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -43,7 +43,7 @@ def _port(args: argparse.Namespace) -> str:
 def _open(args: argparse.Namespace) -> Module:
     if args.timeout <= 0 or args.retries < 0:
         raise CliError(f"--timeout must be > 0 s and --retries >= 0 (got {args.timeout}, {args.retries})")
-    return Module(_port(args), timeout=args.timeout, retries=args.retries, baudrate=args.baud,
+    return Module(_port(args), timeout=args.timeout, retries=args.retries, baudrate=baud_of(args),
                   capture=args.capture).open()
 
 

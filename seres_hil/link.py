@@ -443,11 +443,11 @@ class Module:
         else:
             raise Disconnected(f"{self.port}: connection lost and not back after {self.reconnect_s:.1f} s ({last})")
         self.counters.reconnects += 1
-        if self.on_notice is not None:
-            self.on_notice(f"{self.port}: back, continuing")
         if old_id is not None and self.identity and self.identity.module_id != old_id:
             raise LinkError(f"{self.port}: reconnected to module {self.identity.module_id}, expected {old_id}")
         self._restore_config()
+        if self.on_notice is not None:
+            self.on_notice(f"{self.port}: back, continuing")
 
     # -- API ---------------------------------------------------------------------------------------------------
     def hello(self) -> Identity:

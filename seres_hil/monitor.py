@@ -15,6 +15,7 @@ import serial
 import protocol as p
 from protocol import messages as m
 
+from .argtypes import baud_of
 from .link import port_error
 
 
@@ -55,7 +56,7 @@ def monitor(args: argparse.Namespace) -> int:
         if not port:
             raise ValueError("monitor needs a capture file or --port")
         try:
-            ser = serial.serial_for_url(port, baudrate=args.baud, timeout=0.1)
+            ser = serial.serial_for_url(port, baudrate=baud_of(args), timeout=0.1)
         except (serial.SerialException, ValueError) as e:
             raise port_error(port, str(e)) from None
         with ser:

@@ -17,7 +17,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .argtypes import add_baud, pose, positive_float
+from .argtypes import add_baud, baud_of, pose, positive_float
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
 from .link import Module
@@ -116,9 +116,9 @@ def _run(a: argparse.Namespace) -> int:
         except (KeyError, TypeError, ValueError) as e:
             raise DataFileError(f"{out_path}:1: start record has no usable plan, beacon or distance ({e})") from None
         if a.axis is None:
-            a.axis = start.get("axis")
-        elif start.get("axis") != a.axis:
-            raise ValueError(f"{out_path}: is a {start.get('axis')} sweep, not {a.axis}")
+            a.axis = plan.axis
+        elif plan.axis != a.axis:
+            raise ValueError(f"{out_path}: is a {plan.axis} sweep, not {a.axis}")
         _refuse_conflicts(a, plan, beacon, distance)
         check_fields(out_path, res.records, "point", {"index": int, "samples": list})
         done = {r["index"] for r in res.records if r["record"] == "point"}
@@ -148,7 +148,7 @@ def _run(a: argparse.Namespace) -> int:
         print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
         return 0
 
-    with Module(a.port, timeout=a.timeout, baudrate=a.baud, reconnect_s=a.reconnect_s, capture=a.capture) as mod:
+    with Module(a.port, timeout=a.timeout, baudrate=baud_of(a), reconnect_s=a.reconnect_s, capture=a.capture) as mod:
         mod.on_notice = lambda line: print(f"\nseres-hil sweep: {line}", file=sys.stderr, flush=True)
         if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
             raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
@@ -188,8 +188,9 @@ def _run(a: argparse.Namespace) -> int:
     elif status == "complete":
         print(f"{out_path}: complete, {len(runner.done_indices)}/{plan.n_points} points", file=sys.stderr)
     else:
-        print(f"{out_path}: {status}; continue with: seres-hil sweep --axis {plan.axis} "
-              f"--resume {shlex.quote(str(out_path))} --port {shlex.quote(a.port)}", file=sys.stderr)
+        baud = f" --baud {a.baud}" if a.baud is not None else ""
+        print(f"{out_path}: {status}; continue with: seres-hil sweep --resume {shlex.quote(str(out_path))} "
+              f"--port {shlex.quote(a.port)}{baud}", file=sys.stderr)
     return 0 if status == "complete" else 1
 
 
@@ -197,7 +198,7 @@ def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
     speed, limits = 200.0, ((-50.0, 50.0), (-50.0, 50.0))
     source = "defaults (no --port)"
     if a.port:
-        with Module(a.port, timeout=a.timeout, baudrate=a.baud) as mod:
+        with Module(a.port, timeout=a.timeout, baudrate=baud_of(a)) as mod:
             assert mod.identity is not None
             speed = mod.speed_cdeg_s / 100.0
             limits = (mod.identity.yaw_limits, mod.identity.pitch_limits)

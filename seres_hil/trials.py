@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .argtypes import add_baud, pose, semi_axes
+from .argtypes import add_baud, baud_of, pose, semi_axes
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
@@ -249,7 +249,7 @@ def _trial(a: argparse.Namespace) -> int:
     appending = bool(log and log.exists() and log.stat().st_size)
     if appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
-    with Module(a.port, baudrate=a.baud) as mod:
+    with Module(a.port, baudrate=baud_of(a)) as mod:
         readings = measure(mod, poses, a.samples)
         ident = mod.identity
     results = apply_methods(readings, model, methods, grid, method_options(a))

@@ -377,3 +377,21 @@ def test_scalar_ferrari_finds_every_real_root():
     coef = list(np.poly([1.0, 1.0, -2.0, 0.5]))
     got = [_py_polish(coef, x) for x in _py_quartic_closed(coef)]
     assert min(abs(g - 1.0) for g in got) < 1e-6
+
+
+def test_scalar_polish_reaches_rounding_level_and_never_makes_a_root_worse():
+    from seres_hil.localize.eim import _py_polish
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        roots = np.sort(rng.uniform(-2, 2, 4))
+        if np.min(np.diff(roots)) < 0.05:
+            continue
+        coef = list(np.poly(roots) * rng.uniform(0.1, 10))
+        for r in roots:
+            for err in (1e-13, 1e-11, 1e-6):  # the unguarded branch, and the guarded one
+                assert abs(_py_polish(coef, r + err) - r) <= 1e-12 * (1 + abs(r)), (roots, r, err)
+    coef = list(np.poly([1.0, 1.0, -2.0, 0.5]))  # a double root (tangency): steps are rounding noise
+    for x0 in (1.0, 1.0 + 1e-12, 1.0 + 1e-9, 1.0 + 1e-7, 1.0 - 1e-7):
+        assert abs(_py_polish(coef, x0) - 1.0) <= max(abs(x0 - 1.0), 1e-12)
+    assert _py_polish(coef, 10.0) == 10.0  # a step of 0.1 or more is refused, not taken

@@ -205,13 +205,33 @@ def test_busy_port_is_named_in_one_line(mock_port):
     assert len(lines) == 1 and f"cannot open port {mock_port}: busy" in lines[0] and "ports that exist" in lines[0]
 
 
-def test_baud_rate_reaches_the_port_and_is_checked(mock_port):
-    def run(*args):
-        return subprocess.run([sys.executable, "-m", "seres_hil", *args], capture_output=True, text=True, timeout=60)
+def test_baud_rate_reaches_the_port_and_is_checked(mock_port, tmp_path, monkeypatch, capsys):
+    import serial
 
-    with Module(mock_port, baudrate=38400) as mod:  # the reference firmware's rate (a pty ignores it)
-        assert mod._ser.baudrate == 38400 and mod.ping() > 0
-    r = run("hello", "--port", mock_port, "--baud", "38400", "--json")
-    assert r.returncode == 0 and json.loads(r.stdout)["module_id"] == 1
-    r = run("hello", "--port", mock_port, "--baud", "12")
-    assert r.returncode == 2 and "--baud: must be 50..4000000" in r.stderr.strip().splitlines()[-1]
+    from seres_hil.cli import main
+    from seres_hil.sweep import main as sweep_main
+
+    opened = []
+    real = serial.serial_for_url
+
+    def recording(url, *args, **kw):
+        opened.append(kw.get("baudrate"))
+        return real(url, *args, **kw)
+
+    monkeypatch.setattr(serial, "serial_for_url", recording)  # a pty ignores the rate: look where it is set
+    monkeypatch.delenv("SERES_BAUD", raising=False)
+    assert main(["hello", "--port", mock_port, "--baud", "38400"]) == 0  # the reference firmware's rate
+    monkeypatch.setenv("SERES_BAUD", "57600")
+    assert main(["ping", "-c", "2", "--port", mock_port]) == 0
+    assert sweep_main(["--port", mock_port, "--axis", "yaw", "--step", "50", "--out", str(tmp_path / "y.jsonl"),
+                       "--no-progress", "--baud", "9600"]) == 0
+    monkeypatch.setenv("SERES_BAUD", "")  # empty = unset
+    assert main(["status", "--port", mock_port]) == 0
+    assert opened == [38400, 57600, 9600, 115200]
+    capsys.readouterr()
+    monkeypatch.setenv("SERES_BAUD", "fast")
+    assert main(["hello", "--port", mock_port]) == 2
+    assert "$SERES_BAUD: expected a baud rate" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["hello", "--port", mock_port, "--baud", "12"])
+    assert exit_.value.code == 2 and "--baud: must be 50..4000000" in capsys.readouterr().err

@@ -232,14 +232,15 @@ def _py_horner(c: list[float], x: float) -> tuple[float, float]:
 
 def _py_polish(c: list[float], x: float, iters: int = 2) -> float:
     """Guarded Newton steps (a step is kept only if it lowers |f|); stops once the step is at
-    rounding level. A first step below 1e-9 is taken unguarded: from that close, one step lands at
-    rounding level (and a step that small cannot cost accuracy)."""
+    rounding level. A step below 1e-12 is taken unguarded and ends the polish: it can move the root by no
+    more than that, and near a simple root it lands at rounding level. (Near a double root, where f is
+    rounding noise, steps are larger, about 1e-8, and stay guarded.)"""
     f, df = _py_horner(c, x)
     for _ in range(iters):
         if df == 0.0 or f == 0.0:
             break
         step = f / df
-        if abs(step) <= 1e-9 * (1.0 + abs(x)):
+        if abs(step) <= 1e-12 * (1.0 + abs(x)):
             return x - step
         if abs(step) >= 0.1:
             break

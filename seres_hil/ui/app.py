@@ -16,7 +16,7 @@ import sys
 import time
 from typing import Any
 
-from ..argtypes import add_baud, tcp_port
+from ..argtypes import add_baud, baud_of, tcp_port
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -91,6 +91,11 @@ def serve_forever(server: Any, session: Any, dash: Any) -> int:
 
 def ui_main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
+    try:
+        baudrate = baud_of(a)
+    except ValueError as e:
+        print(f"seres-hil ui: {e}", file=sys.stderr)
+        return 2
     from .dashboard import Dashboard
     from .session import Session
 
@@ -113,7 +118,7 @@ def ui_main(argv: list[str]) -> int:
         print(f"seres-hil ui: cannot serve on {a.host}:{a.http_port}: {e.strerror or e}", file=sys.stderr)
         return 2
     session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts,
-                      baudrate=a.baud)
+                      baudrate=baudrate)
     dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
 
     def to_console(event: str, data: dict) -> None:  # errors also go to the terminal, not only to open pages
