@@ -141,6 +141,10 @@ class FaultInjector:
         self._rx_rng, self._tx_rng, self._lat_rng = rng.spawn(3)
         self.frames_received = 0
         self.frames_sent = 0
+        # fast paths for the usual case, no faults: nothing to draw, no event to count down to
+        self._corrupting = spec.drop > 0 or spec.flip > 0 or spec.dup > 0 or spec.garbage > 0
+        self._counting = any(v is not None for v in (spec.reset_after, spec.disconnect_after,
+                                                      spec.reset_after_tx, spec.disconnect_after_tx))
         self.counts: dict[str, int] = {
             "drop_rx": 0, "drop_tx": 0, "flip_rx": 0, "flip_tx": 0, "dup_rx": 0, "dup_tx": 0,
             "garbage": 0, "delayed": 0, "resets": 0, "disconnects": 0,
@@ -163,6 +167,8 @@ class FaultInjector:
 
     def on_rx(self, frame: bytes) -> list[bytes]:
         """A delimited run as received from the host -> what the firmware actually gets (0, 1 or 2 runs)."""
+        if not self._corrupting:
+            return [frame]
         rng = self._rx_rng
         if self._hit(rng, self.spec.drop):
             self.counts["drop_rx"] += 1
@@ -177,6 +183,8 @@ class FaultInjector:
 
     def on_tx(self, frame: bytes) -> bytes:
         """An encoded frame the firmware sends -> the bytes that go on the wire (may be empty)."""
+        if not self._corrupting:
+            return frame
         rng = self._tx_rng
         if self._hit(rng, self.spec.drop):
             self.counts["drop_tx"] += 1
@@ -206,6 +214,8 @@ class FaultInjector:
     def on_frame_received(self) -> list[str]:
         """Count one good frame received; returns the events that fire now (``"reset"``, ``"disconnect"``)."""
         self.frames_received += 1
+        if not self._counting:
+            return []
         events = []
         if self.spec.reset_after is not None and self.frames_received == self.spec.reset_after:
             self.counts["resets"] += 1
@@ -218,6 +228,8 @@ class FaultInjector:
     def on_frame_sent(self) -> list[str]:
         """Count one frame sent; returns the events that fire now (the frame is then not sent)."""
         self.frames_sent += 1
+        if not self._counting:
+            return []
         events = []
         if self.spec.reset_after_tx is not None and self.frames_sent == self.spec.reset_after_tx:
             self.counts["resets"] += 1
