@@ -234,7 +234,8 @@ def _py_polish(c: list[float], x: float, iters: int = 2) -> float:
     """Guarded Newton steps (a step is kept only if it lowers |f|); stops once the step is at
     rounding level. A step below 1e-12 is taken unguarded and ends the polish: it can move the root by no
     more than that, and near a simple root it lands at rounding level. (Near a double root, where f is
-    rounding noise, steps are larger, about 1e-8, and stay guarded.)"""
+    rounding noise, a step is never below about 5e-9, half the root's error or noise over the slope, so
+    those stay guarded.)"""
     f, df = _py_horner(c, x)
     for _ in range(iters):
         if df == 0.0 or f == 0.0:
