@@ -222,13 +222,10 @@ def bench_eim(model, rng) -> dict:
 
     ref = roots("closed")
 
-    def mismatches(got) -> int:
-        return mismatches_to(ref, got)
-
     t_roots_closed = best(lambda: roots("closed"), 3, 5)
     ladder = []
     for ns, mi in NEWTON_LADDER:
-        miss = mismatches(roots("newton", ns, mi))
+        miss = mismatches_to(ref, roots("newton", ns, mi))
         ladder.append({"n_starts": ns, "max_iter": mi, "mismatched_pairs": miss,
                        "roots_us_per_pair": round(best(lambda ns=ns, mi=mi: roots("newton", ns, mi), 1, 3)
                                                      / len(prs) * 1e6, 2)})

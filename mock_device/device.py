@@ -400,9 +400,10 @@ class MockModule:
         now = self.clock.now()
         self._sleep(self.servos.command(0.0, 0.0, now) - now)  # home the servos; the UART is not up yet
         receive = getattr(self._link, "receive", None)
-        for _ in range(64 if receive is not None else 0):  # what arrived while booting is lost: the UART
-            if not receive(0.0):  # was off (bounded, should a host never pause)
-                break
+        if receive is not None:  # what a polled link got while booting is lost: the UART was off
+            for _ in range(64):  # bounded, should a host never pause
+                if not receive(0.0):
+                    break
         with self._cond:
             self._rx.clear()
             self._pending_bytes = 0
@@ -432,20 +433,21 @@ class MockModule:
         with self._cond:
             if self._rx or self._stopping or self._reset_armed:
                 return
-            receive = getattr(self._link, "receive", None)
-            if receive is None:
+            if not hasattr(self._link, "receive"):
                 self._cond.wait(timeout)
                 return
-        data = receive(timeout)  # stop(), reset() and attach() wake it
-        if data:
+        self._poll_link(timeout)  # stop(), reset() and attach() wake it
+
+    def _poll_link(self, timeout: float) -> None:
+        """Receive from a polled link, waiting at most ``timeout`` real seconds (nothing for a pushing one)."""
+        receive = getattr(self._link, "receive", None)
+        if receive is not None and (data := receive(timeout)):
             self.feed(data)
 
     def _service(self, busy: bool, receive: bool = True) -> None:
         """Receive what has arrived; while busy, also answer it. Unwinds on stop or reset."""
-        if receive and (poll := getattr(self._link, "receive", None)) is not None:
-            data = poll(0.0)
-            if data:
-                self.feed(data)
+        if receive:
+            self._poll_link(0.0)
         self._pump()
         with self._cond:
             if self._stopping:
