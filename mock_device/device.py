@@ -196,7 +196,8 @@ class MockModule:
         self.faults = FaultInjector(faults or FaultSpec(), np.random.default_rng(fault_ss))
         self._wire = Wire(self._deliver, baud=baud, buffer_bytes=TX_BUFFER_BYTES)
 
-        self._cond = threading.Condition()  # guards _rx, _link, _pending_bytes, _stopping, _reset_armed
+        self._lock = threading.Lock()  # guards _rx, _link, _pending_bytes, _stopping, _reset_armed
+        self._cond = threading.Condition(self._lock)  # the firmware's waits; `with self._lock` to hold it
         self._rx = bytearray()
         self._pending_bytes = 0
         self._link: Link | None = None
@@ -256,7 +257,7 @@ class MockModule:
 
     def stop(self) -> None:
         """Power down: stop the firmware and the wire threads."""
-        with self._cond:
+        with self._lock:
             self._stopping = True
             self._cond.notify_all()
         self._wake_link(self._link)
@@ -272,14 +273,14 @@ class MockModule:
 
     def attach(self, link: Link) -> None:
         """Connect a transport: the module's output goes to ``link.write`` from now on."""
-        with self._cond:
+        with self._lock:
             old, self._link = self._link, link
             self._cond.notify_all()
         self._wake_link(old)  # the firmware may be waiting in the old link's receive
 
     def detach(self, link: Link | None = None) -> None:
         """Disconnect ``link`` (or whatever is attached); output is lost until the next ``attach``."""
-        with self._cond:
+        with self._lock:
             old = self._link
             if link is None or old is link:
                 self._link = None
@@ -300,25 +301,29 @@ class MockModule:
         firmware thread). Beyond the receive buffer they are lost (``overruns``)."""
         if not data:
             return
-        with self._cond:
-            room = RX_BUFFER_BYTES - len(self._rx) - self._pending_bytes
-            if len(data) > room:
-                self.counters.overruns += len(data) - max(room, 0)
-                data = data[: max(room, 0)]
-            self._rx += data
+        with self._lock:
+            self._accept(data)
             self._cond.notify_all()
         if threading.current_thread() is not self._thread:
             self._wake_link(self._link)  # the firmware may be waiting in a polled link's receive
 
+    def _accept(self, data: bytes) -> None:
+        """Put received bytes in the receive buffer, losing what does not fit. Called holding ``_lock``."""
+        room = RX_BUFFER_BYTES - len(self._rx) - self._pending_bytes
+        if len(data) > room:
+            self.counters.overruns += len(data) - max(room, 0)
+            data = data[: max(room, 0)]
+        self._rx += data
+
     @property
     def rx_waiting(self) -> int:
         """Bytes in the receive buffer not yet taken by the firmware (received, or decoded and queued)."""
-        with self._cond:
+        with self._lock:
             return len(self._rx) + self._pending_bytes
 
     def reset(self) -> None:
         """Press the reset button: the module reboots as soon as the firmware notices (within a wait)."""
-        with self._cond:
+        with self._lock:
             self._reset_armed = True
             self._cond.notify_all()
         self._wake_link(self._link)
@@ -404,7 +409,7 @@ class MockModule:
             for _ in range(64):  # bounded, should a host never pause
                 if not receive(0.0):
                     break
-        with self._cond:
+        with self._lock:
             self._rx.clear()
             self._pending_bytes = 0
             self._reset_armed = False
@@ -430,7 +435,7 @@ class MockModule:
     def _block(self, timeout: float) -> None:
         """Wait up to ``timeout`` real seconds for input, a stop, a reset or a new link; a polled link's
         bytes are received here."""
-        with self._cond:
+        with self._lock:
             if self._rx or self._stopping or self._reset_armed:
                 return
             if not hasattr(self._link, "receive"):
@@ -442,14 +447,15 @@ class MockModule:
         """Receive from a polled link, waiting at most ``timeout`` real seconds (nothing for a pushing one)."""
         receive = getattr(self._link, "receive", None)
         if receive is not None and (data := receive(timeout)):
-            self.feed(data)
+            with self._lock:  # only this thread waits on _cond: no notify, no wake
+                self._accept(data)
 
     def _service(self, busy: bool, receive: bool = True) -> None:
         """Receive what has arrived; while busy, also answer it. Unwinds on stop or reset."""
         if receive:
             self._poll_link(0.0)
         self._pump()
-        with self._cond:
+        with self._lock:
             if self._stopping:
                 raise _Stop
             if self._reset_armed:
@@ -482,48 +488,55 @@ class MockModule:
             return
         end = self.clock.now() + seconds
         while (remaining := end - self.clock.now()) > 0:
-            with self._cond:
+            with self._lock:
                 if self._stopping:
                     raise _Stop
                 self._cond.wait(self.clock.real_seconds(remaining))
 
     # ---- receive path -----------------------------------------------------------------------------------
     def _pump(self) -> None:
-        with self._cond:
+        with self._lock:
             if not self._rx:
                 return
             data = bytes(self._rx)
             self._rx.clear()
-        self._split += data
-        while (end := self._split.find(0)) >= 0:
-            run = bytes(self._split[: end + 1])
-            del self._split[: end + 1]
-            for r in self.faults.on_rx(run):
-                for item in self._decoder.feed(r):
+        split, decoder, faults = self._split, self._decoder, self.faults
+        if not (faults.corrupting or split):  # the usual case: the decoder splits the runs itself
+            for item in decoder.feed(data):
+                self._receive(item, decoder.last_size)
+            return
+        split += data  # with faults, each delimited run meets them before the decoder sees it
+        while (end := split.find(0)) >= 0:
+            run = bytes(split[: end + 1])
+            del split[: end + 1]
+            for r in faults.on_rx(run):
+                for item in decoder.feed(r):
                     self._receive(item, len(r))
-        if len(self._split) > MAX_ENCODED:  # no delimiter in sight: let the decoder drop it as oversize
-            for item in self._decoder.feed(bytes(self._split)):
+        if len(split) > MAX_ENCODED:  # no delimiter in sight: let the decoder drop it as oversize
+            for item in decoder.feed(bytes(split)):
                 self._receive(item, 0)
-            self._split.clear()
+            split.clear()
 
     def _receive(self, item: Frame | FrameError, nbytes: int) -> None:
         """Count a decoded item (the ISR's job) and queue it if it needs an answer."""
-        if isinstance(item, FrameError) and item.reason in ("cobs", "short", "oversize"):
-            self.counters.framing_errors += 1
-            return
-        if isinstance(item, FrameError) and item.reason == "crc":
-            self.counters.crc_errors += 1
-            return
+        if isinstance(item, FrameError):
+            if item.reason in ("cobs", "short", "oversize"):
+                self.counters.framing_errors += 1
+                return
+            if item.reason == "crc":
+                self.counters.crc_errors += 1
+                return
         self.counters.frames_rx += 1
-        with self._cond:
+        with self._lock:
             self._pending_bytes += nbytes
         self._pending.append((item, nbytes))
-        self._on_events(self.faults.on_frame_received())
+        if events := self.faults.on_frame_received():
+            self._on_events(events)
 
     def _on_events(self, events: list[str]) -> None:
         for event in events:
             if event == "reset":
-                with self._cond:
+                with self._lock:
                     self._reset_armed = True
             elif event == "disconnect":
                 link = self._link
@@ -532,7 +545,7 @@ class MockModule:
 
     def _pop_pending(self) -> Frame | FrameError:
         item, nbytes = self._pending.popleft()
-        with self._cond:
+        with self._lock:
             self._pending_bytes = max(0, self._pending_bytes - nbytes)
         return item
 

@@ -141,8 +141,9 @@ class FaultInjector:
         self._rx_rng, self._tx_rng, self._lat_rng = rng.spawn(3)
         self.frames_received = 0
         self.frames_sent = 0
-        # fast paths for the usual case, no faults: nothing to draw, no event to count down to
-        self._corrupting = spec.drop > 0 or spec.flip > 0 or spec.dup > 0 or spec.garbage > 0
+        # fast paths for the usual case, no faults: nothing to draw, no event to count down to.
+        # `corrupting`: on_rx and on_tx may change frames (when False the module need not call them)
+        self.corrupting = spec.drop > 0 or spec.flip > 0 or spec.dup > 0 or spec.garbage > 0
         self._counting = any(v is not None for v in (spec.reset_after, spec.disconnect_after,
                                                       spec.reset_after_tx, spec.disconnect_after_tx))
         self.counts: dict[str, int] = {
@@ -167,7 +168,7 @@ class FaultInjector:
 
     def on_rx(self, frame: bytes) -> list[bytes]:
         """A delimited run as received from the host -> what the firmware actually gets (0, 1 or 2 runs)."""
-        if not self._corrupting:
+        if not self.corrupting:
             return [frame]
         rng = self._rx_rng
         if self._hit(rng, self.spec.drop):
@@ -183,7 +184,7 @@ class FaultInjector:
 
     def on_tx(self, frame: bytes) -> bytes:
         """An encoded frame the firmware sends -> the bytes that go on the wire (may be empty)."""
-        if not self._corrupting:
+        if not self.corrupting:
             return frame
         rng = self._tx_rng
         if self._hit(rng, self.spec.drop):

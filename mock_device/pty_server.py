@@ -51,7 +51,8 @@ class PtyServer:
         self.on_path = on_path
         self.write_timeout_s = write_timeout_s
         self._lock = threading.Lock()  # guards _master/_slave (writes, reopen, stop)
-        self._busy = threading.Condition()  # guards _receiving; stop() waits on it for receive() to end
+        self._busy_lock = threading.Lock()  # guards _receiving
+        self._busy = threading.Condition(self._busy_lock)  # stop() waits on it for receive() to end
         self._receiving = 0
         self._poller = select.poll()  # the master and the wake pipe (used by the firmware thread only)
         self._master: int | None = None
@@ -84,13 +85,13 @@ class PtyServer:
 
     def stop(self) -> None:
         """Stop serving: detach the module, close the pty, remove the symlink if it is ours. Idempotent."""
-        with self._busy:
+        with self._busy_lock:
             if self._stop.is_set():
                 return
             self._stop.set()
         self.wake()  # a receive in progress returns
         self.device.detach(self)
-        with self._busy:
+        with self._busy_lock:
             self._busy.wait_for(lambda: self._receiving == 0, timeout=2.0)  # its fds must not be reused
         with self._lock:
             self._close_fds(self._master, self._slave)
@@ -114,11 +115,13 @@ class PtyServer:
                 self.bytes_dropped += len(data)
                 return
             view = memoryview(data)
-            deadline = time.monotonic() + self.write_timeout_s
+            deadline = None
             while view:
                 try:
                     view = view[os.write(fd, view):]
                 except BlockingIOError:
+                    if deadline is None:
+                        deadline = time.monotonic() + self.write_timeout_s
                     remaining = deadline - time.monotonic()
                     if remaining <= 0:
                         break
@@ -146,7 +149,7 @@ class PtyServer:
         """What the client sent, waiting at most ``timeout`` real seconds; b"" if nothing, woken or stopped.
 
         Called by the module's firmware thread. A requested reopen (fault ``disconnect``) happens here."""
-        with self._busy:
+        with self._busy_lock:
             if self._stop.is_set():
                 return b""
             self._receiving += 1
@@ -176,7 +179,7 @@ class PtyServer:
                         self._reopen_requested.set()
             return data
         finally:
-            with self._busy:
+            with self._busy_lock:
                 self._receiving -= 1
                 if not self._receiving:
                     self._busy.notify_all()

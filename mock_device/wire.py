@@ -36,7 +36,8 @@ class Wire:
         self._sink = sink
         self.baud = int(baud)
         self.buffer_bytes = int(buffer_bytes)
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)  # waits and notifies; `with self._lock` to hold it
         self._tx: deque[tuple[bytes, float, float]] = deque()  # waiting for the UART: (data, latency_s, queued_at)
         self._tx_bytes = 0
         self._line: deque[tuple[float, bytes]] = deque()  # transmitted, in flight: (release_time, data)
@@ -58,13 +59,13 @@ class Wire:
         """Queue bytes for transmission; blocks while the TX buffer is full. Dropped after ``close``."""
         if not data:
             return
-        with self._cond:
+        with self._lock:
             direct = (self.baud == 0 and latency_s <= 0 and not self._closed and not self._delivering
                       and not self._tx and self._uart is None and not self._line)  # fmt: skip
         if direct:  # nothing to emulate and nothing in flight: skip the thread hop (order is kept)
             self._deliver(bytes(data))
             return
-        with self._cond:
+        with self._lock:
             while not self._closed and self._tx_bytes > 0 and self._tx_bytes + len(data) > self.buffer_bytes:
                 self._cond.wait(0.1)
             if self._closed:
@@ -78,18 +79,18 @@ class Wire:
 
     def clear(self) -> None:
         """Forget everything not yet delivered (a module reset empties its UART buffer)."""
-        with self._cond:
+        with self._lock:
             self._tx.clear()
             self._tx_bytes = 0
             self._cond.notify_all()
 
     def idle(self) -> bool:
         """True when nothing is queued, on the wire or in flight."""
-        with self._cond:
+        with self._lock:
             return not self._tx and self._uart is None and not self._line and not self._delivering
 
     def close(self) -> None:
-        with self._cond:
+        with self._lock:
             self._closed = True
             self._cond.notify_all()
         if self._thread is not None and self._thread is not threading.current_thread():
@@ -98,7 +99,7 @@ class Wire:
     def _run(self) -> None:
         while True:
             deliver: bytes | None = None
-            with self._cond:
+            with self._lock:
                 self._delivering = False
                 if self._closed:
                     return

@@ -13,7 +13,7 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 from cobs import cobs
 
@@ -54,7 +54,7 @@ def encode(msg: Message, seq: int, version: int = PROTOCOL_VERSION) -> bytes:
     if not 0 <= seq <= 0xFFFF:
         raise CodecError(f"sequence number {seq} outside 0..65535")
     raw = HEADER.pack(version, type(msg).TYPE, seq) + encode_body(msg)
-    raw += CRC.pack(crc16(raw))
+    raw += CRC.pack(binascii.crc_hqx(raw, 0xFFFF))  # crc16(), inlined: this runs for every frame
     return cobs.encode(raw) + b"\x00"
 
 
@@ -75,9 +75,8 @@ def decode_body(cls: type[Message], body: bytes) -> Message:
     return cls(*st.unpack(body))
 
 
-@dataclass(frozen=True)
-class Frame:
-    """A good frame: its sequence number and message."""
+class Frame(NamedTuple):
+    """A good frame: its sequence number and message. (A named tuple: one is made per frame received.)"""
 
     seq: int
     msg: Message
@@ -108,6 +107,7 @@ class Decoder:
     def __init__(self) -> None:
         self._buf = bytearray()
         self._overflow = False
+        self.last_size = 0  # bytes on the wire (delimiter included) of the item last yielded
         self.counts: dict[str, int] = {"frames": 0, **{r: 0 for r in REASONS}}
 
     @property
@@ -116,20 +116,28 @@ class Decoder:
         return sum(self.counts[r] for r in REASONS)
 
     def feed(self, data: bytes) -> Iterator[Frame | FrameError]:
+        """Yield what ``data`` completes; ``last_size`` is then the wire size of the item just yielded."""
         start = 0
         while True:
             end = data.find(b"\x00", start)
             if end < 0:
                 self._append(data[start:])
                 return
+            if 0 < end - start <= MAX_ENCODED and not self._buf and not self._overflow:  # a whole run: no copy
+                self.last_size = end - start + 1
+                yield self._parse(data[start:end])
+                start = end + 1
+                continue
             self._append(data[start:end])
             if self._overflow:
                 self._overflow = False
                 self._buf.clear()
+                self.last_size = 0  # its bytes were discarded as they came
                 yield self._error("oversize", f"more than {MAX_ENCODED} bytes without a delimiter")
             elif self._buf:
                 frame = bytes(self._buf)
                 self._buf.clear()
+                self.last_size = len(frame) + 1
                 yield self._parse(frame)
             start = end + 1
 
@@ -153,7 +161,7 @@ class Decoder:
         if len(raw) < HEADER.size + CRC.size:
             return self._error("short", f"{len(raw)} bytes is shorter than header and CRC", raw)
         (crc,) = CRC.unpack_from(raw, len(raw) - CRC.size)
-        if crc16(raw[:-CRC.size]) != crc:
+        if binascii.crc_hqx(raw[:-CRC.size], 0xFFFF) != crc:  # crc16(), inlined
             return self._error("crc", f"CRC mismatch (got 0x{crc:04X})", raw)
         version, type_, seq = HEADER.unpack_from(raw)
         if version != PROTOCOL_VERSION:

@@ -36,6 +36,7 @@ DEFAULT_RETRIES = 3
 DEFAULT_SPEED_CDEG_S = 20000
 DEFAULT_SETTLE_MS = 30
 POLL_S = 0.02  # longest a read blocks before the deadline is checked again
+POLL_MS = round(POLL_S * 1000)
 
 if "mock_device" not in serial.protocol_handler_packages:
     # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
@@ -209,7 +210,8 @@ class Module:
         self.settle_ms = DEFAULT_SETTLE_MS
         self.adc_averaging = 1
         self._ser: serial.SerialBase | None = None
-        self._fd: int | None = None
+        self._fd: int | None = None  # a local tty's descriptor, read and written directly
+        self._poller: select.poll | None = None  # waits for self._fd to be readable
         self._dec = p.Decoder()
         # start the numbering at random, so a new host process does not replay a dead one's sequence numbers
         self._seq = int.from_bytes(os.urandom(2), "little") % 0xFFFF
@@ -281,6 +283,9 @@ class Module:
                 raise PortError(f"{self.capture}: cannot write the capture file: {e.strerror}") from None
         fd = getattr(self._ser, "fd", None)
         self._fd = fd if type(self._ser) is serial.Serial and isinstance(fd, int) else None
+        if self._fd is not None:
+            self._poller = select.poll()
+            self._poller.register(self._fd, select.POLLIN)
 
     # -- framing ------------------------------------------------------------------------------------------
     def _require_open(self) -> None:
@@ -342,9 +347,8 @@ class Module:
 
     def _read_chunk(self) -> bytes:
         """Whatever has arrived, waiting at most POLL_S. Raises SerialException if the port went away."""
-        if self._fd is not None:  # a local tty: one select and one read, no per-byte syscalls
-            ready, _, _ = select.select([self._fd], [], [], POLL_S)
-            if not ready:
+        if self._fd is not None:  # a local tty: one poll and one read, no per-byte syscalls
+            if not self._poller.poll(POLL_MS):
                 return b""
             try:
                 data = os.read(self._fd, 4096)
