@@ -466,12 +466,15 @@ def _pair_roots(pr: _Pair, solver: str, eig: list[float] | None, n_starts: int, 
             phis = eig or []
         else:
             phis = _py_quartic_closed(pr.poly)
+        # polish on the exact resultant; for equal yaw centres that is the quadratic itself (poly is it
+        # with two leading zeros: the same values, in fewer steps)
+        exact = pr.quad if pr.quad is not None and pr.poly[0] == 0.0 else pr.poly
         wlo, whi = pr.lo - _PREFILTER, pr.hi + _PREFILTER  # only roots that can land in range
         lo, hi = pr.lo - 1e-7, pr.hi + 1e-7
         out = []
         for x in phis:
             if wlo <= x <= whi:
-                x = _py_polish(pr.poly, x)
+                x = _py_polish(exact, x)
                 if lo <= x <= hi:
                     out.append(x)
         return out
@@ -589,47 +592,66 @@ def _quartic_roots_companion(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return z.real, np.abs(z.imag) <= _IMAG_TOL * (1.0 + np.abs(z.real))
 
 
-_W1 = complex(-0.5, 0.8660254037844386)  # cube roots of unity
-_W2 = complex(-0.5, -0.8660254037844386)
+def _quartic_roots_closed(c: np.ndarray, imag_tol: float = _IMAG_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Ferrari's closed form for quartics c (n, 5), c[:, 0] != 0, in real arithmetic: (roots (n, 4), ok).
 
-
-def _quartic_roots_closed(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ferrari's closed form for quartics c (n,5), vectorized in complex arithmetic: (re, is_real)."""
+    ``_py_quartic_closed`` vectorized, branch for branch (biquadratic, Cardano or trigonometric resolvent,
+    near-tangent quadratics), so the batched and the scalar EIM find the same candidates."""
+    n = c.shape[0]
     inv = 1.0 / c[:, 0]
-    B, C, D, E = (c[:, i] * inv for i in range(1, 5))
+    B, C, D, E = c[:, 1] * inv, c[:, 2] * inv, c[:, 3] * inv, c[:, 4] * inv
     B2 = B * B
     p = C - 0.375 * B2
     q = D - 0.5 * B * C + 0.125 * B2 * B
     r = E - 0.25 * B * D + 0.0625 * B2 * C - 0.01171875 * B2 * B2
-    a2, a1, a0 = p, 0.25 * p * p - r, -0.125 * q * q
-    P3 = a1 - a2 * a2 * (1.0 / 3.0)
-    Q3 = a2 * a2 * a2 * (2.0 / 27.0) - a2 * a1 * (1.0 / 3.0) + a0
-    dsc = np.sqrt((0.25 * Q3 * Q3 + P3 * P3 * P3 * (1.0 / 27.0)).astype(complex))
-    u = -0.5 * Q3 + dsc
-    u2 = -0.5 * Q3 - dsc
-    u = np.where(np.abs(u2) > np.abs(u), u2, u)
-    nz = u != 0
-    U = np.exp(np.log(np.where(nz, u, 1.0)) * (1.0 / 3.0))
-    best = np.where(nz, 0.0, -a2 / 3.0).astype(complex)
-    for w in (1.0, _W1, _W2):
-        Uw = U * w
-        m = Uw - P3 / (3.0 * Uw) - a2 * (1.0 / 3.0)
-        best = np.where(nz & (np.abs(m) > np.abs(best)), m, best)
-    m = best
-    sm = np.sqrt(2.0 * m)
-    small = np.abs(sm) < 1e-12 * (1.0 + np.abs(p))
-    qs = q / np.where(small, 1.0, sm)
-    base = -2.0 * p - 2.0 * m
-    d1 = np.sqrt(base - 2.0 * qs)
-    d2 = np.sqrt(base + 2.0 * qs)
-    y = np.stack([0.5 * (sm + d1), 0.5 * (sm - d1), 0.5 * (-sm + d2), 0.5 * (-sm - d2)], axis=1)
-    if small.any():
-        sq = np.sqrt((p * p - 4.0 * r).astype(complex))
-        ya = np.sqrt(0.5 * (-p + sq))
-        yb = np.sqrt(0.5 * (-p - sq))
-        y = np.where(small[:, None], np.stack([ya, -ya, yb, -yb], axis=1), y)
-    z = y - 0.25 * B[:, None]
-    return z.real, np.abs(z.imag) <= _IMAG_TOL * (1.0 + np.abs(z.real))
+    sh = 0.25 * B
+    scale = 1.0 + np.abs(p) + np.sqrt(np.abs(r))
+    tol2 = imag_tol * imag_tol
+    roots = np.zeros((n, 4))
+    ok = np.zeros((n, 4), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        biq = np.abs(q) <= 1e-14 * scale * np.sqrt(scale)
+        if biq.any():  # z^2 + p z + r with z = y^2
+            i = np.nonzero(biq)[0]
+            pb, sb, shb = p[i], scale[i], sh[i]
+            disc = pb * pb - 4.0 * r[i]
+            real = disc >= -4.0 * tol2 * sb * sb
+            sq = np.sqrt(np.maximum(disc, 0.0))
+            for k, z in ((0, 0.5 * (-pb + sq)), (2, 0.5 * (-pb - sq))):
+                y = np.sqrt(np.maximum(z, 0.0))
+                roots[i, k], roots[i, k + 1] = y - shb, -y - shb
+                ok[i, k] = real & (z > -tol2 * sb)  # a slightly negative z: its one double root, -sh
+                ok[i, k + 1] = real & (z >= 0.0)
+        i = np.nonzero(~biq)[0]
+        p, q, r, sh = p[i], q[i], r[i], sh[i]
+        a = -0.5 * p  # resolvent m^3 + a m^2 + b m + cc, depressed by m = t - a/3 to t^3 + P t + Q
+        b = -r
+        cc = 0.5 * p * r - 0.125 * q * q
+        a3 = a / 3.0
+        P = b - a * a3
+        Q = 2.0 * a3 * a3 * a3 - a3 * b + cc
+        disc = 0.25 * Q * Q + P * P * P / 27.0
+        sd = np.sqrt(np.maximum(disc, 0.0))
+        u = np.cbrt(-0.5 * Q + np.where(Q <= 0.0, sd, -sd))  # Cardano, the larger cube root
+        m1 = np.where(u != 0.0, u - P / (3.0 * u), 0.0) - a3
+        rr = np.sqrt(np.maximum(-P / 3.0, 0.0))  # three real roots: the largest, trigonometric form
+        cos = np.cos(np.arccos(np.clip(1.5 * Q / (P * rr), -1.0, 1.0)) / 3.0)
+        m3 = np.where(rr != 0.0, 2.0 * rr * cos, 0.0) - a3
+        m = np.where(disc > 0.0, m1, m3)
+        f = ((m + a) * m + b) * m + cc  # one Newton step on the resolvent
+        df = (3.0 * m + 2.0 * a) * m + b
+        m = m - np.where(df != 0.0, f / df, 0.0)
+        s2 = 2.0 * m - p
+        split = s2 > 0.0
+        s = np.sqrt(np.where(split, s2, 1.0))
+        t = q / (2.0 * s)
+        for k, hb, k0 in ((0, 0.5 * s, m + t), (2, -0.5 * s, m - t)):  # y^2 - 2 hb y + k0 = 0
+            dq = hb * hb - k0
+            real = split & (dq >= -tol2 * (1.0 + np.abs(hb - sh)) ** 2)
+            sq = np.sqrt(np.maximum(dq, 0.0))
+            roots[i, k], roots[i, k + 1] = hb + sq - sh, hb - sq - sh
+            ok[i, k] = ok[i, k + 1] = real
+    return roots, ok
 
 
 def _intersect_vec(h1, k1, a1, b1, h2, k2, a2, b2, solver: str):
