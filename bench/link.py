@@ -1,6 +1,6 @@
 """Link benchmark: protocol round trips against a bare pty echo, and sweep streaming against wire capacity.
 
-    python bench/link.py [--json] [--n 2000] [--rounds 5] [--no-pin]
+    python bench/link.py [--json] [--n 2000] [--rounds 5] [--sweeps 3] [--no-pin]
 
 * ``ping_rtt_median_us`` / ``ping_rtt_p99_us``: ``Module.ping()`` to the mock (``python -m mock_device``, a
   separate process on a pty, time scale 0), through the full client: encode, write, read, decode, match.
@@ -11,7 +11,11 @@
   process, which avoids the in-process thread hand-off and so is a much stricter baseline (reported for
   transparency; no target).
 * ``stream_wire_fraction``: a SWEEP of SAMPLE frames with the mock emulating 115200-baud wire time
-  (``--baud 115200``, servos instant): payload bytes received per second / (115200 / 10). Target ≥ 0.9.
+  (``--baud 115200``, servos instant): payload bytes received per second / (115200 / 10), the median of
+  ``--sweeps`` sweeps of 401 points (about 2.4 s each; every run is listed in ``stream_wire_fraction_runs``).
+  Target ≥ 0.9. On a shared VM the mock's CPU is sometimes not scheduled for 20–100 ms; its emulated UART
+  then catches up only as far as its 256-byte TX buffer reaches, so one such stall costs a sweep a few
+  per cent, and the median keeps a single stall from deciding the figure.
 
 Conditions. The host side (this process's main thread) runs on one CPU and every device side (the echo
 thread, the echo process, the mock) on another, as with real hardware, where the module is a processor of
@@ -158,30 +162,38 @@ def round_trips(n: int, rounds: int, size: int) -> dict[str, list[float]]:
     return out
 
 
-def stream_fraction(baud: int = 115200) -> dict:
+def stream_fraction(sweeps: int = 3, baud: int = 115200) -> dict:
+    """``sweeps`` sweeps through one mock; the median rate as a fraction of the wire's."""
     proc, path = start([sys.executable, "-m", "mock_device", "--preset", "ideal", "--time-scale", "0",
                         "--baud", str(baud)])
     try:
         with Module(path, timeout=1.0) as mod:
-            frame_bytes = 0
-            n = 0
-            t_first = t_last = None
-            for pt in mod.sweep("yaw", -50, 50, 0.25, samples=24):
-                now = time.perf_counter()
-                size = len(p.encode(m.Sample(pt.index, 0, 0, pt.face, 0, pt.samples), 1))
-                if t_first is None:
-                    t_first = now  # time from the first sample's arrival: excludes the request's own trip
-                else:
-                    frame_bytes += size
-                t_last = now
-                n += 1
-            dt = (t_last or 0) - (t_first or 0)
-            rate = frame_bytes / dt if dt > 0 else float("nan")
-            return {"stream_points": n, "stream_bytes_per_s": round(rate, 1),
-                    "wire_bytes_per_s": baud / 10, "stream_wire_fraction": round(rate / (baud / 10), 4)}
+            runs = [_sweep_rate(mod) for _ in range(sweeps)]
     finally:
         proc.terminate()
         proc.wait(5)
+    rate = statistics.median(r for _, r in runs)
+    return {"stream_points": runs[0][0], "stream_bytes_per_s": round(rate, 1), "wire_bytes_per_s": baud / 10,
+            "stream_wire_fraction": round(rate / (baud / 10), 4),
+            "stream_wire_fraction_runs": [round(r / (baud / 10), 4) for _, r in runs]}
+
+
+def _sweep_rate(mod: Module) -> tuple[int, float]:
+    """(points, SAMPLE frame bytes per second) of one sweep, timed from the first sample's arrival."""
+    frame_bytes = 0
+    n = 0
+    t_first = t_last = None
+    for pt in mod.sweep("yaw", -50, 50, 0.25, samples=24):
+        now = time.perf_counter()
+        size = len(p.encode(m.Sample(pt.index, 0, 0, pt.face, 0, pt.samples), 1))
+        if t_first is None:
+            t_first = now  # excludes the request's own trip
+        else:
+            frame_bytes += size
+        t_last = now
+        n += 1
+    dt = (t_last or 0) - (t_first or 0)
+    return n, frame_bytes / dt if dt > 0 else float("nan")
 
 
 def main() -> int:
@@ -191,6 +203,7 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="round trips per measurement")
     ap.add_argument("--rounds", type=int, default=5, help="alternating batches the round trips are split into")
     ap.add_argument("--no-pin", action="store_true", help="do not pin host and device sides to separate CPUs")
+    ap.add_argument("--sweeps", type=int, default=3, help="streaming sweeps; the median is reported")
     a = ap.parse_args()
     pair = None if a.no_pin else cpu_pair()
     if pair is not None:
@@ -209,7 +222,7 @@ def main() -> int:
     }
     res["rtt_ratio"] = round(res["ping_rtt_median_us"] / res["raw_echo_rtt_median_us"], 3)
     res["rtt_ratio_vs_subprocess_echo"] = round(res["ping_rtt_median_us"] / res["raw_echo_subprocess_rtt_median_us"], 3)
-    res.update(stream_fraction())
+    res.update(stream_fraction(a.sweeps))
     res["targets"] = {"rtt_ratio": "<= 1.5", "stream_wire_fraction": ">= 0.9"}
     if a.json:
         print(json.dumps(res))

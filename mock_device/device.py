@@ -431,6 +431,9 @@ class MockModule:
             return
         if not (self._hello_pending and self._link is not None):
             self._block(0.5)
+            self._service(busy=False, receive=False)  # what the wait brought is answered in this step
+            if self._pending and not self._hello_pending:
+                self._dispatch(self._pop_pending(), busy=False)
 
     def _block(self, timeout: float) -> None:
         """Wait up to ``timeout`` real seconds for input, a stop, a reset or a new link; a polled link's

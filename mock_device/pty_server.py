@@ -181,7 +181,7 @@ class PtyServer:
         finally:
             with self._busy_lock:
                 self._receiving -= 1
-                if not self._receiving:
+                if not self._receiving and self._stop.is_set():  # only stop() waits for this
                     self._busy.notify_all()
 
     # ---- internals --------------------------------------------------------------------------------------

@@ -121,14 +121,16 @@ class Decoder:
         while True:
             end = data.find(b"\x00", start)
             if end < 0:
-                self._append(data[start:])
+                if start < len(data):
+                    self._append(data[start:])
                 return
             if 0 < end - start <= MAX_ENCODED and not self._buf and not self._overflow:  # a whole run: no copy
                 self.last_size = end - start + 1
                 yield self._parse(data[start:end])
                 start = end + 1
                 continue
-            self._append(data[start:end])
+            if end > start:
+                self._append(data[start:end])
             if self._overflow:
                 self._overflow = False
                 self._buf.clear()

@@ -395,3 +395,22 @@ def test_scalar_polish_reaches_rounding_level_and_never_makes_a_root_worse():
     for x0 in (1.0, 1.0 + 1e-12, 1.0 + 1e-9, 1.0 + 1e-7, 1.0 - 1e-7):
         assert abs(_py_polish(coef, x0) - 1.0) <= max(abs(x0 - 1.0), 1e-12)
     assert _py_polish(coef, 10.0) == 10.0  # a step of 0.1 or more is refused, not taken
+
+
+def test_batched_ferrari_finds_what_the_scalar_one_finds():
+    """The vectorized closed form (eim_batch) against the scalar one, candidate for candidate: general
+    quartics, biquadratics (q = 0), double roots (tangency) and no real roots."""
+    from seres_hil.localize.eim import _py_quartic_closed, _quartic_roots_closed
+
+    rng = np.random.default_rng(11)
+    coefs = [np.poly(rng.uniform(-3, 3, 4)) * rng.uniform(0.1, 10) for _ in range(300)]
+    coefs += [np.poly([r, -r, s, -s]) for r, s in rng.uniform(0.1, 3, (50, 2))]  # biquadratic
+    coefs += [np.poly([1.0, 1.0, -2.0, x]) for x in rng.uniform(-3, 3, 50)]  # a double root
+    coefs += [np.real(np.poly([complex(a, b), complex(a, -b), complex(c, d), complex(c, -d)]))
+              for a, b, c, d in rng.uniform(0.2, 2, (50, 4))]  # no real root
+    roots, ok = _quartic_roots_closed(np.array(coefs))
+    assert ok.any(axis=1).sum() >= 400
+    for c, r, k in zip(coefs, roots, ok):
+        want = np.sort(_py_quartic_closed(list(c)))
+        got = np.sort(r[k])
+        assert len(got) == len(want) and np.allclose(got, want, rtol=1e-12, atol=1e-12), (c, got, want)
