@@ -117,6 +117,8 @@ class Decoder:
 
     def feed(self, data: bytes) -> Iterator[Frame | FrameError]:
         """Yield what ``data`` completes; ``last_size`` is then the wire size of the item just yielded."""
+        if type(data) is not bytes:
+            data = bytes(data)  # frames are sliced from it: they must be immutable (hashable errors)
         start = 0
         while True:
             end = data.find(b"\x00", start)

@@ -408,6 +408,9 @@ def test_batched_ferrari_finds_what_the_scalar_one_finds():
     coefs += [np.poly([1.0, 1.0, -2.0, x]) for x in rng.uniform(-3, 3, 50)]  # a double root
     coefs += [np.real(np.poly([complex(a, b), complex(a, -b), complex(c, d), complex(c, -d)]))
               for a, b, c, d in rng.uniform(0.2, 2, (50, 4))]  # no real root
+    # ill-conditioned: a multiply by 1/c0 instead of the scalar's division once lost two candidates here
+    coefs.append(np.array([-0.001696102324392706, -502.0473702143462, -35.12491650629998,
+                           0.0014767879292603217, 6.59293540075475]))
     roots, ok = _quartic_roots_closed(np.array(coefs))
     assert ok.any(axis=1).sum() >= 400
     for c, r, k in zip(coefs, roots, ok):

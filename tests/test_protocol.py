@@ -94,3 +94,18 @@ def test_counts_account_for_every_frame():
     dec = p.Decoder()
     items = list(dec.feed(good + bytes(flipped) + b"\x55" * 100 + b"\x00" + good))
     assert dec.counts["frames"] == 2 and dec.errors == 2 and len(items) == 4
+
+
+def test_decoder_takes_bytearray_and_memoryview_chunks():
+    """Any bytes-like chunk decodes as bytes would; dropped frames keep hashable ``bytes`` raw data."""
+    from protocol import Decoder, FrameError, encode
+    from protocol.messages import Ping
+
+    good = encode(Ping(7), 3)
+    bad = b"\x05\x01\x00"  # a COBS code that runs past the end of its run
+    for kind in (bytes, bytearray, memoryview):
+        items = list(Decoder().feed(kind(bad + good)))
+        assert [type(i).__name__ for i in items] == ["FrameError", "Frame"]
+        assert items[0].reason == "cobs" and type(items[0].raw) is bytes
+        hash(items[0])
+        assert items[1].msg == Ping(7) and items[1].seq == 3

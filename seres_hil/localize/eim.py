@@ -598,8 +598,8 @@ def _quartic_roots_closed(c: np.ndarray, imag_tol: float = _IMAG_TOL) -> tuple[n
     ``_py_quartic_closed`` vectorized, branch for branch (biquadratic, Cardano or trigonometric resolvent,
     near-tangent quadratics), so the batched and the scalar EIM find the same candidates."""
     n = c.shape[0]
-    inv = 1.0 / c[:, 0]
-    B, C, D, E = c[:, 1] * inv, c[:, 2] * inv, c[:, 3] * inv, c[:, 4] * inv
+    c0 = c[:, 0]
+    B, C, D, E = c[:, 1] / c0, c[:, 2] / c0, c[:, 3] / c0, c[:, 4] / c0  # divided, as the scalar one does
     B2 = B * B
     p = C - 0.375 * B2
     q = D - 0.5 * B * C + 0.125 * B2 * B
