@@ -98,6 +98,28 @@ def test_float32_fine_grid_matches_float64():
         assert np.max(np.abs(l32 - l64)) < 1e-5
 
 
+def test_ring_where_exp_underflows_is_the_formula_and_floored_at_eps():
+    """A narrow ring on a fine grid: most cells are many sigma off the ring, where exp(-z^2/2) would be
+    subnormal or zero. They must come out exactly eps, and the rest as the paper's formula."""
+    m = LobeModel()
+    fine = Grid.covering(100.0, 0.25)
+    pose = (8.4, -4.2)
+    c = float(m.brightness(10.0, 0.0))  # a ring of 10 x 8 deg
+    a, b, _ = m.offsets(c)
+    sigma, eps = 0.5, 1e-6
+    yy, pp = np.meshgrid(fine.yaw_centres, fine.pitch_centres, indexing="ij")
+    rho = np.hypot((yy - pose[0]) / a, (pp - pose[1]) / b)
+    sn = sigma / (0.5 * (a + b))
+    want = eps + (1 - eps) * np.exp(-0.5 * ((rho - 1) / sn) ** 2)
+    for dtype, rtol in ((np.float32, 1e-4), (np.float64, 1e-9)):
+        got = ring_likelihood(fine, pose, c, m, sigma_deg=sigma, eps=eps, dtype=dtype)
+        far = want.astype(dtype) == dtype(eps)  # the exp term rounds away against eps
+        assert far.mean() > 0.5
+        assert np.all(got[far] == dtype(eps))
+        assert np.allclose(got, want, rtol=rtol, atol=0)
+        assert not np.any((got > 0) & (got < np.finfo(dtype).tiny))
+
+
 # ---------------------------------------------------------------- filters
 @pytest.mark.parametrize("cell", [(16, 16), (9, 14), (12, 12), (15, 7)])
 def test_forward_noise_free_peaks_at_true_cell(cell):

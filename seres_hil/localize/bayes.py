@@ -69,6 +69,7 @@ _PAPER_OOR_AXES = (45.0, 36.0)
 _FLOAT32_CELLS = 1 << 14
 _SQRT_HALF = math.sqrt(0.5)
 _LOGISTIC = 1.702  # Phi(x) ~ 1 / (1 + exp(-1.702 x)), max error 0.0095
+_EXP_FLOOR: dict = {}  # float dtype -> the lowest argument _exp_inplace passes to exp
 
 
 # ============================================================================ observation models
@@ -218,10 +219,26 @@ def _ring_scalar(grid, h, k, c, model, sigma_deg, peak_sigma, oor_axes, oor_low,
     Y *= Y
     if out is None:
         out = np.empty(grid.shape, dtype=dtype)
-    out[...] = Y.astype(dtype, copy=False)  # broadcast copy + in-place add beats a broadcast add
-    out += X.astype(dtype, copy=False)[:, None]
+    # a broadcast copy + an in-place add beats a broadcast add; copying the column and adding the row
+    # (contiguous) beats the other way round
+    out[...] = X.astype(dtype, copy=False)[:, None]
+    out += Y.astype(dtype, copy=False)
     _regime_inplace(out, reg, fac, dtype, oor_low, eps)
     return out
+
+
+def _exp_inplace(w: np.ndarray, dtype) -> None:
+    """w = exp(w), in place, with arguments raised to at least log(smallest normal) + 8.
+
+    An exp whose result is subnormal costs about 14 times a normal one on x86, and a ring map can have
+    thousands of such cells. The callers add eps or a constant >= 1 next, against which results below
+    the floor (e^-79 for float32, e^-700 for float64) vanish in rounding, so the map comes out the same;
+    only with eps = 0 do such cells keep e^-79 instead of underflowing."""
+    floor = _EXP_FLOOR.get(dtype)
+    if floor is None:
+        floor = _EXP_FLOOR[dtype] = dtype(math.log(np.finfo(dtype).tiny) + 8.0)
+    np.maximum(w, floor, out=w)
+    np.exp(w, out=w)
 
 
 def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: float) -> None:
@@ -231,7 +248,7 @@ def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: fl
     log1m = math.log1p(-eps) if eps < 1 else -math.inf
     if reg == 1:  # blob: eps + (1 - eps) exp(-q/2); w holds q/2
         np.subtract(dtype(log1m), w, out=w)
-        np.exp(w, out=w)
+        _exp_inplace(w, dtype)
         if eps:
             w += dtype(eps)
         return
@@ -240,7 +257,7 @@ def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: fl
         np.subtract(w, fac, out=w)
         np.square(w, out=w)
         np.subtract(dtype(log1m), w, out=w)
-        np.exp(w, out=w)
+        _exp_inplace(w, dtype)
         if eps:
             w += dtype(eps)
         return
@@ -250,7 +267,7 @@ def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: fl
         return
     k = 1.0 / (1.0 - oor_low)
     np.subtract(fac + dtype(math.log(k)), w, out=w)  # -x + log k
-    np.exp(w, out=w)
+    _exp_inplace(w, dtype)
     w += dtype(k)
     np.reciprocal(w, out=w)
     w += dtype(oor_low)
