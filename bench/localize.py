@@ -10,7 +10,9 @@ Figures (best of several timeit repeats, one process, one core):
                              the scalar EIM path): the paper-faithful Newton / the closed form + polish.
                              "Equal accuracy": the Newton configuration is the fastest of NEWTON_LADDER
                              (starts x iterations) that finds the same real roots (1e-9) as the closed
-                             form on every pair of the workload; the ladder is printed
+                             form on every pair of the workload; the ladder, from one start up, is
+                             printed, with ``eim_newton_8_starts_speedup`` (eim's default for its
+                             Newton solver) beside it
     eim_triangle_speedup_vs_newton
                              the same ratio over whole triangles (shared steps included)
     eim_batch_speedup_vs_newton
@@ -96,7 +98,10 @@ def best(fn, number: int, repeat: int = 7) -> float:
 
 
 #: Newton configurations tried for the equal-accuracy baseline: (starting guesses, iterations per start).
-NEWTON_LADDER = ((8, 25), (8, 50), (8, 200), (12, 25), (12, 50), (16, 25), (16, 50), (16, 200), (24, 25))
+#: From one start up: how many a workload needs is what the rule finds out (before 2026-12-13 the ladder began
+#: at 8 starts, which overstated the speed-up about fourfold: on this workload 2 starts find every root).
+NEWTON_LADDER = ((1, 25), (2, 25), (2, 50), (3, 25), (4, 25), (4, 50), (6, 25), (8, 25), (8, 50), (8, 200),
+                 (12, 25), (16, 25), (16, 50), (24, 25))
 
 
 def eim_workload(model, rng, n: int = 300) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -238,6 +243,7 @@ def bench_eim(model, rng) -> dict:
     t_comp = best(lambda: [eim(poses, c, model, solver="companion") for c in counts], 2, 5) / n
     t_newton = best(lambda: [eim(poses, c, model, solver="newton", n_starts=ns, max_iter=mi)
                              for c in counts], 1, 3) / n
+    eight = min((c for c in ladder if c["n_starts"] == 8), key=lambda c: c["roots_us_per_pair"])
     out = {
         "eim_triangle_us": t_closed * 1e6,
         "eim_triangle_companion_us": t_comp * 1e6,
@@ -249,6 +255,7 @@ def bench_eim(model, rng) -> dict:
         "eim_newton_max_iter": mi,
         "eim_pairs": len(prs),
         "eim_newton_ladder": ladder,
+        "eim_newton_8_starts_speedup": eight["roots_us_per_pair"] * 1e-6 * len(prs) / t_roots_closed,
         "eim_newton_triangle_us": t_newton * 1e6,
         "eim_triangle_speedup_vs_newton": t_newton / t_closed,
     }
