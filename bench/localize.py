@@ -13,6 +13,9 @@ Figures (best of several timeit repeats, one process, one core):
                              form on every pair of the workload; the ladder, from one start up, is
                              printed, with ``eim_newton_8_starts_speedup`` (eim's default for its
                              Newton solver) beside it
+    eim_closed_quadratic_us_per_pair, eim_closed_quartic_us_per_pair
+                             the closed form's cost on the pairs that reduce to a quadratic (equal yaw
+                             centres; eim_closed_quadratic_pairs of them) and on the true quartics
     eim_triangle_speedup_vs_newton
                              the same ratio over whole triangles (shared steps included)
     eim_batch_speedup_vs_newton
@@ -222,12 +225,15 @@ def bench_eim(model, rng) -> dict:
     prs = _pairs_of(model, poses, counts)
 
     # root finding per pair, the step the solvers differ in (same code as the scalar EIM path)
-    def roots(solver, ns=8, mi=200):
-        return [E._pair_roots(p, solver, None, ns, False, mi) for p in prs]
+    def roots(solver, ns=8, mi=200, pairs=prs):
+        return [E._pair_roots(p, solver, None, ns, False, mi) for p in pairs]
 
     ref = roots("closed")
 
     t_roots_closed = best(lambda: roots("closed"), 3, 5)
+    by_kind = {k: [p for p in prs if p.kind == k] for k in ("quad", "quart")}  # equal yaw centres / the rest
+    t_kind = {k: best(lambda ps=ps: roots("closed", pairs=ps), 3, 5) / max(len(ps), 1) * 1e6
+              for k, ps in by_kind.items()}
     ladder = []
     for ns, mi in NEWTON_LADDER:
         miss = mismatches_to(ref, roots("newton", ns, mi))
@@ -249,6 +255,9 @@ def bench_eim(model, rng) -> dict:
         "eim_triangle_companion_us": t_comp * 1e6,
         "eim_speedup_vs_newton": t_roots_newton / t_roots_closed,
         "eim_closed_roots_us_per_pair": t_roots_closed / len(prs) * 1e6,
+        "eim_closed_quadratic_pairs": len(by_kind["quad"]),
+        "eim_closed_quadratic_us_per_pair": t_kind["quad"],
+        "eim_closed_quartic_us_per_pair": t_kind["quart"],
         "eim_newton_roots_us_per_pair": base["roots_us_per_pair"],
         "eim_newton_equal_accuracy": bool(equal),
         "eim_newton_n_starts": ns,

@@ -420,20 +420,24 @@ class MockModule:
         self._hello_sent.clear()
 
     def _idle_step(self) -> None:
-        self._service(busy=False, receive=False)  # this step ends in a wait that receives
+        """Answer one thing that has arrived; if nothing has, wait for input and answer what it brings."""
+        if not self._answer_one():
+            self._block(0.5)
+            self._answer_one()
+
+    def _answer_one(self) -> bool:
+        """Take in what has arrived (the receive happens in the wait) and answer one thing: the boot HELLO
+        first, then the oldest pending request. False if there was nothing to answer."""
+        self._service(busy=False, receive=False)
         if self._hello_pending and self._link is not None:
             self._hello_pending = False
             self._send(self._hello(), 0)
             self._hello_sent.set()
-            return
+            return True
         if self._pending:
             self._dispatch(self._pop_pending(), busy=False)
-            return
-        if not (self._hello_pending and self._link is not None):
-            self._block(0.5)
-            self._service(busy=False, receive=False)  # what the wait brought is answered in this step
-            if self._pending and not self._hello_pending:
-                self._dispatch(self._pop_pending(), busy=False)
+            return True
+        return False
 
     def _block(self, timeout: float) -> None:
         """Wait up to ``timeout`` real seconds for input, a stop, a reset or a new link; a polled link's

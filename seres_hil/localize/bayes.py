@@ -38,6 +38,7 @@ in float32 (beliefs stay float64), which halves the memory traffic of fine grids
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -69,7 +70,6 @@ _PAPER_OOR_AXES = (45.0, 36.0)
 _FLOAT32_CELLS = 1 << 14
 _SQRT_HALF = math.sqrt(0.5)
 _LOGISTIC = 1.702  # Phi(x) ~ 1 / (1 + exp(-1.702 x)), max error 0.0095
-_EXP_FLOOR: dict = {}  # float dtype -> the lowest argument _exp_inplace passes to exp
 
 
 # ============================================================================ observation models
@@ -234,11 +234,14 @@ def _exp_inplace(w: np.ndarray, dtype) -> None:
     thousands of such cells. The callers add eps or a constant >= 1 next, against which results below
     the floor (e^-79 for float32, e^-700 for float64) vanish in rounding, so the map comes out the same;
     only with eps = 0 do such cells keep e^-79 instead of underflowing."""
-    floor = _EXP_FLOOR.get(dtype)
-    if floor is None:
-        floor = _EXP_FLOOR[dtype] = dtype(math.log(np.finfo(dtype).tiny) + 8.0)
-    np.maximum(w, floor, out=w)
+    np.maximum(w, _exp_floor(dtype), out=w)
     np.exp(w, out=w)
+
+
+@functools.cache
+def _exp_floor(dtype):
+    """The lowest argument `_exp_inplace` passes to exp for a float dtype."""
+    return dtype(math.log(np.finfo(dtype).tiny) + 8.0)
 
 
 def _regime_inplace(w: np.ndarray, reg: int, fac, dtype, oor_low: float, eps: float) -> None:
