@@ -10,6 +10,7 @@ from seres_hil.localize import (
     PAPER_PLAN_CELLS,
     elfes_batch,
     elfes_update,
+    peak_ties,
     plan_poses_deg,
     reading_probability,
 )
@@ -37,11 +38,63 @@ def test_update_formula_and_in_place():
     assert elfes_update(q, r, out=q) is q and np.allclose(q, expect)
 
 
-def test_reading_probability_scaled_to_unit_max():
+def test_reading_probability_is_the_single_reading_posterior():
+    """R = L / sum(L): unit mass, a maximum below 1 that grows with how informative the reading is.
+    (Scaled to a maximum of exactly 1, every reading pinned some cell at P = 1 for good.)"""
     m = LobeModel()
-    for c in (2.0, 200.0, 599.0):
+    maxima = {}
+    for c in (2.0, 200.0, 599.0):  # out of range, a ring, saturated
         rp = reading_probability(GRID, (0.0, 0.0), c, m)
-        assert rp.max() == pytest.approx(1.0) and rp.min() >= 0.0
+        assert rp.sum() == pytest.approx(1.0) and rp.min() >= 0.0 and rp.max() < 0.5
+        maxima[c] = rp.max()
+    assert maxima[2.0] < maxima[200.0] < maxima[599.0]  # valley < ring < blob
+
+
+def test_peak_is_unique_and_meaningful():
+    """Before the fix the peak was tied in every trial (6 to 410 cells here) and the lowest index won,
+    e.g. (0, 23) or (0, 0) for a beacon at (16, 16); now it is the cell where the readings agree."""
+    for ay, ap in ((45.0, 36.0), (60.0, 50.0)):
+        m = LobeModel(ay=ay, ap=ap)
+        for cell in [(16, 16), (12, 12), (9, 14), (14, 10), (5, 18)]:
+            r = elfes(PLAN, readings(m, cell), m)
+            assert r.info["peak_ties"] == 1
+            assert r.belief.max() < 1.0
+            assert r.peak_cell == cell, (ay, cell, r.peak_cell)
+
+
+def test_ties_are_counted():
+    p = np.zeros((2, 24, 24))
+    p[0, 3, 4] = p[0, 5, 6] = p[0, 7, 8] = 0.5
+    p[1, 1, 1] = 0.7
+    p[1, 2, 2] = 0.7 * (1 - 1e-9)  # close, but not a tie
+    assert peak_ties(p).tolist() == [3, 1] and peak_ties(p[0]) == 3
+    m = LobeModel()
+    blind = np.full(4, 2.0)  # nothing seen: the map is flat far from every pose
+    r = elfes(PLAN, blind, m, prior=0.5)
+    assert r.info["peak_ties"] == peak_ties(r.belief) >= 1
+
+
+def test_batch_seen_beacons_do_not_pile_up_in_a_corner():
+    rng = np.random.default_rng(2)
+    m = LobeModel(ay=45.0, ap=36.0)
+    cells = rng.integers(4, 20, (200, 2))
+    counts = np.array([readings(m, tuple(c)) for c in cells]) + rng.normal(0, 2, (200, 4))
+    bb = elfes_batch(PLAN, np.clip(counts, 0, None), m)
+    assert (peak_ties(bb.belief) == 1).all()
+    assert not (bb.peak_cell == 0).all(axis=1).any()
+    err = np.abs(bb.peak_cell - cells).max(axis=1)
+    assert np.median(err) <= 1
+
+
+@pytest.mark.parametrize("bad", [np.nan, -1.0, np.inf])
+def test_bad_readings_refused(bad):
+    m = LobeModel()
+    c = readings(m, (12, 12))
+    c[2] = bad
+    with pytest.raises(ValueError, match="reading 2 is"):
+        elfes(PLAN, c, m)
+    with pytest.raises(ValueError, match=r"reading \(1, 2\) is"):
+        elfes_batch(PLAN, np.stack([readings(m, (12, 12)), c]), m)
 
 
 def test_map_only_grows_and_peaks_are_reported():
@@ -81,7 +134,7 @@ def test_batch_matches_single_and_registry():
     rng = np.random.default_rng(4)
     m = LobeModel(ay=45.0, ap=36.0)
     cells = rng.integers(0, 24, (6, 2))
-    counts = np.round(np.array([readings(m, tuple(c)) for c in cells]) + rng.normal(0, 2, (6, 4)))
+    counts = np.clip(np.round(np.array([readings(m, tuple(c)) for c in cells]) + rng.normal(0, 2, (6, 4))), 0, None)
     bb = elfes_batch(PLAN, counts, m, prior=0.2)
     for t in range(6):
         s = METHODS["elfes"](PLAN, counts[t], m, grid=GRID, prior=0.2)

@@ -59,7 +59,7 @@ from seres_hil.localize.eim import (
 )
 from seres_hil.localize.eim import eim as _eim
 from seres_hil.localize.elfes import elfes as _elfes
-from seres_hil.localize.elfes import elfes_batch, elfes_update, reading_probability
+from seres_hil.localize.elfes import elfes_batch, elfes_update, peak_ties, reading_probability
 from seres_hil.localize.result import EIMBatchResult, EIMResult, GridBatchResult, GridResult
 
 PAPER_PLAN_CELLS: tuple[tuple[int, int], ...] = ((12, 12), (5, 12), (14, 6), (14, 14))
@@ -123,4 +123,5 @@ __all__ = [
     "elfes_batch",
     "elfes_update",
     "reading_probability",
+    "peak_ties",
 ]

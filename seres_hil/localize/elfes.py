@@ -1,15 +1,29 @@
 """Elfes' occupancy-style update (paper, section 3.2), applied to the source-direction grid.
 
-Each reading gives a reading-probability map R in [0, 1]: the paper's ring/peak/valley map
-(`bayes.ring_likelihood`) divided by its maximum. Every cell is then updated by Eq. (7):
+Each reading gives a reading-probability map R in [0, 1], and every cell is updated by Eq. (7):
 
     P(cell) <- P(cell) + R(cell) - P(cell) * R(cell)        (= 1 - (1 - P)(1 - R))
 
 so P only grows and, from a uniform prior p0, P_n = 1 - (1 - p0) * prod_i (1 - R_i). The prior
 therefore changes the levels but not the ranking of cells (nor the peak) for any p0 < 1. The default
 p0 = 0 makes P the probability that at least one reading "pointed at" the cell; 0.5 is the classic
-occupancy-grid "unknown". Out-of-range readings have R ~ 1 far from the pose, so they raise large
-oblique regions together, and the map concentrates slowly: the paper's trial E-a had not converged
+occupancy-grid "unknown".
+
+The reading probability (inverse sensor model)
+----------------------------------------------
+R is the probability that the source lies in the cell given this reading alone, from a uniform prior
+over the grid: the paper's ring/peak/valley likelihood (`bayes.ring_likelihood`) normalized to unit
+mass, R = L / sum(L). Its maximum is below 1 and says how informative the reading is: about 1 / (the
+number of cells the reading allows), e.g. ~0.02 for a ring of 50 cells, ~0.002 for an out-of-range
+valley, ~0.1 for a saturated blob. An earlier version divided L by its maximum instead, so every
+reading put R = 1 on some cell: that pinned P = 1 there for good, the peak was tied in every trial
+(146 cells at the median over the ±50° workspace) and the lowest flat index won: cell (0,0) in 70 % of
+the trials. With unit-mass R the readings add up (for small R, P ~ sum_i R_i: a vote of the readings'
+posteriors) and the peak is where the rings agree.
+
+Ties are reported: ``info["peak_ties"]`` (and `peak_ties` for batches) is the number of cells whose P
+equals the peak's to 1e-12 relative; 1 means the peak cell is unique. Out-of-range readings spread R
+over large oblique regions, so the map concentrates slowly: the paper's trial E-a had not converged
 after four readings.
 """
 
@@ -30,16 +44,28 @@ from seres_hil.localize.bayes import (
     ring_likelihood,
 )
 from seres_hil.localize.result import GridBatchResult, GridResult
+from seres_hil.localize.validate import check_readings
 
-__all__ = ["reading_probability", "elfes_update", "elfes", "elfes_batch"]
+__all__ = ["reading_probability", "elfes_update", "elfes", "elfes_batch", "peak_ties", "TIE_RTOL"]
+
+#: Cells whose value is within this relative distance of the peak are tied with it.
+TIE_RTOL = 1e-12
 
 
 def reading_probability(grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,
                         **ring_opts: Any) -> np.ndarray:
-    """The ring-likelihood map of a reading scaled to [0, 1] (max 1), shape (..., ny, np)."""
-    lik = np.asarray(ring_likelihood(grid, pose_deg, counts, model, **ring_opts), dtype=float)
-    mx = lik.max(axis=(-2, -1), keepdims=True)
-    return lik / np.where(mx > 0, mx, 1.0)
+    """P(source in cell | this reading alone), uniform prior: the ring likelihood at unit mass.
+
+    Args:
+        grid: cell grid; pose_deg: (..., 2) detector pose, degrees; counts: (...) readings, ADC counts.
+        model: SensorModel-like; **ring_opts: passed to `ring_likelihood` (sigma_deg, oor_axes, ...).
+    Returns:
+        (..., n_yaw, n_pitch) map, each summing to 1 (so its maximum is below 1 unless a single cell
+        holds all the likelihood).
+    """
+    lik = np.asarray(ring_likelihood(grid, pose_deg, check_readings(counts), model, **ring_opts), dtype=float)
+    tot = lik.sum(axis=(-2, -1), keepdims=True)
+    return lik / np.where(tot > 0, tot, 1.0)
 
 
 def elfes_update(p: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -50,6 +76,15 @@ def elfes_update(p: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) ->
     q *= 1.0 - np.asarray(r)
     np.subtract(1.0, q, out=q)
     return q
+
+
+def peak_ties(p: np.ndarray) -> np.ndarray | int:
+    """Number of cells tied at the peak of map(s) p (..., n_yaw, n_pitch): 1 = a unique peak."""
+    b = np.asarray(p, dtype=float)
+    flat = b.reshape(b.shape[:-2] + (-1,))
+    mx = flat.max(axis=-1, keepdims=True)
+    n = (flat >= mx - TIE_RTOL * np.abs(mx)).sum(axis=-1)
+    return int(n) if b.ndim == 2 else n
 
 
 def elfes(
@@ -65,7 +100,7 @@ def elfes(
     """Elfes' method over R readings.
 
     Args:
-        poses_deg: (R, 2) detector poses, degrees; counts: (R,) readings, ADC counts.
+        poses_deg: (R, 2) detector poses, degrees; counts: (R,) readings, ADC counts (finite, >= 0).
         model: SensorModel-like.
         grid: cell grid (default the paper's 24 x 24).
         prior: starting P(cell), a constant in [0, 1) or an (n_yaw, n_pitch) map (default 0).
@@ -73,10 +108,11 @@ def elfes(
         **ring_opts: passed to `ring_likelihood` (sigma_deg, oor_axes, ...).
     Returns:
         `GridResult` ("elfes"); ``beliefs`` holds P after every reading (not normalized),
-        ``peak_cells`` the peak after every reading.
+        ``peak_cells`` the peak after every reading, ``info["peak_ties"]`` the number of cells tied
+        at the final peak (1: unique).
     """
     grid = grid or Grid()
-    poses, c = _poses_counts(poses_deg, counts)
+    poses, c = _poses_counts(poses_deg, check_readings(counts))
     p = np.array(np.broadcast_to(np.asarray(prior, dtype=float), grid.shape))
     if np.any((p < 0) | (p > 1)):
         raise ValueError("prior must lie in [0, 1]")
@@ -85,7 +121,8 @@ def elfes(
         r = reading_probability(grid, poses[i], c[i], model, **ring_opts)
         p = elfes_update(p, r, out=maps[i])
     info = {"prior": prior if np.isscalar(prior) else "map",
-            **{k: v for k, v in ring_opts.items() if np.isscalar(v)}}
+            **{k: v for k, v in ring_opts.items() if np.isscalar(v)},
+            "peak_ties": peak_ties(maps[-1]) if len(c) else grid.n_cells}
     return _grid_result("elfes", grid, maps, credible_mass, info)
 
 
@@ -99,9 +136,11 @@ def elfes_batch(
     credible_mass: float = 0.9,
     **ring_opts: Any,
 ) -> GridBatchResult:
-    """T independent Elfes runs: poses (T, R, 2) or (R, 2), counts (T, R). See `elfes`."""
+    """T independent Elfes runs: poses (T, R, 2) or (R, 2), counts (T, R). See `elfes`.
+
+    The ties at each trial's final peak: ``peak_ties(result.belief)``."""
     grid = grid or Grid()
-    c = np.asarray(counts, dtype=float)
+    c = check_readings(counts)
     if c.ndim != 2:
         raise ValueError("counts must be (T, R)")
     T, R = c.shape
