@@ -24,6 +24,7 @@ from calibration import FAMILIES, CalibrationError, PointSet, calibrate, evaluat
 
 from . import __version__
 from .datafile import DataFileError, read_file
+from .outputs import OutputError, atomic_path, check_outputs, wrote
 
 ADC_MAX = 1023
 
@@ -43,6 +44,8 @@ class Sweep:
     status: str  # stop record status, or "no stop record"
     sha256: str
     warnings: list[str] = field(default_factory=list)
+    incomplete: str | None = None  # "incomplete: 19/101 points, no stop record" when it is
+
 
     def provenance(self) -> dict[str, Any]:
         prov = self.start.get("provenance") or {}
@@ -96,14 +99,17 @@ def read_sweep(path: str | Path) -> Sweep:
         raise InputError(f"{p}: no point records")
     pts = [r for _, r in sorted(by_index.values(), key=lambda t: t[0])]
     status = stop.get("status", "?") if stop else "no stop record"
-    if status != "complete":
-        n_plan = start.get("n_points")
-        warnings.append(f"{p}: sweep status {status!r} ({len(pts)}{'/' + str(n_plan) if n_plan else ''} points); using the points it has")
+    incomplete = None
+    n_plan = start.get("n_points")
+    if status != "complete" or (isinstance(n_plan, int) and len(pts) < n_plan):
+        ended = "no stop record" if stop is None else f"stop record says {status!r}"
+        incomplete = f"incomplete: {len(pts)}{'/' + str(n_plan) if n_plan else ''} points, {ended}"
+        warnings.append(f"{p}: {incomplete}; using the points it has")
     points = PointSet.from_samples(
         [r["yaw_offset"] for r in pts], [r["pitch_offset"] for r in pts], [r["samples"] for r in pts], ADC_MAX
     )
     sha = hashlib.sha256(p.read_bytes()).hexdigest()
-    return Sweep(p, axis, points, start, status, sha, warnings)
+    return Sweep(p, axis, points, start, status, sha, warnings, incomplete)
 
 
 def _group(sweeps: list[Sweep]) -> dict[str, list[Sweep]]:
@@ -127,7 +133,7 @@ def _check_consistent(sweeps: list[Sweep]) -> list[str]:
 
 def build_calibrate_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil calibrate",
+        prog="seres-hil calibrate", allow_abbrev=False,
         description="Fit the detector's sensor model from sweep files: a yaw sweep and a pitch sweep (required) "
         "and optionally a 2D raster. Writes the calibration JSON and a PNG report.",
         epilog="Exit codes: 0 ok, 2 bad input. Example: seres-hil calibrate yaw.jsonl pitch.jsonl raster.jsonl "
@@ -136,6 +142,8 @@ def build_calibrate_parser() -> argparse.ArgumentParser:
     ap.add_argument("sweeps", nargs="+", metavar="SWEEP", help="sweep data files (JSONL); the axis is read from each")
     ap.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
     ap.add_argument("--report", help="PNG report to write")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing -o/--report file (an input file is never replaced)")
     ap.add_argument("--holdout", action="append", default=[], metavar="SWEEP",
                     help="held-out sweep(s) to score the model on (not used in the fit); repeatable")
     ap.add_argument("--family", action="append", choices=sorted(FAMILIES), default=None,
@@ -152,24 +160,26 @@ def calibrate_main(argv: list[str]) -> int:
     a = build_calibrate_parser().parse_args(argv)
     try:
         out = _calibrate(a)
-    except (InputError, DataFileError, CalibrationError, OSError) as e:
+    except (InputError, DataFileError, CalibrationError, OutputError, OSError) as e:
         msg = str(e) if not isinstance(e, OSError) else f"{e.filename or a.output}: {e.strerror or e}"
         print(f"seres-hil calibrate: {msg}".splitlines()[0], file=sys.stderr)
         return 2
     for w in out.pop("_warnings_text"):
         print(f"warning: {w}", file=sys.stderr)
+    written = out.pop("_wrote")
     if a.json:
+        out.pop("_text")
         print(json.dumps(out, allow_nan=False))
     else:
         print(out.pop("_text"))
+    for path, what in written:  # stdout with the text, stderr beside --json's one object
+        wrote(path, what, stream=sys.stderr if a.json else sys.stdout)
     return 0
 
 
 def _calibrate(a: argparse.Namespace) -> dict:
-    for target in filter(None, (a.output, a.report)):
-        parent = Path(target).resolve().parent
-        if not parent.is_dir():
-            raise InputError(f"{target}: cannot write: directory {parent} does not exist")
+    check_outputs([("-o", a.output)] + ([("--report", a.report)] if a.report else []),
+                  inputs=[*a.sweeps, *a.holdout], force=a.force)
     sweeps = [read_sweep(p) for p in a.sweeps]
     holdouts = [read_sweep(p) for p in a.holdout]
     warnings = [w for s in sweeps + holdouts for w in s.warnings]
@@ -199,8 +209,10 @@ def _calibrate(a: argparse.Namespace) -> dict:
     try:
         res = calibrate(pts["yaw"], pts["pitch"], raster, families=a.family, criterion=a.criterion,
                         floor_sigma_k=a.floor_sigma, provenance=provenance)
-    except CalibrationError as e:
-        raise CalibrationError(f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
+    except CalibrationError as e:  # an incomplete file is the likelier cause: say that first
+        first_cause = "; ".join(f"{s.path}: {s.incomplete}" for s in sweeps if s.incomplete)
+        raise CalibrationError((f"{first_cause}; then the fit: " if first_cause else "")
+                               + f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
     hold = None
     if holdouts:
         hp = PointSet.concat([s.points for s in holdouts])
@@ -212,11 +224,13 @@ def _calibrate(a: argparse.Namespace) -> dict:
         res.stats["holdout"] = hold
     else:
         hp = None
-    res.model.save(a.output)
+    with atomic_path(a.output) as tmp:
+        res.model.save(tmp)
     if a.report:
         from calibration import make_report
 
-        make_report(res, a.report, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
+        with atomic_path(a.report) as tmp:
+            make_report(res, tmp, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
                     f"{provenance['distance_cm']} cm, {provenance['date']}")
     summary = res.summary_dict()
     summary["holdout"] = hold
@@ -227,14 +241,14 @@ def _calibrate(a: argparse.Namespace) -> dict:
         m, m1 = hold["model"], hold["model_1d"]
         text.append(f"held-out: rms {m['rms_counts']:.3f} counts per reading ({m['ratio']:.2f} x model sigma); "
                     f"1D-only {m1['rms_counts']:.3f}")
-    text.append(f"wrote {a.output}" + (f" and {a.report}" if a.report else ""))
     out["_text"] = "\n".join(text)
     out["_warnings_text"] = warnings
+    out["_wrote"] = [(a.output, "calibration"), *([(a.report, "report")] if a.report else [])]
     return out
 
 
 def build_show_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="seres-hil calibration show", description="Print a calibration file's summary.",
+    ap = argparse.ArgumentParser(prog="seres-hil calibration show", allow_abbrev=False, description="Print a calibration file's summary.",
                                  epilog="Exit codes: 0 ok, 2 bad file.")
     ap.add_argument("model", help="calibration file (JSON)")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
+
+from .outputs import describe_file
 
 SCHEMA = 1
 
@@ -48,7 +51,9 @@ def read_file(path: str | Path, kind: str | None = None, tolerate_partial: bool 
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise DataFileError(f"{p}: not UTF-8 text (byte {e.start})") from None
+        what = describe_file(p)
+        raise DataFileError(f"{p}: is {what}, not a JSON Lines data file" if what
+                            else f"{p}: not UTF-8 text (byte {e.start})") from None
     lines = text.split("\n")
     ends_clean = lines[-1] == ""
     if ends_clean:
@@ -57,18 +62,25 @@ def read_file(path: str | Path, kind: str | None = None, tolerate_partial: bool 
     for i, line in enumerate(lines, start=1):
         if not line.strip():
             continue
+        last = i == len(lines)
         try:
             rec = json.loads(line)
+        except RecursionError:
+            raise DataFileError(f"{p}:{i}: JSON nested too deeply to be a record") from None
         except json.JSONDecodeError as e:
-            last = i == len(lines) and not ends_clean
-            if last and tolerate_partial:
+            if last and not ends_clean and tolerate_partial:
                 out.partial_line = i
                 out.warnings.append(f"{p}:{i}: dropped a partial last line ({len(line)} bytes)")
                 break
-            what = "partial last line (interrupted write?)" if last else f"invalid JSON ({e.msg})"
-            raise DataFileError(f"{p}:{i}: {what}") from None
+            if not out.records:
+                _refuse_other_kind(p, text)
+            what = "partial last line (interrupted write?)" if last and not ends_clean else f"invalid JSON ({e.msg})"
+            raise DataFileError(f"{p}:{i}: {what}{_recover_hint(p, i, len(lines))}") from None
         if not isinstance(rec, dict) or not isinstance(rec.get("record"), str):
-            raise DataFileError(f"{p}:{i}: not a record (a JSON object with a 'record' field)")
+            if not out.records:
+                _refuse_other_kind(p, text)
+            raise DataFileError(f"{p}:{i}: not a record (a JSON object with a 'record' field)"
+                                f"{_recover_hint(p, i, len(lines))}")
         out.records.append(rec)
     if not out.records:
         raise DataFileError(f"{p}: empty file, no start record")
@@ -80,6 +92,30 @@ def read_file(path: str | Path, kind: str | None = None, tolerate_partial: bool 
     if kind is not None and first.get("kind") != kind:
         raise DataFileError(f"{p}:1: a {first.get('kind')!r} file, expected a {kind!r} file")
     return out
+
+
+def _refuse_other_kind(p: Path, text: str) -> None:
+    """The first line is no record: if the file is plainly something else (a model, a CSV), say so."""
+    try:
+        doc = json.loads(text)
+    except (ValueError, RecursionError):
+        doc = None
+    if isinstance(doc, dict) and isinstance(doc.get("kind"), str):
+        if doc["kind"] == "seres-hil.calibration":
+            raise DataFileError(f"{p}: is a calibration file (a model written by `seres-hil calibrate -o`), "
+                                "not a JSON Lines data file")
+        raise DataFileError(f"{p}: is a {doc['kind']!r} JSON document, not a JSON Lines data file")
+    what = describe_file(p)
+    if what and "JSON Lines" not in what and what != "a text file":
+        raise DataFileError(f"{p}: is {what}, not a JSON Lines data file")
+
+
+def _recover_hint(p: Path, lineno: int, n_lines: int) -> str:
+    """For a damaged *last* line: how to get the file going again (the rest of it is intact)."""
+    if lineno != n_lines or lineno == 1:
+        return ""
+    return (f"; the lines before it are intact: delete line {lineno} (sed -i '{lineno}d' {shlex.quote(str(p))}) "
+            "and run again; `seres-hil sweep --resume` measures that point anew")
 
 
 def check_fields(path: str | Path, records: Iterable[dict], record: str, types: dict[str, type | tuple]) -> None:

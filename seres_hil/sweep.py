@@ -21,13 +21,14 @@ from .argtypes import add_baud, baud_of, pose, positive_float
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
 from .link import Module
+from .outputs import atomic_open, check_capture, check_outputs, wrote
 from .plans import SweepPlan
 from .runner import Progress, RunSetup, SweepRunner, seed_from_port
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil sweep",
+        prog="seres-hil sweep", allow_abbrev=False,
         description="Sweep the detector past the beacon and record raw ADC samples at every pose. "
         "1D sweeps (yaw or pitch) run on board and stream; a raster visits the 24 × 24 cell centres.",
         epilog="Example: seres-hil sweep --port mock://?preset=bench --axis yaw --out yaw.jsonl. "
@@ -57,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="continue an interrupted sweep file (the --out file, or FILE) from its first missing point")
     ap.add_argument("--dry-run", action="store_true", help="print points and expected duration; move nothing")
     ap.add_argument("--csv", action="store_true", help="also write FILE.csv for spreadsheets")
+    ap.add_argument("--force", action="store_true", help="with --csv: replace an existing FILE.csv")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     ap.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
     ap.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s")
@@ -142,6 +144,8 @@ def _run(a: argparse.Namespace) -> int:
         raise ValueError(f"{out_path}: is a directory; give a file name with --out")
     if not a.resume and out_path.exists() and out_path.stat().st_size:
         raise ValueError(f"{out_path}: exists; pass --resume to continue it or choose another --out")
+    check_outputs([("--csv", csv_path_for(out_path))] if a.csv else [], inputs=[out_path], force=a.force)
+    check_capture(a.capture, [("--out", out_path)] + ([("--csv", csv_path_for(out_path))] if a.csv else []))
     if resume_note:
         print(resume_note, file=sys.stderr)
     if len(done) >= plan.n_points:
@@ -175,6 +179,7 @@ def _run(a: argparse.Namespace) -> int:
         counters = mod.counters.to_dict()
     if a.csv:
         export_csv(out_path, csv_path_for(out_path))
+        wrote(csv_path_for(out_path))
     summary = {"file": str(out_path), "status": status, "points": len(runner.done_indices),
                "n_points": plan.n_points, "link": counters}
     if status == "error":
@@ -231,10 +236,12 @@ def export_csv(src: Path, dst: Path | None) -> int:
     if dst is not None and dst.resolve() == src.resolve():
         raise ValueError(f"{dst}: is the data file itself; choose another CSV name")
     recs = read_records(src, kind="sweep", tolerate_partial=True)
-    check_fields(src, recs, "point", {"index": int, "samples": list, "cmd_yaw": (int, float),
-                                      "cmd_pitch": (int, float), "yaw": (int, float), "pitch": (int, float)})
+    num = (int, float)
+    check_fields(src, recs, "point", {"index": int, "samples": list, "cmd_yaw": num, "cmd_pitch": num, "yaw": num,
+                                      "pitch": num, "yaw_offset": num, "pitch_offset": num, "face": int,
+                                      "host_time": num, "device_time_ms": num})
     rows = 0
-    with (open(dst, "w", newline="") if dst is not None else contextlib.nullcontext(sys.stdout)) as fh:
+    with (atomic_open(dst, newline="") if dst is not None else contextlib.nullcontext(sys.stdout)) as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in recs:
@@ -252,10 +259,12 @@ def export_csv(src: Path, dst: Path | None) -> int:
 
 
 def export_main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="seres-hil export", description="Convert a sweep JSONL file to CSV.")
+    ap = argparse.ArgumentParser(prog="seres-hil export", description="Convert a sweep JSONL file to CSV.",
+                                 allow_abbrev=False)
     ap.add_argument("file", help="sweep JSON Lines file")
     ap.add_argument("-o", "--out", help="CSV file (default: FILE with .csv; - for standard output)")
     ap.add_argument("--json", action="store_true", help="print one JSON summary object")
+    ap.add_argument("--force", action="store_true", help="replace an existing CSV file (never the input)")
     a = ap.parse_args(argv)
     src = Path(a.file)
     to_stdout = a.out == "-"
@@ -264,6 +273,7 @@ def export_main(argv: list[str]) -> int:
         ap.error("--json: the CSV itself goes to standard output with -o -")
 
     def run() -> int:
+        check_outputs([("-o", dst)] if dst is not None else [], inputs=[src], force=a.force)
         n = export_csv(src, dst)
         if not to_stdout:
             print(json.dumps({"csv": str(dst), "rows": n}) if a.json else f"wrote {n} rows to {dst}")
