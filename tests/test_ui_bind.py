@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import time
+from urllib.parse import urlsplit
 
 
 def listening_addresses(port: int) -> set[str]:
@@ -44,7 +45,7 @@ def test_default_bind_is_loopback_only():
     try:
         url = info["url"]
         assert url.startswith("http://127.0.0.1:")
-        port = int(url.rstrip("/").rsplit(":", 1)[1])
+        port = urlsplit(url).port
         deadline = time.monotonic() + 10
         while not (addrs := listening_addresses(port)) and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -58,4 +59,5 @@ def test_binding_elsewhere_warns():
     proc, info = start_ui("--host", "127.0.0.2")
     err = stop(proc)
     assert info["url"].startswith("http://127.0.0.2:")
-    assert "warning: binding to 127.0.0.2: anyone who can reach this address can move the robot" in err
+    assert ("warning: binding to 127.0.0.2: anyone who can reach this address and has the printed URL (its token) "
+            "can move the robot") in err

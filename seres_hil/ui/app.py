@@ -2,7 +2,10 @@
 
     seres-hil ui [--port PORT|URL] [--host 127.0.0.1] [--http-port N] [--model FILE] [--data-dir DIR]
 
-Binds to 127.0.0.1 unless ``--host`` says otherwise (anyone who can reach the page can move the robot).
+Binds to 127.0.0.1 unless ``--host`` says otherwise. The page's websocket takes only the page this server
+served (its Origin) with this launch's token, which the printed URL carries (``?token=``; see security.py).
+Files the page names stay inside the data directory, and it may Connect only to what a bench needs (see
+policy.py).
 ``--port`` connects at start; a ``mock://?preset=...`` URL makes an in-process mock and adds the Mock panel
 (the only part of the page that knows the mock's truth). Serves until Ctrl-C, which aborts any run (parking
 the servos) and closes the port.
@@ -23,7 +26,7 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil ui",
+        prog="seres-hil ui", allow_abbrev=False,
         description="Serve the browser dashboard: connection, calibration sweeps with live plots, trials with "
         "the live belief map and EIM ellipses on the 100° × 100° workspace.",
         epilog="Example: seres-hil ui --port /dev/ttyUSB0 (then open the printed URL). "
@@ -36,9 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="address to bind the web server to (default 127.0.0.1: this machine only)")
     ap.add_argument("--http-port", type=tcp_port, default=8080, help="web server port (default 8080; 0 = any free port)")
     ap.add_argument("--model", help="calibration file to load at start")
-    ap.add_argument("--model-out", default="model.json", help="default path of the Save model button")
-    ap.add_argument("--data-dir", default="seres-hil-data",
-                    help="where sweeps and trials are logged as JSON Lines (default ./seres-hil-data; '' = none)")
+    ap.add_argument("--model-out", default="model.json",
+                    help="default name of the Save model button, in the data directory (default model.json)")
+    ap.add_argument("--data-dir", default=os.environ.get("SERES_DATA") or "seres-hil-data",
+                    help="where sweeps and trials are logged as JSON Lines, and the only directory whose files the "
+                    "page may save or load (default $SERES_DATA, else ./seres-hil-data; '' = no logs, and files "
+                    "in $SERES_DATA or ./seres-hil-data)")
+    ap.add_argument("--allow-remote-socket", action="store_true",
+                    help="let the page Connect to socket:// on other hosts (default: loopback only)")
     ap.add_argument("--bench-prompts", action="store_true",
                     help="show operator prompts even on a mock (they are skipped on an in-process mock)")
     ap.add_argument("--json", action="store_true", help="print one JSON line with the URL once serving")
@@ -46,22 +54,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_server(host: str, http_port: int) -> Any:
+    """A viser server on ``host:http_port`` behind ``security.Guard`` (served Origin + this launch's token)."""
+    import contextlib
+    import io
+
     import viser
 
-    if host not in LOOPBACK:
-        print(f"warning: binding to {host}: anyone who can reach this address can move the robot "
-              "(connect, sweep, abort) — there is no login.", file=sys.stderr, flush=True)
-    import contextlib
+    from .security import Guard, start_guarded
 
-    with contextlib.redirect_stdout(sys.stderr):  # viser's banner: keep stdout for our URL line / JSON
-        return viser.ViserServer(host=host, port=http_port, verbose=False)
+    if host not in LOOPBACK:
+        print(f"warning: binding to {host}: anyone who can reach this address and has the printed URL (its "
+              "token) can move the robot (connect, sweep, abort).", file=sys.stderr, flush=True)
+    # viser's banner prints the address without the token: dropped, so the only URL shown is url_of's
+    with contextlib.redirect_stdout(io.StringIO()):
+        return start_guarded(lambda: viser.ViserServer(host=host, port=http_port, verbose=False), Guard(host))
 
 
 def url_of(server: Any, host: str) -> str:
+    """The URL to open: ``http://HOST:PORT/?token=...`` (the token only for a server from ``make_server``)."""
+    from .security import guard_of, url_with_token
+
     shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
     if ":" in shown and not shown.startswith("["):
         shown = f"[{shown}]"
-    return f"http://{shown}:{server.get_port()}/"
+    return url_with_token(f"http://{shown}:{server.get_port()}/", guard_of(server))
 
 
 def serve_forever(server: Any, session: Any, dash: Any) -> int:
@@ -114,11 +130,16 @@ def ui_main(argv: list[str]) -> int:
             device, port = made
     try:
         server = make_server(a.host, a.http_port)
+    except RuntimeError as e:
+        print(f"seres-hil ui: {e}", file=sys.stderr)
+        return 2
     except OSError as e:
         print(f"seres-hil ui: cannot serve on {a.host}:{a.http_port}: {e.strerror or e}", file=sys.stderr)
         return 2
     session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts,
-                      baudrate=baudrate)
+                      baudrate=baudrate, allow_remote_socket=a.allow_remote_socket)
+    if port:
+        session.policy.trust(port)  # the operator gave it on the command line: the page may reconnect to it
     dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
 
     def to_console(event: str, data: dict) -> None:  # errors also go to the terminal, not only to open pages
@@ -132,7 +153,7 @@ def ui_main(argv: list[str]) -> int:
         MockPanel(server, dash, device, instance, preset=device.preset, seed=device.seed,
                   time_scale=float(device.clock.time_scale))
     if a.model:
-        msg = session.load_model(a.model)
+        msg = session.load_model(a.model, confined=False)  # a path from the command line, not from the page
         if msg.startswith("Could not"):
             print(f"seres-hil ui: {msg}", file=sys.stderr)
             server.stop()

@@ -23,6 +23,9 @@ mock's truth. Views subscribe with ``on(listener)`` and get ``(event, data)`` ca
 from __future__ import annotations
 
 import math
+import os
+import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -36,6 +39,7 @@ from ..grid import Grid
 from ..link import LinkError, Module
 from ..plans import SweepPlan
 from ..runner import RunSetup, SweepRunner, seed_from_port
+from .policy import ConnectPolicy, Refused, confine, default_data_dir, unique_path
 
 Listener = Callable[[str, dict], None]
 WORKSPACE_LIMIT_DEG = 50.0
@@ -137,12 +141,19 @@ class Session:
     """One module, one job at a time. Thread-safe; see the module docstring for events."""
 
     def __init__(self, grid: Grid | None = None, data_dir: str | Path | None = None, auto_prompts: bool = False,
-                 max_history: int = 200, baudrate: int = 115200):
+                 max_history: int = 200, baudrate: int = 115200, files_dir: str | Path | None = None,
+                 allow_remote_socket: bool = False):
         self.grid = grid or Grid()
         self.baudrate = baudrate  # for device paths the page connects to (ptys and URLs ignore it)
         self.data_dir = Path(data_dir) if data_dir else None
         if self.data_dir is not None:
             self.data_dir.mkdir(parents=True, exist_ok=True)  # --data-dir names a directory to log into
+        # Every file the page names (Save/Load model, a mock's response_table) lies inside this directory:
+        # the data directory, else $SERES_DATA, else ./seres-hil-data (see policy.py).
+        self.files_dir = Path(files_dir) if files_dir else (self.data_dir or default_data_dir())
+        self.policy = ConnectPolicy(self.files_dir, allow_remote_socket)  # what the page may Connect to
+        # Where details that may quote a file's contents go: the dashboard's terminal, never a page.
+        self.console: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)
         self.auto_prompts = auto_prompts  # skip operator prompts (the mock needs nobody to move a beacon)
         # With auto_prompts, called with each prompt's action instead of asking a person, e.g.
         # {"beacon": (0.0, 0.0)} or {"beacon": "trial"}: the demo's / mock panel's stand-in for the operator.
@@ -336,14 +347,26 @@ class Session:
 
     # -- connection -------------------------------------------------------------------------------------------
     def connect(self, port: str, client: Any = None) -> str | None:
+        """Open ``port`` on the worker thread, if ``self.policy`` allows it. Returns None, or why refused."""
         port = (port or "").strip()
         if not port:
             return "Enter a port: a device path such as /dev/ttyUSB0 or a URL (socket://, mock://...)."
+        try:
+            target = self.policy.check(port)
+        except Refused as e:
+            return f"Connect refused: {e}"
 
         def job() -> str:
             self._close()
-            mod = Module(port, baudrate=self.baudrate, reconnect_s=0.0)
-            mod.open()
+            mod = Module(target, baudrate=self.baudrate, reconnect_s=0.0)
+            try:
+                mod.open()
+            except (LinkError, ValueError, OSError) as e:
+                if "response_table=" not in target:
+                    raise
+                self.console(f"seres-hil ui: connect {target}: {e}")  # may quote the table: terminal only
+                raise LinkError(f"cannot open {port}: its response_table is missing or not a valid response "
+                                "table (details in the dashboard's terminal)") from None
             with self._lock:
                 self.module, self.port = mod, port
                 self.identity = mod.identity.to_dict() if mod.identity else None
@@ -431,7 +454,7 @@ class Session:
             from ..datafile import RecordWriter
 
             stamp = time.strftime("%Y%m%d-%H%M%S")
-            writer = RecordWriter(self.data_dir / f"sweep-{plan.axis}-{stamp}.jsonl")
+            writer = RecordWriter(unique_path(self.data_dir / f"sweep-{plan.axis}-{stamp}.jsonl"))
             subscribers.insert(0, writer.write)
         runner = SweepRunner(mod, plan, setup, subscribers)
         with self._lock:
@@ -481,28 +504,66 @@ class Session:
         self.emit("model", source=self.model_source)
 
     def save_model(self, path: str) -> str:
-        """Write the current model (JSON). Returns a message for the operator."""
+        """Write the current model (JSON) as ``path`` inside ``files_dir``. Returns a message for the operator.
+
+        Never replaces a file: if the name is taken, the model goes to the first free ``NAME-2.json``,
+        ``NAME-3.json``, ... and the message says so. Written to a temporary file in the same directory,
+        then linked into place (a link never replaces an existing name, even one created meanwhile).
+        """
         if self.model is None:
             return "No model to save: calibrate first."
-        p = Path(path).expanduser()
         try:
-            p.parent.mkdir(parents=True, exist_ok=True)
-            self.model.save(p)
+            wanted = confine(self.files_dir, path, "model file")
+        except Refused as e:
+            return f"Could not save: {e}"
+        final = unique_path(wanted)
+        try:
+            final.parent.mkdir(parents=True, exist_ok=True)  # inside files_dir (confine checked it)
+            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+            os.close(fd)
+            try:
+                self.model.save(tmp)
+                for _ in range(100):
+                    try:
+                        os.link(tmp, final)
+                        break
+                    except FileExistsError:  # taken since unique_path looked: the next free name
+                        final = unique_path(final)
+            finally:
+                os.unlink(tmp)
         except OSError as e:
-            return f"Could not save {p}: {e.strerror or e}"
-        return f"Saved the model to {p.resolve()}"
+            return f"Could not save {final}: {e.strerror or e}"
+        if not final.exists():
+            return f"Could not save {wanted}: no free name beside it"
+        note = f" ({wanted.name} exists and was left as it is)" if final != wanted else ""
+        return f"Saved the model to {final}{note}"
 
-    def load_model(self, path: str) -> str:
+    def load_model(self, path: str, confined: bool = True) -> str:
+        """Load a calibration file; ``confined`` (the page's request) means a name inside ``files_dir``.
+
+        With ``confined``, an unreadable file is reported without the reason (it may quote the file); the
+        reason goes to ``console``. ``confined=False`` is for a path the operator gave on the command line.
+        """
         from calibration import load_model
 
+        if confined:
+            try:
+                p = confine(self.files_dir, path, "model file")
+            except Refused as e:
+                return f"Could not load: {e}"
+        else:
+            p = Path(path).expanduser()
         try:
-            m = load_model(Path(path).expanduser())
+            m = load_model(p)
         except (OSError, ValueError) as e:
-            return f"Could not load {path}: {e}"
+            if not confined:
+                return f"Could not load {path}: {e}"
+            self.console(f"seres-hil ui: load model {p}: {e}")
+            return f"Could not load {p}: not a readable calibration file (details in the dashboard's terminal)"
         with self._lock:
             self.model, self.calibration, self.model_source = m, None, str(path)
         self.emit("model", source=self.model_source)
-        return f"Loaded the model from {path}"
+        return f"Loaded the model from {p}"
 
     # -- trials ----------------------------------------------------------------------------------------------------
     def start_trial(self, methods: list[str], plan: str, samples: int, truth_text: str, step: bool = False,
