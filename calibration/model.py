@@ -215,6 +215,9 @@ class SensorModel:
         for name, val in (("floor_counts", floor), *((f"axes.{a}.params", v) for a, c in (("yaw", yaw), ("pitch", pitch)) for v in c.params)):
             if not math.isfinite(val):
                 raise CalibrationFileError(source, f"bad field {name}: not a finite number")
+        _check_noise(noise, source)
+        if not 1 <= adc_max <= 65535:
+            raise CalibrationFileError(source, f"bad field adc_max: {adc_max} is outside 1..65535 counts")
         meta = {k: v for k, v in doc.items() if k in ("stats", "provenance", "fit_settings")}
         meta["axes"] = {
             a: {k: v for k, v in doc["axes"][a].items() if k in ("fit", "candidates")} for a in ("yaw", "pitch")
@@ -254,6 +257,19 @@ class SensorModel:
         return "\n".join(lines)
 
 
+def _check_noise(noise: NoiseModel, source: str | Path) -> None:
+    """A noise model must be finite, with levels s0, k >= 0 (counts): a NaN or negative one gives garbage."""
+    for name in ("s0_counts", "k_counts", "floor_counts"):
+        val = getattr(noise, name)
+        if not math.isfinite(val):
+            raise CalibrationFileError(source, f"bad field noise.{name}: {val} is not a finite number")
+        if name != "floor_counts" and val < 0:
+            raise CalibrationFileError(source, f"bad field noise.{name}: {val} is negative (a noise level is >= 0 counts)")
+    for name in ("n_points", "dof"):
+        if getattr(noise, name) < 0:
+            raise CalibrationFileError(source, f"bad field noise.{name}: {getattr(noise, name)} is negative")
+
+
 def _curve(d: Any) -> AxisCurve:
     if not isinstance(d, dict):
         raise TypeError("expected an object")
@@ -288,6 +304,8 @@ def load_model(path: str | Path) -> SensorModel:
         raise CalibrationFileError(path, "not a calibration file: not UTF-8 text") from None
     try:
         doc = json.loads(text)
+    except RecursionError:
+        raise CalibrationFileError(path, "corrupt calibration file: JSON nested too deeply") from None
     except json.JSONDecodeError as e:
         first = text.lstrip().splitlines()[0] if text.strip() else ""
         try:

@@ -4,6 +4,8 @@ By default the mock serves a pseudo-terminal: the first line on stdout is the sl
 flushed, and every later line is a new path (after an injected disconnect). With ``--tcp PORT`` the first
 line is ``socket://127.0.0.1:PORT``. It serves until SIGINT or SIGTERM, then exits 0.
 
+A seed drawn at random (no ``--seed``) is reported in one line on stderr.
+
 ``--describe`` prints the simulated truth (physics parameters, beacon, servos) and exits; with ``--json``
 as one JSON object.
 
@@ -40,7 +42,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p = _Parser(
-        prog=prog,
+        prog=prog, allow_abbrev=False,
         description="Emulated CONRO SeReS module speaking protocol v1 on a pty, a TCP port or mock://.",
     )
     p.add_argument("--preset", default="bench", help=f"physics and servo preset: {', '.join(PRESETS)} (default bench)")
@@ -158,6 +160,9 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
                 pass
 
     restore = _install_signal_handlers(lambda: stopping.append(1))  # before the port is announced
+    if args.seed is None:  # drawn at random: say which, so the run can be repeated (stdout carries the port)
+        print(f"{prog}: random seed {device.seed} (pass --seed {device.seed} to repeat this run)",
+              file=sys.stderr, flush=True)
     server: PtyServer | TcpServer | None = None
     try:
         if args.tcp is not None:

@@ -18,6 +18,7 @@ from typing import Callable, Sequence
 from . import __version__
 from .argtypes import add_baud, baud_of, join_negative_pairs, non_negative_float
 from .link import LinkError, Module, available_ports
+from .outputs import check_capture, wrote
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
 
@@ -43,6 +44,7 @@ def _port(args: argparse.Namespace) -> str:
 def _open(args: argparse.Namespace) -> Module:
     if args.timeout <= 0 or args.retries < 0:
         raise CliError(f"--timeout must be > 0 s and --retries >= 0 (got {args.timeout}, {args.retries})")
+    check_capture(args.capture)
     return Module(_port(args), timeout=args.timeout, retries=args.retries, baudrate=baud_of(args),
                   capture=args.capture).open()
 
@@ -158,7 +160,7 @@ def run_delegated(name: str, rest: list[str]) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="seres-hil",
+        prog="seres-hil", allow_abbrev=False,
         description="Hardware-in-the-loop tool for the SeReS module's IR docking detector: talk to a module "
         "(real or mock), sweep and calibrate its sensor model, localize a beacon, and watch it all in a browser.",
         epilog="Start with `seres-hil demo`. Ports: a device path (/dev/ttyUSB0) or a URL: socket://HOST:PORT, "
@@ -169,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def add(name: str, func: Callable, help_: str, port: bool = True) -> argparse.ArgumentParser:
-        sp = sub.add_parser(name, help=help_, description=help_)
+        sp = sub.add_parser(name, help=help_, description=help_, allow_abbrev=False)
         sp.set_defaults(func=func)
         sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         if port:
@@ -197,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--duration", type=non_negative_float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
     sp.add_argument("--send-hello", action="store_true", help="send HELLO_REQ first so a live port says something")
     for name, (_, _, help_) in DELEGATED.items():
-        sub.add_parser(name, help=help_, add_help=False)
+        sub.add_parser(name, help=help_, add_help=False, allow_abbrev=False)
     return parser
 
 
@@ -218,12 +220,19 @@ def _main(argv: Sequence[str] | None) -> int:
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             return EXIT_FAIL
+        except RecursionError:  # a backstop: the readers name the file where they can
+            print(f"seres-hil {argv[0]}: an input is nested too deeply to read (deeply nested JSON?)",
+                  file=sys.stderr)
+            return EXIT_ERROR
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_ERROR
     try:
-        return args.func(args)
+        code = args.func(args)
+        if getattr(args, "capture", None) and args.command != "monitor" and os.path.exists(args.capture):
+            wrote(args.capture, "capture, appended")
+        return code
     except (CliError, LinkError, ValueError) as e:
         print(f"seres-hil {args.command}: {e}", file=sys.stderr)
         return EXIT_ERROR

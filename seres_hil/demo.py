@@ -31,7 +31,7 @@ from .argtypes import workspace_pose
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil demo",
+        prog="seres-hil demo", allow_abbrev=False,
         description="One command: a mock module, a calibration (yaw + pitch sweeps and the fit), a trial with "
         "every method, and the dashboard to watch and play with it.",
         epilog="Examples: seres-hil demo  (then open the printed URL);  seres-hil demo --headless --json "

@@ -208,7 +208,7 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(
-        prog="seres-hil evaluate",
+        prog="seres-hil evaluate", allow_abbrev=False,
         description="Monte Carlo evaluation of the localizers on the simulated module: calibrate, then run N "
         "trials with random beacon directions, batched.",
         epilog="Example: seres-hil evaluate --preset bench --trials 1000 --plot errors.png --json")

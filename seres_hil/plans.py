@@ -19,6 +19,11 @@ from typing import Iterator, Literal
 
 Axis = Literal["yaw", "pitch", "raster"]
 
+#: the most points one plan may have. A 24 × 24 raster is 576, a 1° yaw sweep 101; 100 000 points take the
+#: better part of an hour even on the mock. Checked by arithmetic before any point is made, so a plan of
+#: 4·10¹⁰ points (``--cells 200000``) or ``--repeats 100000000`` is refused instead of filling the memory.
+MAX_POINTS = 100_000
+
 
 @dataclass(frozen=True)
 class PlannedPoint:
@@ -96,6 +101,8 @@ class SweepPlan:
                 raise ValueError(f"raster of {self.n_cells} cells: need at least 1")
             if not (math.isfinite(self.cell_deg) and self.cell_deg > 0):
                 raise ValueError(f"cell size {self.cell_deg}° must be a positive number of degrees")
+            if self.cell_deg < 0.01:
+                raise ValueError(f"cell size {self.cell_deg:g}° is finer than the protocol's 0.01° resolution")
             c = self.n_cells // 2
             lo_c, hi_c = -c * self.cell_deg, (self.n_cells - 1 - c) * self.cell_deg  # outer cell centres
             lo, hi = self.limits
@@ -106,6 +113,10 @@ class SweepPlan:
         for v in self.reference:
             if not math.isfinite(v):
                 raise ValueError(f"reference {list(self.reference)} is not finite")
+        n = self.n_points
+        if n > MAX_POINTS:
+            raise ValueError(f"plan has {n} points, more than the {MAX_POINTS} a sweep may have; use fewer "
+                             "repeats or cells, or a larger step")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -127,8 +138,7 @@ class SweepPlan:
             c = self.n_cells // 2
             lo, hi = self.limits
             return [min(max((i - c) * self.cell_deg, lo), hi) for i in range(self.n_cells)]
-        n = int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
-        return [round(self.start + i * self.step, 2) for i in range(n)]
+        return [round(self.start + i * self.step, 2) for i in range(self._n_axis())]
 
     def segments(self) -> list[LineSegment | PointSegment]:
         out: list[LineSegment | PointSegment] = []
@@ -158,9 +168,17 @@ class SweepPlan:
         for seg in self.segments():
             yield from seg.points
 
+    def _n_axis(self) -> int:
+        """Poses on the swept axis per pass (per row for a raster), by arithmetic."""
+        if self.axis == "raster":
+            return self.n_cells
+        return int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+
     @property
     def n_points(self) -> int:
-        return sum(len(s.points) for s in self.segments())
+        """Points in the whole plan, computed without expanding it (equals ``len(list(self.points()))``)."""
+        per_pass = self._n_axis() ** 2 if self.axis == "raster" else self._n_axis()
+        return per_pass * self.repeats * (2 if self.both_directions else 1)
 
     def check_limits(self, yaw_limits: tuple[float, float], pitch_limits: tuple[float, float]) -> None:
         """Raise ValueError naming the first pose outside the servo limits (degrees)."""

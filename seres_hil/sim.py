@@ -693,7 +693,7 @@ def _parse_source(text: str) -> tuple[float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``seres-hil sim``: build the firmware if needed, run it under simavr, print the pty, serve."""
-    ap = argparse.ArgumentParser(prog="seres-hil sim", description=(
+    ap = argparse.ArgumentParser(prog="seres-hil sim", allow_abbrev=False, description=(
         "Run the SeReS reference firmware on a simulated ATmega128 (simavr) with the mock's light physics. "
         "Prints the pty path first, then serves until SIGINT/SIGTERM."))
     ap.add_argument("--preset", choices=("ideal", "bench"), default="bench", help="light physics preset")

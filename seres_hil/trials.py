@@ -82,6 +82,8 @@ def load_plan(spec: str, grid: Grid) -> list[tuple[float, float]]:
         raise ValueError(f"{p}: cannot read plan: {e.strerror}") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}:{e.lineno}: plan is not valid JSON ({e.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{p}: plan is JSON nested too deeply to be a plan") from None
     try:
         if isinstance(d, dict) and "cells" in d:
             poses = [grid.cell_to_deg(int(c[0]), int(c[1])) for c in d["cells"]]
@@ -189,7 +191,7 @@ def expand_methods(spec: str) -> list[str]:
 # --- CLI ------------------------------------------------------------------------------------------------
 def trial_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil trial",
+        prog="seres-hil trial", allow_abbrev=False,
         description="Sample a plan of poses on the module and localize the beacon with each method.",
         epilog="Example: seres-hil trial --port mock://?preset=bench&source=17,17 --model model.json "
         "--method all --truth 17,17. The truth is what the operator measured on the bench. Exit codes: 0 done, "
@@ -241,7 +243,7 @@ def _trial(a: argparse.Namespace) -> int:
     grid = Grid()
     if a.truth is not None:
         if not all(-50.0 <= v <= 50.0 for v in a.truth):
-            raise ValueError(f"--truth {list(a.truth)} is outside the ±50° workspace")
+            raise ValueError(f"--truth {a.truth[0]:g},{a.truth[1]:g} is outside the ±50° workspace")
     poses = load_plan(a.plan, grid)
     log = Path(a.log) if a.log else None
     if log is not None and (log.is_dir() or not log.parent.is_dir()):  # refuse before moving, not after
@@ -298,9 +300,9 @@ def format_trial(out: dict) -> str:
 
 
 def trials_main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="seres-hil trials", description="Work with trials logs.")
+    ap = argparse.ArgumentParser(prog="seres-hil trials", description="Work with trials logs.", allow_abbrev=False)
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="table", title="commands")
-    t = sub.add_parser("table", help="print the trials as the paper's Table 1 (EIM) and Table 2 (grid methods)")
+    t = sub.add_parser("table", allow_abbrev=False, help="print the trials as the paper's Table 1 (EIM) and Table 2 (grid methods)")
     t.add_argument("log", help="trials log (JSON Lines) written by seres-hil trial --log")
     t.add_argument("--json", action="store_true", help="print the tables as JSON")
     a = ap.parse_args(argv)
