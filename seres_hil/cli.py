@@ -142,11 +142,14 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
     "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
     "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
+    "locate": ("seres_hil.locate", "locate_main", "find the beacon with readings chosen by expected information gain"),
     "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
     "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
     "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
     "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
     "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
+    "procedure": ("seres_hil.procedure.cli", "main", "the bench session as one procedure with limits and a test record"),
+    "runs": ("seres_hil.runs", "main", "browse the run catalog: runs list|show|compare|export|reindex"),
 }
 
 

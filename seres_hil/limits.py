@@ -256,5 +256,13 @@ def load_limits(path: str | Path | None = None) -> Limits:
     return lim
 
 
+def loads_limits(text: str, where: str) -> Limits:
+    """The default limits overridden by the TOML ``text`` (e.g. a record's copy); ``where`` names it in errors."""
+    lim = load_limits()
+    _apply(lim, _parse(text, where), where, known_only=True)
+    lim.sources.append(where)
+    return lim
+
+
 __all__ = ["FAIL", "INFO", "MARGINAL", "PASS", "Limit", "Limits", "LimitsError", "Measurement", "default_path",
-           "load_limits", "worst"]
+           "load_limits", "loads_limits", "worst"]

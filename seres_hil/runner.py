@@ -249,34 +249,5 @@ class SweepRunner:
         self._emit(rec)
 
 
-class Progress:
-    """A one-line progress bar with an ETA on a text stream (stderr), as a record subscriber."""
-
-    def __init__(self, total: int, stream=None, every_s: float = 0.2):
-        import sys
-
-        self.total = total
-        self.stream = stream or sys.stderr
-        self.every_s = every_s
-        self.n = 0
-        self.t0 = time.monotonic()
-        self._last = 0.0
-
-    def __call__(self, rec: dict) -> None:
-        if rec["record"] == "point":
-            self.n += 1
-            now = time.monotonic()
-            if now - self._last >= self.every_s or self.n == self.total:
-                self._last = now
-                self._draw(now)
-        elif rec["record"] == "stop":
-            self.stream.write(f"\n{rec['status']}: {rec['points']}/{rec['n_points']} points\n")
-            self.stream.flush()
-
-    def _draw(self, now: float) -> None:
-        frac = self.n / max(self.total, 1)
-        el = now - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac)
-        self.stream.write(f"\r[{bar:30s}] {self.n}/{self.total} {100 * frac:5.1f}%  ETA {eta:6.1f} s")
-        self.stream.flush()
+# The progress bar (a record subscriber) lives in seres_hil.progress: tqdm on a terminal, plain lines elsewhere.
+from .progress import SweepProgress as Progress  # noqa: E402  (re-exported for seres_hil.sweep)

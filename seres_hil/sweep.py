@@ -242,6 +242,9 @@ def export_csv(src: Path, dst: Path | None) -> int:
                                       "host_time": num, "device_time_ms": num})
     rows = 0
     with (atomic_open(dst, newline="") if dst is not None else contextlib.nullcontext(sys.stdout)) as fh:
+        from .records import csv_header, sweep_csv_meta
+
+        fh.write(csv_header(sweep_csv_meta(src, recs[0])))  # '#' lines: pandas reads it with comment="#"
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in recs:

@@ -52,7 +52,7 @@ def test_yaw_sweep_file_and_csv(tmp_path):
         assert abs(p["yaw"] - p["cmd_yaw"]) < 1.5
     peak = max(pts, key=lambda p: sum(p["samples"]))
     assert abs(peak["yaw_offset"]) < 4
-    rows = list(csv.DictReader(open(out.with_suffix(".csv"))))
+    rows = list(csv.DictReader(ln for ln in open(out.with_suffix(".csv")) if not ln.startswith("#")))
     assert len(rows) == 101 and rows[50]["index"] == "50" and len(rows[50]["samples"].split()) == 4
 
 
@@ -104,7 +104,7 @@ def test_resume_keeps_the_files_plan_and_export_to_stdout(tmp_path):
     assert r.returncode == 2 and "--axis yaw|pitch|raster is required" in r.stderr
     r = subprocess.run([sys.executable, "-m", "seres_hil", "export", str(out), "-o", "-"], capture_output=True,
                        text=True, timeout=60)
-    rows = list(csv.DictReader(r.stdout.splitlines()))
+    rows = list(csv.DictReader(ln for ln in r.stdout.splitlines() if not ln.startswith("#")))
     assert r.returncode == 0 and len(rows) == 11 and not (tmp_path / "-").exists()
 
 
