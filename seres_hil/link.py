@@ -4,8 +4,17 @@
 ``rfc2217://``, ``loop://`` and our in-process ``mock://`` — and talks protocol v1 (``protocol/SPEC.md``):
 
 * every request gets the next sequence number and waits for the reply with the same number;
-* idempotent requests are re-sent with the same seq after a timeout, a bounded number of times (the module
-  suppresses duplicates, so a re-sent MOVE moves once);
+* the retry policy: idempotent requests are re-sent with the same seq after a timeout (``timeout``
+  seconds, then each wait ``backoff`` times longer, at most ``MAX_WAIT_FACTOR`` times the first), up to
+  ``retries`` times; a reply that arrives corrupted (CRC error) is asked for again at once. The module
+  suppresses duplicates, so a re-sent MOVE moves once;
+* when a port goes away, or the link falls silent (no reply to any re-send), it waits up to
+  ``reconnect_s`` seconds for it to come back (probing with HELLO, at growing intervals), then carries on;
+* a module reset is noticed by the unsolicited HELLO it sends at boot, by a HELLO with another
+  ``boot_count``, or by ``uptime_ms`` going backwards in a reply; its settings are then restored;
+* a reading is *proven* to come from the pose it is reported with (``Module.read``): it is accepted only if
+  no reset was seen since that pose's MOVE and, when anything went wrong on the link in between, a HELLO
+  shows the same ``boot_count`` as before the MOVE. Otherwise the MOVE and the READ are done again;
 * a sweep's SAMPLE stream is checked point by point against the plan: a gap (lost frame), a module reset or
   a disconnect stops the stream, and the sweep is re-issued from the first missing point, so the caller sees
   every point exactly once, in order, each with the pose the module reported for it.
@@ -21,169 +30,77 @@ import random
 import select
 import threading
 import time
-from dataclasses import asdict, dataclass
-from typing import Callable, Iterator
+from dataclasses import asdict
+from typing import Callable, Iterator, TypeVar
 
 import numpy as np
 import serial
-import serial.tools.list_ports
 
 import protocol as p
 from protocol import messages as m
 
+from .link_types import (
+    DeviceError,
+    DeviceTimeout,
+    Disconnected,
+    HandshakeError,
+    Identity,
+    LinkCounters,
+    LinkError,
+    ModuleBusy,
+    Pose,
+    PortError,
+    Reading,
+    ResetStorm,
+    SweepAborted,
+    SweepPoint,
+    available_ports,
+    cdeg_to_deg,
+    deg_to_cdeg,
+    port_error,
+)
+
+__all__ = [
+    "DeviceError", "DeviceTimeout", "Disconnected", "HandshakeError", "Identity", "LinkCounters", "LinkError",
+    "Module", "ModuleBusy", "Pose", "PortError", "Reading", "ResetStorm", "SweepAborted", "SweepPoint",
+    "available_ports", "cdeg_to_deg", "deg_to_cdeg", "port_error",
+]  # fmt: skip
+
 DEFAULT_TIMEOUT_S = 0.25
-DEFAULT_RETRIES = 3
+DEFAULT_RETRIES = 5
+DEFAULT_BACKOFF = 1.5
+MAX_WAIT_FACTOR = 8.0  # a re-send waits at most this many times ``timeout``
+DEFAULT_RECONNECT_S = 10.0  # the commands' default (the library's is 0: fail at once)
+ON_BUSY = ("refuse", "abort", "ignore")
 DEFAULT_SPEED_CDEG_S = 20000
 DEFAULT_SETTLE_MS = 30
 POLL_S = 0.02  # longest a read blocks before the deadline is checked again
 POLL_MS = round(POLL_S * 1000)
+_WRAP_MS = 1 << 32  # uptime_ms is a uint32: it wraps after 49.7 days
+_HOUR_MS = 3_600_000
+
+T = TypeVar("T")
 
 if "mock_device" not in serial.protocol_handler_packages:
     # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
     serial.protocol_handler_packages.append("mock_device")
 
 
-# --- errors -------------------------------------------------------------------------------------------
-class LinkError(Exception):
-    """Any failure of the link. ``str(e)`` is one line that names the port and what went wrong."""
-
-
-class PortError(LinkError):
-    """The port cannot be opened (missing, busy, not permitted, bad URL)."""
-
-
-class DeviceTimeout(LinkError):
-    """No reply after all retries."""
-
-
-class DeviceError(LinkError):
-    """The module answered ERROR."""
-
-    def __init__(self, message: str, code: int, detail: int):
-        super().__init__(message)
-        self.code = code
-        self.detail = detail
-
-
-class HandshakeError(LinkError):
-    """The module speaks another protocol version or schema."""
-
-
-class SweepAborted(LinkError):
-    """A sweep was aborted (by ``request_abort``, ABORT from elsewhere, or the caller stopping early)."""
-
-
-class Disconnected(LinkError):
-    """The port went away and did not come back in time."""
-
-
-def available_ports() -> list[str]:
-    """Device paths of the serial ports that exist (``serial.tools.list_ports``; ptys are not listed)."""
-    return sorted(pi.device for pi in serial.tools.list_ports.comports())
-
-
-def port_error(port: str, reason: str) -> PortError:
-    ports = available_ports()
-    listing = ", ".join(ports) if ports else "none found"
-    return PortError(f"cannot open port {port}: {reason}; ports that exist: {listing}")
-
-
-# --- results ------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Pose:
-    """A servo pose in degrees."""
-
-    yaw: float
-    pitch: float
-
-
-@dataclass(frozen=True)
-class Identity:
-    """What the module said in HELLO, in host units (degrees)."""
-
-    protocol_version: int
-    schema_hash: int
-    firmware: str
-    module_id: int
-    adc_bits: int
-    yaw_limits: tuple[float, float]
-    pitch_limits: tuple[float, float]
-    dock_faces: int
-    boot_count: int
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["schema_hash"] = f"0x{self.schema_hash:08X}"
-        return d
-
-
-@dataclass(frozen=True)
-class Reading:
-    """``n`` ADC samples from one face. ``samples`` is None when only statistics came (n > 28)."""
-
-    face: int
-    count: int
-    mean: float
-    std: float
-    min: int
-    max: int
-    device_time_ms: int
-    samples: tuple[int, ...] | None = None
-
-
-@dataclass(frozen=True)
-class SweepPoint:
-    """One point of a sweep: its plan index, the reported pose (degrees) and the raw samples (counts)."""
-
-    index: int
-    yaw: float
-    pitch: float
-    face: int
-    samples: tuple[int, ...]
-    device_time_ms: int
-
-
-@dataclass
-class LinkCounters:
-    """Host-side link statistics, for the CLI, the runner and the dashboard."""
-
-    frames_tx: int = 0
-    frames_rx: int = 0
-    crc_errors: int = 0
-    framing_errors: int = 0
-    other_errors: int = 0
-    retries: int = 0
-    timeouts: int = 0
-    stale_frames: int = 0
-    lost_samples: int = 0
-    duplicate_samples: int = 0
-    sweep_restarts: int = 0
-    resets_seen: int = 0
-    reconnects: int = 0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def deg_to_cdeg(deg: float) -> int:
-    return int(round(deg * 100.0))
-
-
-def cdeg_to_deg(cdeg: int) -> float:
-    return cdeg / 100.0
-
-
 # --- the module -----------------------------------------------------------------------------------------
 class Module:
     """A SeReS module on a port. Use as a context manager: it opens the port and handshakes.
 
-    ``port``: a path or pyserial URL (``SERES_PORT`` is the CLI's default). ``timeout``: the base reply
-    timeout in seconds (motion and sampling time are added per request). ``retries``: re-sends of idempotent
-    requests. ``reconnect_s``: how long to wait for a port that went away to come back (0 = fail at once).
-    ``port_provider``: called with the old port when the port stays away, may return a new path.
-    ``capture``: a file to which every received byte is appended, for ``seres-hil monitor`` and replay tests.
-    ``on_notice``: called with a one-line message when the port is lost and a reconnect wait begins, and
-    when it is back (a command sets it to tell the user why nothing moves; the default says nothing).
+    ``port``: a path or pyserial URL (``SERES_PORT`` is the CLI's default). The retry policy: ``timeout``,
+    the first wait for a reply in seconds (motion and sampling time are added per request); ``retries``,
+    re-sends of idempotent requests; ``backoff``, how much longer each re-send waits than the one before;
+    ``reconnect_s``, how long a port that went away or a link that fell silent may take to come back
+    (0 = fail at once). ``port_provider``: called with the old port when the port stays away, may return a
+    new path. ``capture``: a file to which every received byte is appended, for ``seres-hil monitor``.
+    ``on_busy``: what the handshake does when the module is still running a sweep nobody reads (a host was
+    killed mid-sweep): ``refuse`` (raise ``ModuleBusy``, which says how to take it over), ``abort`` (abort
+    it, park the servos and say so through ``on_notice``) or ``ignore`` (for status and abort commands).
+    ``on_notice``: called with a one-line message when the link is lost or silent and a wait begins, when it
+    is back, when the module reset, and when a stale sweep is aborted (the default says nothing).
     """
 
     def __init__(
@@ -195,17 +112,34 @@ class Module:
         reconnect_s: float = 0.0,
         port_provider: Callable[[str], str | None] | None = None,
         capture: str | None = None,
+        backoff: float = DEFAULT_BACKOFF,
+        on_busy: str = "refuse",
+        on_notice: Callable[[str], None] | None = None,
     ):
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"timeout {timeout} s must be a finite number > 0")
+        if not 0 <= retries <= 100:
+            raise ValueError(f"retries {retries} must be 0..100")
+        if not (math.isfinite(backoff) and 1.0 <= backoff <= 10.0):
+            raise ValueError(f"backoff {backoff} must be 1..10")
+        if not (math.isfinite(reconnect_s) and reconnect_s >= 0):
+            raise ValueError(f"reconnect_s {reconnect_s} s must be a finite number >= 0")
+        if on_busy not in ON_BUSY:
+            raise ValueError(f"on_busy {on_busy!r} is not one of {', '.join(ON_BUSY)}")
         self.port = port
         self.timeout = timeout
         self.retries = retries
+        self.backoff = backoff
         self.baudrate = baudrate
         self.reconnect_s = reconnect_s
         self.port_provider = port_provider
         self.capture = capture  # append every received byte to this file (replay with `seres-hil monitor`)
+        self.on_busy = on_busy
+        self.on_notice = on_notice
         self._capture_fh = None
         self.counters = LinkCounters()
         self.identity: Identity | None = None
+        self.stale_sweep = False  # the handshake found the module running a sweep (and, with abort, ended it)
         self.speed_cdeg_s = DEFAULT_SPEED_CDEG_S
         self.settle_ms = DEFAULT_SETTLE_MS
         self.adc_averaging = 1
@@ -215,14 +149,22 @@ class Module:
         self._dec = p.Decoder()
         # start the numbering at random, so a new host process does not replay a dead one's sequence numbers
         self._seq = int.from_bytes(os.urandom(2), "little") % 0xFFFF
-        self._pose_cdeg: tuple[int, int] = (0, 0)
+        self._pose_cdeg: tuple[int, int] = (0, 0)  # the last reported pose
+        self._commanded: tuple[int, int] | None = None  # the pose the caller asked for (cdeg)
         self._lock = threading.RLock()  # one request at a time, whoever calls
         self._pending: list[p.Frame] = []
         self._config_applied: dict[int, int] = {}
         self._abort_event = threading.Event()
-        self._reset_flag = False
+        self._reset_flag = False  # a reset was seen; settings not yet restored
         self._needs_reconnect = False
-        self.on_notice: Callable[[str], None] | None = None
+        self._crc_seen = False
+        # reset detection: the boot we talk to (None = not known yet), the last uptime of that boot, and an
+        # epoch counting the resets seen; a pose belongs to the epoch of its MOVE
+        self._boot_count: int | None = None
+        self._last_uptime: int | None = None
+        self._epoch = 0
+        self._pose_epoch = 0
+        self._clean_since = 0  # counters.anomalies() when the pose's MOVE began (or its boot was last proven)
 
     # -- lifecycle --------------------------------------------------------------------------------------
     def open(self, handshake: bool = True) -> "Module":
@@ -230,8 +172,9 @@ class Module:
         self._open_port()
         try:
             if handshake:
-                self.hello()
-                self._read_config()
+                with self._lock:
+                    self._call(lambda: self._hello_once(backoff=1.0))
+                    self._read_config()
         except BaseException:
             self.close()
             raise
@@ -244,6 +187,8 @@ class Module:
         if self._ser is not None:
             try:
                 self._ser.close()
+            except (serial.SerialException, OSError):
+                pass  # a port that already went away
             finally:
                 self._ser = None
 
@@ -257,12 +202,16 @@ class Module:
     def is_open(self) -> bool:
         return self._ser is not None and self._ser.is_open
 
+    def _notice(self, line: str) -> None:
+        if self.on_notice is not None:
+            self.on_notice(line)
+
     def _open_port(self) -> None:
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=POLL_S, exclusive=True)
         except ValueError as e:  # bad URL or parameters
             raise port_error(self.port, str(e)) from None
-        except serial.SerialException as e:
+        except (serial.SerialException, OSError) as e:
             reason = str(e)
             en = getattr(e, "errno", None) or (e.args[0] if e.args and isinstance(e.args[0], int) else None)
             if "No such file" in reason or en == 2:
@@ -299,6 +248,7 @@ class Module:
 
     def _send(self, msg: m.Message, seq: int) -> None:
         self._require_open()
+        assert self._ser is not None
         # a leading delimiter ends any half frame left in the module's receiver (noise, an overrun), so it
         # can never swallow this request (SPEC §2: empty runs are ignored)
         data = b"\x00" + p.encode(msg, seq)
@@ -316,10 +266,12 @@ class Module:
         self.counters.frames_tx += 1
 
     def _poll(self, until: float) -> p.Frame | None:
-        """The next good frame received before the monotonic deadline ``until``, or None."""
+        """The next good frame received before the monotonic deadline ``until``, or None. Also None as soon
+        as a frame fails its CRC (``_crc_seen`` says so): that may have been the reply, so ask again."""
         if self._pending:
             return self._pending.pop(0)
         self._require_open()
+        self._crc_seen = False
         while True:
             if time.monotonic() >= until:
                 return None
@@ -333,6 +285,7 @@ class Module:
                 if isinstance(item, p.FrameError):
                     if item.reason == "crc":
                         self.counters.crc_errors += 1
+                        self._crc_seen = True
                     elif item.reason in ("cobs", "short", "oversize"):
                         self.counters.framing_errors += 1
                     else:
@@ -340,14 +293,17 @@ class Module:
                     continue
                 self.counters.frames_rx += 1
                 if item.seq == 0 and isinstance(item.msg, m.Hello):
-                    self._on_reset()
+                    self._saw_boot(item.msg.boot_count)
                 self._pending.append(item)
             if self._pending:
                 return self._pending.pop(0)
+            if self._crc_seen:
+                return None
 
     def _read_chunk(self) -> bytes:
         """Whatever has arrived, waiting at most POLL_S. Raises SerialException if the port went away."""
         if self._fd is not None:  # a local tty: one poll and one read, no per-byte syscalls
+            assert self._poller is not None
             if not self._poller.poll(POLL_MS):
                 return b""
             try:
@@ -358,35 +314,82 @@ class Module:
                 raise serial.SerialException("device disconnected (read returned nothing)")
             return data
         self._require_open()
+        assert self._ser is not None
         waiting = self._ser.in_waiting
         return self._ser.read(waiting if waiting else 1)
 
-    def _on_reset(self) -> None:
+    # -- reset detection ------------------------------------------------------------------------------------
+    def _saw_boot(self, boot_count: int) -> None:
+        """An unsolicited HELLO (seq 0): the module booted. Before our first handshake it is just old news."""
+        if self._boot_count is not None and boot_count != self._boot_count:
+            self._on_reset(boot_count)
+
+    def _note_uptime(self, msg: m.Message) -> None:
+        """Check a reply's ``uptime_ms`` against the last one of this boot: going backwards means a reset."""
+        u = getattr(msg, "uptime_ms", None)
+        if u is None:
+            return
+        last = self._last_uptime
+        wrapped = last is not None and last > _WRAP_MS - _HOUR_MS and u < _HOUR_MS
+        if last is not None and u < last and not wrapped:
+            self._on_reset(None)
+        self._last_uptime = u
+
+    def _on_reset(self, boot_count: int | None) -> None:
+        """The module rebooted: its settings, its pose (homed to 0°, 0°) and any sweep are gone."""
         self.counters.resets_seen += 1
+        self._epoch += 1
         self._reset_flag = True
+        self._boot_count = boot_count  # None: seen in the uptime, the next HELLO tells the boot count
+        self._last_uptime = None
+        self._pose_cdeg = (0, 0)
+        how = f"boot {boot_count}" if boot_count is not None else "its uptime went backwards"
+        self._notice(f"{self.port}: the module reset ({how}); restoring its settings and pose, continuing")
+
+    def _after_reset(self) -> None:
+        """Handshake again if the boot count is unknown, and restore the settings we had made."""
+        self._reset_flag = False
+        if self._boot_count is None:
+            self._call(lambda: self._hello_once())
+        self._restore_config()
+
+    def _boot_unchanged(self) -> bool:
+        """Prove with a HELLO that the module has not rebooted since the current pose was reached."""
+        self.counters.boot_checks += 1
+        epoch = self._epoch
+        self._call(lambda: self._hello_once())
+        if self._reset_flag:
+            self._after_reset()
+        return self._epoch == epoch
 
     # -- requests -------------------------------------------------------------------------------------------
     def request(self, msg: m.Message, extra_s: float = 0.0, reply: tuple[type, ...] | None = None) -> m.Message:
-        """Send one request and return its reply. Idempotent requests are retried; ERROR raises."""
+        """Send one request and return its reply. Idempotent requests are retried; ERROR raises.
+
+        Every failure of the port or the link comes out as a ``LinkError`` (never a raw pyserial error).
+        """
         with self._lock:
-            out = self._with_reconnect(lambda: self._request_once(msg, extra_s, reply))
+            out = self._call(lambda: self._request_once(msg, extra_s, reply))
             if self._reset_flag and not isinstance(msg, m.HelloRequest):
-                # the module rebooted meanwhile (unsolicited HELLO): handshake again and restore our settings
-                self._reset_flag = False
-                self.hello()
-                self._restore_config()
+                self._after_reset()  # the module rebooted meanwhile: restore our settings
             return out
 
-    def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None) -> m.Message:
+    def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None,
+                      attempts: int | None = None, backoff: float | None = None) -> m.Message:
+        """One request: send, wait, re-send after each timeout (waits growing by ``backoff``). A frame that
+        fails its CRC while we wait may have been the reply: it is asked for again at once (at most
+        ``retries`` times per request, besides the timed re-sends)."""
         self._require_open()
         seq = self._next_seq()
-        attempts = 1 + (self.retries if type(msg) in m.IDEMPOTENT else 0)
+        if attempts is None:
+            attempts = 1 + (self.retries if type(msg) in m.IDEMPOTENT else 0)
+        factor = self.backoff if backoff is None else backoff
         name = type(msg).__name__
-        for attempt in range(attempts):
-            if attempt:
-                self.counters.retries += 1
+        wait, waited, timed_out, early = self.timeout, 0.0, 0, 0
+        while True:
             self._send(msg, seq)
-            deadline = time.monotonic() + self.timeout + extra_s
+            t0 = time.monotonic()
+            deadline = t0 + wait + extra_s
             while (frame := self._poll(deadline)) is not None:
                 stream_frame = isinstance(frame.msg, (m.Sample, m.Done)) and not (reply and type(frame.msg) in reply)
                 if frame.seq != seq or stream_frame:
@@ -397,11 +400,21 @@ class Module:
                 if reply and not isinstance(frame.msg, reply):
                     self.counters.other_errors += 1
                     continue
+                self._note_uptime(frame.msg)
                 return frame.msg
-            self.counters.timeouts += 1
+            waited += time.monotonic() - t0
+            if self._crc_seen and time.monotonic() < deadline and attempts > 1 and early < self.retries:
+                early += 1  # a corrupted frame, perhaps the reply: ask again at once
+            else:
+                self.counters.timeouts += 1
+                timed_out += 1
+                if timed_out >= attempts:
+                    break
+                wait = min(wait * factor, self.timeout * MAX_WAIT_FACTOR)
+            self.counters.retries += 1
         raise DeviceTimeout(
             f"{self.port}: no reply to {name} after {attempts} attempt{'s' * (attempts > 1)} "
-            f"({self.timeout + extra_s:.2f} s each)"
+            f"({waited:.2f} s in all)"
         )
 
     def _device_error(self, err: m.Error, name: str) -> DeviceError:
@@ -411,30 +424,68 @@ class Module:
             code = f"code {err.code}"
         return DeviceError(f"{self.port}: module refused {name}: {code} (detail {err.detail})", err.code, err.detail)
 
-    def _with_reconnect(self, fn: Callable[[], m.Message]) -> m.Message:
+    def _call(self, fn: Callable[[], T]) -> T:
+        """Run ``fn`` (one request with its re-sends). If the port goes away or the link stays silent, wait
+        up to ``reconnect_s`` for it (once the handshake has been made) and run ``fn`` again, a few times
+        at most. Raw pyserial and OS errors always come out as ``Disconnected``."""
+        for _ in range(4):
+            try:
+                return fn()
+            except (serial.SerialException, OSError) as e:
+                if self.reconnect_s <= 0 or self.identity is None:
+                    raise Disconnected(f"{self.port}: connection lost ({e})") from None
+                self.reconnect()
+            except DeviceTimeout as e:
+                if self.reconnect_s <= 0 or self.identity is None:
+                    raise
+                self._ride_out_silence(str(e))
         try:
             return fn()
         except (serial.SerialException, OSError) as e:
-            if self.reconnect_s <= 0:
-                raise Disconnected(f"{self.port}: connection lost ({e})") from None
-            self.reconnect()
-            return fn()
+            raise Disconnected(f"{self.port}: connection lost ({e})") from None
+
+    def _ride_out_silence(self, reason: str) -> None:
+        """The link is silent: probe with HELLO at growing intervals until the module answers (then restore
+        what a reset lost) or ``reconnect_s`` passes (DeviceTimeout)."""
+        self.counters.outages += 1
+        self._notice(f"{self.port}: no reply ({reason.split(': ', 1)[-1]}); waiting up to "
+                     f"{self.reconnect_s:g} s for the module to answer")
+        deadline = time.monotonic() + self.reconnect_s
+        wait = self.timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DeviceTimeout(f"{self.port}: no reply for {self.reconnect_s:g} s after {reason.split(': ', 1)[-1]}"
+                                    " (is the module powered and connected?)")
+            try:
+                self._hello_once(attempts=1)  # the boot count tells whether the module reset meanwhile
+                break
+            except DeviceTimeout:
+                wait = min(wait * self.backoff, self.timeout * MAX_WAIT_FACTOR)
+                time.sleep(max(0.0, min(wait - self.timeout, deadline - time.monotonic())))
+            except (serial.SerialException, OSError):
+                self.reconnect()  # the port went away too: reconnect() handshakes and restores
+                return
+        if self._reset_flag:
+            self._after_reset()
+        self._notice(f"{self.port}: answering again, continuing")
 
     def reconnect(self) -> None:
         """Re-open the port (same path, or one from ``port_provider``) and handshake again.
 
-        Waits up to ``reconnect_s``. Refuses a different module (another module id).
+        Waits up to ``reconnect_s``. Refuses a different module (another module id). A module that reset
+        meanwhile (another boot count) gets its settings back, and its pose is re-established by the next
+        ``read``.
         """
         old_id = self.identity.module_id if self.identity else None
         self.close()
-        if self.on_notice is not None:
-            self.on_notice(f"{self.port}: connection lost; waiting up to {self.reconnect_s:g} s for it to come back")
+        self._notice(f"{self.port}: connection lost; waiting up to {self.reconnect_s:g} s for it to come back")
         deadline = time.monotonic() + self.reconnect_s
         last = "not tried"
         while time.monotonic() < deadline:
             try:
                 self._open_port()
-                self.hello()
+                self._hello_once(backoff=1.0)
                 break
             except (PortError, DeviceTimeout, serial.SerialException, OSError) as e:
                 last = str(e)
@@ -449,14 +500,18 @@ class Module:
         self.counters.reconnects += 1
         if old_id is not None and self.identity and self.identity.module_id != old_id:
             raise LinkError(f"{self.port}: reconnected to module {self.identity.module_id}, expected {old_id}")
+        self._reset_flag = False
         self._restore_config()
-        if self.on_notice is not None:
-            self.on_notice(f"{self.port}: back, continuing")
+        self._notice(f"{self.port}: back, continuing")
 
     # -- API ---------------------------------------------------------------------------------------------------
     def hello(self) -> Identity:
         """Handshake: check protocol version and schema hash; return the module's identity."""
-        h = self._request_once(m.HelloRequest(p.PROTOCOL_VERSION), 0.0, (m.Hello,))
+        with self._lock:
+            return self._call(lambda: self._hello_once())
+
+    def _hello_once(self, backoff: float | None = None, attempts: int | None = None) -> Identity:
+        h = self._request_once(m.HelloRequest(p.PROTOCOL_VERSION), 0.0, (m.Hello,), attempts, backoff)
         assert isinstance(h, m.Hello)
         if h.protocol_version != p.PROTOCOL_VERSION:
             raise HandshakeError(
@@ -478,22 +533,41 @@ class Module:
             dock_faces=h.dock_faces,
             boot_count=h.boot_count,
         )
-        self._reset_flag = False
+        if self._boot_count is None:
+            self._boot_count = h.boot_count
+        elif h.boot_count != self._boot_count:
+            self._on_reset(h.boot_count)
         return self.identity
 
     def _read_config(self) -> None:
-        """Learn what the timeouts depend on: servo speed, settle time, ADC averaging and the current pose."""
+        """Learn the pose and what the timeouts depend on (servo speed, settle time, ADC averaging); deal
+        with a sweep left running (``on_busy``)."""
+        st = self.request(m.StatusRequest(), reply=(m.Status,))
+        assert isinstance(st, m.Status)
+        self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)
+        if st.busy:
+            self.stale_sweep = True
+            if self.on_busy == "refuse":
+                raise ModuleBusy(
+                    f"{self.port}: the module is still running a sweep that no host is reading (one was killed "
+                    "or stopped mid-sweep); nothing was changed. Add --take-over to abort that sweep and go on, "
+                    f"or run: seres-hil abort --port {self.port}")
+            if self.on_busy == "ignore":
+                return
+            self._notice(f"{self.port}: the module was still running a sweep left by an earlier host; "
+                         "aborting it and parking the servos (--take-over)")
+            self.abort()
+            st = self.request(m.StatusRequest(), reply=(m.Status,))
+            assert isinstance(st, m.Status)
+            self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)
         try:
             self.speed_cdeg_s = self.config_get(m.ConfigKey.SERVO_SPEED)
             self.settle_ms = self.config_get(m.ConfigKey.SETTLE_MS)
             self.adc_averaging = self.config_get(m.ConfigKey.ADC_AVERAGING)
         except DeviceError:
             pass
-        try:
-            st = self.request(m.StatusRequest(), reply=(m.Status,))
-            self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)  # type: ignore[attr-defined]
-        except DeviceError:
-            pass
+        self._commanded = self._pose_cdeg
+        self._pose_epoch, self._clean_since = self._epoch, self.counters.anomalies()
 
     def _restore_config(self) -> None:
         for key, value in self._config_applied.items():
@@ -530,31 +604,80 @@ class Module:
         settle = self.settle_ms if settle_ms is None else settle_ms
         return d / max(self.speed_cdeg_s, 1) + settle / 1000.0
 
+    @property
+    def pose(self) -> Pose:
+        """The last pose the module reported (degrees)."""
+        return Pose(cdeg_to_deg(self._pose_cdeg[0]), cdeg_to_deg(self._pose_cdeg[1]))
+
     def move(self, yaw: float, pitch: float) -> Pose:
-        """Move to (yaw, pitch) degrees; returns the reported pose once the servos have settled."""
+        """Move to (yaw, pitch) degrees; returns the reported pose once the servos have settled.
+
+        If the module resets during the MOVE, it is sent again once the settings are restored."""
         self.check_pose(yaw, pitch)
-        yc, pc = deg_to_cdeg(yaw), deg_to_cdeg(pitch)
-        r = self.request(m.Move(yc, pc), extra_s=self._motion_s(yc, pc), reply=(m.Moved,))
-        assert isinstance(r, m.Moved)
-        self._pose_cdeg = (r.yaw_cdeg, r.pitch_cdeg)
-        return Pose(cdeg_to_deg(r.yaw_cdeg), cdeg_to_deg(r.pitch_cdeg))
+        with self._lock:
+            self._commanded = (deg_to_cdeg(yaw), deg_to_cdeg(pitch))
+            return self._establish_pose()
+
+    def _establish_pose(self) -> Pose:
+        """MOVE to ``_commanded`` within one boot of the module; remember that boot (epoch) for ``read``."""
+        assert self._commanded is not None
+        yc, pc = self._commanded
+        for _ in range(self.retries + 2):
+            epoch, mark = self._epoch, self.counters.anomalies()
+            r = self.request(m.Move(yc, pc), extra_s=self._motion_s(yc, pc), reply=(m.Moved,))
+            assert isinstance(r, m.Moved)
+            if self._epoch != epoch:  # the module reset meanwhile: move again with its settings restored
+                self.counters.reposes += 1
+                continue
+            self._pose_cdeg = (r.yaw_cdeg, r.pitch_cdeg)
+            self._pose_epoch, self._clean_since = epoch, mark
+            return self.pose
+        raise ResetStorm(f"{self.port}: the module kept resetting; could not move to yaw {cdeg_to_deg(yc)}°, "
+                         f"pitch {cdeg_to_deg(pc)}°")
 
     def read(self, n: int = 1, face: int = 0) -> Reading:
-        """Take ``n`` samples (1..4096) from dock face ``face``; raw samples come back for n ≤ 28."""
+        """Take ``n`` samples (1..4096) from dock face ``face``; raw samples come back for n ≤ 28.
+
+        The reading is proven to come from the current pose (the last ``move``, else the pose found at the
+        handshake), whose reported value it carries in ``yaw``/``pitch``: it is accepted only if no reset
+        was seen since that pose's MOVE and, if anything went wrong on the link since (a re-send, a lost or
+        corrupted frame), a HELLO shows that the module has not rebooted. Else the MOVE is made again and
+        the READ re-sent: a module that resets homes its servos, and would otherwise read at 0°, 0°.
+        """
         if not 1 <= n <= 4096:
             raise ValueError(f"n = {n} samples is outside 1..4096")
         faces = self.identity.dock_faces if self.identity else 4
         if not 0 <= face < faces:
             raise ValueError(f"face {face} does not exist; this module has faces 0..{faces - 1}")
-        r = self.request(m.Read(face, n), extra_s=self._sampling_s(n), reply=(m.ReadingRaw, m.ReadingStats))
+        with self._lock:
+            for _ in range(self.retries + 2):
+                if self._pose_epoch != self._epoch:  # the pose was lost in a reset: reach it again
+                    if self._commanded is not None:
+                        self.counters.reposes += 1
+                        self._establish_pose()
+                    else:
+                        self._pose_epoch, self._clean_since = self._epoch, self.counters.anomalies()
+                r = self.request(m.Read(face, n), extra_s=self._sampling_s(n), reply=(m.ReadingRaw, m.ReadingStats))
+                if self._pose_epoch != self._epoch:
+                    continue
+                if self.counters.anomalies() != self._clean_since and not self._boot_unchanged():
+                    continue
+                self._clean_since = self.counters.anomalies()
+                return self._reading(r)
+        where = f" at yaw {self.pose.yaw}°, pitch {self.pose.pitch}°" if self._commanded is not None else ""
+        raise ResetStorm(f"{self.port}: the module kept resetting; no reading{where} could be proven to come "
+                         "from that pose")
+
+    def _reading(self, r: m.Message) -> Reading:
+        y, pt = self.pose.yaw, self.pose.pitch
         if isinstance(r, m.ReadingRaw):
             s = np.asarray(r.samples, dtype=float)
             return Reading(r.face, len(r.samples), float(s.mean()), float(s.std()), int(s.min()), int(s.max()),
-                           r.uptime_ms, tuple(r.samples))
+                           r.uptime_ms, tuple(r.samples), y, pt)
         assert isinstance(r, m.ReadingStats)
         mean = r.sum / r.count
         var = max(r.sum_sq / r.count - mean * mean, 0.0)
-        return Reading(r.face, r.count, mean, math.sqrt(var), r.min, r.max, r.uptime_ms, None)
+        return Reading(r.face, r.count, mean, math.sqrt(var), r.min, r.max, r.uptime_ms, None, y, pt)
 
     def status(self) -> dict:
         """STATUS in host units: pose (degrees), busy, uptime and the module's link counters."""
@@ -584,8 +707,10 @@ class Module:
 
     def abort(self) -> None:
         """Stop any sweep and park the servos at (0°, 0°)."""
-        self.request(m.Abort(), extra_s=self._motion_s(0, 0), reply=(m.Ack,))
-        self._pose_cdeg = (0, 0)
+        with self._lock:
+            self.request(m.Abort(), extra_s=self._motion_s(0, 0) + 0.5, reply=(m.Ack,))
+            self._pose_cdeg = self._commanded = (0, 0)
+            self._pose_epoch = self._epoch
 
     # -- sweeps ---------------------------------------------------------------------------------------------------
     def sweep(
@@ -604,7 +729,8 @@ class Module:
 
         Angles in degrees; ``samples`` per point (1..24). Point ``i`` is ``start + i·step``; its index is
         ``first_index + i``. Lost, duplicated or stale frames, module resets and (with ``reconnect_s``)
-        disconnects are recovered by re-issuing the sweep from the first missing point.
+        disconnects and silent links are recovered by re-issuing the sweep from the first missing point.
+        Each point carries the pose the module reported with its samples.
         """
         ax = {"yaw": m.Axis.YAW, "pitch": m.Axis.PITCH}.get(axis)
         if ax is None:
@@ -646,7 +772,8 @@ class Module:
                     raise DeviceTimeout(
                         f"{self.port}: sweep stalled at point {first_index + done} after {stalls} restarts")
                 self.counters.sweep_restarts += 1
-                self._recover_sweep()
+                with self._lock:
+                    self._recover_sweep()
             finished = True
         finally:
             if not finished and self.is_open:
@@ -667,12 +794,15 @@ class Module:
         """Forget an earlier ``request_abort`` (a runner calls this as it starts or resumes)."""
         self._abort_event.clear()
 
-    def _sweep_attempt(self, ax, face, s0, st, oc, samples, settle_ms, first_index, done, n_points, per_point_s):
+    def _sweep_attempt(self, ax: int, face: int, s0: int, st: int, oc: int, samples: int, settle_ms: int,
+                       first_index: int, done: int, n_points: int,
+                       per_point_s: float) -> Iterator[SweepPoint]:  # returns (points delivered, end status)
         """One SWEEP request covering points done..n_points-1. Returns (points delivered, end status)."""
         start_c = s0 + done * st
         stop_c = s0 + (n_points - 1) * st
+        if self._reset_flag:
+            self._after_reset()
         seq = self._next_seq()
-        self._reset_flag = False
         expected = done
         try:
             self._send(m.Sweep(ax, face, start_c, stop_c, st, oc, samples, settle_ms, first_index + done), seq)
@@ -682,6 +812,8 @@ class Module:
             while True:
                 frame = self._poll(deadline)
                 if frame is None:
+                    if self._crc_seen and time.monotonic() < deadline:
+                        continue  # a corrupted frame: the gap check finds out whether it was a sample
                     self.counters.timeouts += 1
                     return expected - done, "timeout"
                 if self._reset_flag:
@@ -702,6 +834,9 @@ class Module:
                     if idx > expected:
                         self.counters.lost_samples += idx - expected
                         return expected - done, "gap"
+                    self._note_uptime(msg)
+                    if self._reset_flag:  # this sample's uptime went backwards: not of our sweep
+                        return expected - done, "reset"
                     pose = (msg.yaw_cdeg, msg.pitch_cdeg)
                     self._pose_cdeg = pose
                     yield SweepPoint(msg.index, cdeg_to_deg(pose[0]), cdeg_to_deg(pose[1]), msg.face,
@@ -728,8 +863,6 @@ class Module:
             self.reconnect()
             return
         if self._reset_flag:
-            self._reset_flag = False
-            self.hello()
-            self._restore_config()
+            self._after_reset()
             return
         self.request(m.Abort(), extra_s=park_s + 0.5, reply=(m.Ack,))

@@ -145,8 +145,9 @@ class SweepRunner:
         if not self._abort.is_set():
             self.module.clear_abort()
         status, error = "complete", None
-        settle_restore = self._apply_point_settle()
+        settle_restore = None
         try:
+            settle_restore = self._apply_point_settle()
             for seg in self.plan.segments():
                 todo = [p for p in seg.points if p.index not in self.done_indices]
                 if not todo:
@@ -165,15 +166,14 @@ class SweepRunner:
             status = "interrupted"
         except LinkError as e:
             status, error = "error", str(e)
+        except Exception as e:  # noqa: BLE001 - whatever ends the run, the file gets its stop record
+            status, error = "error", f"{type(e).__name__}: {e}"
         if status != "complete":
-            try:
-                self.module.abort()  # parks the servos
-            except LinkError:
-                pass
+            self._park()
         if settle_restore is not None:
             try:
                 self.module.config_set(ConfigKey.SETTLE_MS, settle_restore)
-            except LinkError:
+            except Exception:  # noqa: BLE001 - the stop record matters more than the setting
                 pass
         stop = {"record": "stop", "status": status, "points": len(self.done_indices),
                 "n_points": self.plan.n_points, "link": self.module.counters.to_dict(),
@@ -186,6 +186,13 @@ class SweepRunner:
         if status == "interrupted":
             raise KeyboardInterrupt
         return status
+
+    def _park(self) -> None:
+        """Stop the module and park the servos; a link that is gone cannot be parked (the stop record says why)."""
+        try:
+            self.module.abort()
+        except Exception:  # noqa: BLE001
+            pass
 
     def _apply_point_settle(self) -> int | None:
         """MOVE + READ points settle for the module's SETTLE_MS: set it to the plan's; return the old value."""
@@ -239,8 +246,10 @@ class SweepRunner:
         pose = self.module.move(pt.cmd_yaw, pt.cmd_pitch)
         reading = self.module.read(self.plan.samples, face=self.plan.face)
         assert reading.samples is not None
-        self._record(self._point_record(pt, pose.yaw, pose.pitch, reading.face, reading.samples,
-                                        reading.device_time_ms))
+        # the pose the reading is proven to come from (after a module reset, a MOVE made again)
+        yaw = pose.yaw if reading.yaw is None else reading.yaw
+        pitch = pose.pitch if reading.pitch is None else reading.pitch
+        self._record(self._point_record(pt, yaw, pitch, reading.face, reading.samples, reading.device_time_ms))
 
     def _record(self, rec: dict) -> None:
         if rec["index"] in self.done_indices:
