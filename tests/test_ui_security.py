@@ -168,6 +168,23 @@ def test_load_model_from_the_page_is_confined_and_does_not_quote(tmp_path, fitte
     assert s.model is not None
 
 
+def test_origins_follow_the_bind_address():
+    from seres_hil.ui.security import Guard
+
+    assert Guard("127.0.0.1").origins(8080, "evil.example:8080") == {
+        "http://127.0.0.1:8080", "http://localhost:8080", "http://[::1]:8080"}  # Host is not trusted here
+    assert Guard("192.168.1.5").origins(8080, None) == {"http://192.168.1.5:8080"}
+    assert Guard("::1").origins(81, None) == {"http://127.0.0.1:81", "http://localhost:81", "http://[::1]:81"}
+    wild = Guard("0.0.0.0")  # all addresses: the page's own Host, and loopback
+    assert "http://192.168.1.5:8080" in wild.origins(8080, "192.168.1.5:8080")
+    assert "http://[fe80::1]:8080" in wild.origins(8080, "[fe80::1]:8080")
+    assert "http://evil.example:8080" not in wild.origins(8080, "192.168.1.5:8080")
+    assert "http://127.0.0.1" in Guard("127.0.0.1").origins(80, None)  # a browser omits the default port
+    g = Guard("127.0.0.1")
+    assert g.token_ok(g.token) and not g.token_ok(g.token[:-1]) and not g.token_ok("") and not g.token_ok(None)
+    assert Guard("127.0.0.1").token != g.token and len(g.token) == 32
+
+
 # -------------------------------------------------------------------------------------- a live server
 def _start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, dict]:
     proc = subprocess.Popen([sys.executable, "-m", "seres_hil", *cmd], cwd=cwd, stdout=subprocess.PIPE,
