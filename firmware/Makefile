@@ -1,6 +1,8 @@
 # SeReS reference firmware (ATmega128L @ 4 MHz) and its simavr harness.
 #
-#   make                 build build/seres.elf (+ .hex, .eep) and print avr-size
+#   make                 build the release image build/seres.elf (+ .hex, .eep) and print avr-size
+#   make test-image      build the test image build/test/seres-test.elf (release + test hooks, e.g. 0x1F STALL;
+#                        for the simulator only, never to be flashed)
 #   make sim             build the simulator harness, sim/build/seres-sim
 #   make flash PORT=/dev/ttyUSB0 [PROGRAMMER=avrisp2]   program a real module with avrdude
 #   make clean
@@ -8,6 +10,7 @@
 MCU        ?= atmega128
 F_CPU      ?= 4000000UL
 BUILD      := build
+TESTBUILD  := build/test
 SIMBUILD   := sim/build
 VECTORS    := ../protocol/vectors.json
 PORT       ?= /dev/ttyUSB0
@@ -19,15 +22,21 @@ OBJCOPY := avr-objcopy
 SIZE    := avr-size
 CFLAGS  := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -std=gnu11 -Wall -Wextra -Wno-unused-parameter \
            -ffunction-sections -fdata-sections -fshort-enums -I$(BUILD) -Isrc -g
+TEST_CFLAGS := $(CFLAGS) -DSERES_TEST_HOOKS=1
 LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map,$(BUILD)/seres.map
 LDLIBS  := -lm
 
 SRCS := $(wildcard src/*.c)
 OBJS := $(patsubst src/%.c,$(BUILD)/%.o,$(SRCS))
+TEST_OBJS := $(patsubst src/%.c,$(TESTBUILD)/%.o,$(SRCS))
 HDRS := $(wildcard src/*.h) $(BUILD)/schema.h
 
-.PHONY: all sim flash clean size
+.PHONY: all sim flash clean size test-image
 all: $(BUILD)/seres.elf $(BUILD)/seres.hex $(BUILD)/seres.eep size
+
+# The test image: the same sources with SERES_TEST_HOOKS, in its own directory. The release image
+# (build/seres.elf, .hex, what `make flash` writes) never contains the hooks.
+test-image: $(TESTBUILD)/seres-test.elf
 
 $(BUILD):
 	@mkdir -p $(BUILD)
@@ -43,6 +52,13 @@ $(BUILD)/%.o: src/%.c $(HDRS) | $(BUILD)
 
 $(BUILD)/seres.elf: $(OBJS)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(TESTBUILD)/%.o: src/%.c $(HDRS)
+	@mkdir -p $(TESTBUILD)
+	$(CC) $(TEST_CFLAGS) -c -o $@ $<
+
+$(TESTBUILD)/seres-test.elf: $(TEST_OBJS)
+	$(CC) -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map,$(TESTBUILD)/seres-test.map -o $@ $^ $(LDLIBS)
 
 $(BUILD)/seres.hex: $(BUILD)/seres.elf
 	$(OBJCOPY) -O ihex -R .eeprom $< $@

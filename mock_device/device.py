@@ -6,15 +6,19 @@ receives with ``feed`` from its own thread (TCP, ``mock://``), or is *polled*: i
 and ``wake()``, and the firmware thread reads it itself whenever it waits (the pty, which saves a thread
 hand-off per request). One firmware thread runs the main loop of a real module:
 
-* bytes are split into delimited runs, passed through fault injection, decoded and counted at once (as an
-  interrupt-driven UART receiver would); frames that need an answer wait in a queue of ``RX_BUFFER_BYTES``
-  (bytes beyond it are lost and counted as ``overruns``);
+* bytes are split into delimited runs, passed through fault injection, decoded and counted as they arrive
+  while the module is idle or sweeping (as the firmware's main loop takes them from its UART ring); while it
+  executes MOVE, READ or an idle ABORT's park the bytes stay in a receive buffer of ``RX_BUFFER_BYTES`` − 1
+  usable bytes together with the frames not yet executed, and bytes beyond it are lost (``overruns``), as in
+  the firmware's 256-byte ring (SPEC §5, "Receive buffer");
 * requests are executed one at a time. MOVE and READ block the main loop for their (virtual) duration, so
   requests sent meanwhile are answered afterwards, in order;
 * a SWEEP streams SAMPLE frames and a DONE. While it runs the module is *busy*: between and during points it
   serves HELLO_REQ, PING, STATUS_REQ and ABORT and answers anything else with ERROR BUSY;
 * duplicate suppression (SPEC §2.3): a request with the seq, type and body of the last one executed is
-  answered with the cached reply and not executed again; a SWEEP is never replayed;
+  answered with the cached reply and not executed again; a SWEEP with the seq and body of the last one
+  started is ignored, during and after it; an ABORT during a sweep stops it at once (no SAMPLE after it),
+  and is ACKed after the park, which serves the link (a duplicate ABORT meanwhile is ignored);
 * at boot (power-up, ``reset()``, fault ``reset_after``) settings, counters, pose and sweep are forgotten,
   ``boot_count`` goes up, the servos are homed, and HELLO with seq 0 is sent once a link is attached.
 
@@ -41,6 +45,7 @@ import numpy as np
 
 from protocol import (
     BY_TYPE,
+    CORE_REQUEST_TYPES,
     PROTOCOL_VERSION,
     SCHEMA_HASH,
     Decoder,
@@ -55,6 +60,8 @@ from protocol.messages import (
     MAX_SWEEP_SAMPLES,
     Abort,
     Ack,
+    Capabilities,
+    CapabilitiesRequest,
     Config,
     ConfigGet,
     ConfigKey,
@@ -92,9 +99,12 @@ ADC_CONVERSION_S = 0.0002  # one ADC conversion, virtual seconds (SPEC §7)
 MAX_READ = 4096
 DEFAULT_ADC_AVERAGING = 1
 AVERAGING_RANGE = (1, 64)
-RX_BUFFER_BYTES = 256  # UART receive buffer of the emulated firmware
+RX_BUFFER_BYTES = 256  # UART receive ring of the emulated firmware (one slot stays free: 255 usable)
+RX_IDLE_CAP_BYTES = 1 << 16  # taken in at once while idle; beyond this a flood is lost (bounded memory)
 TX_BUFFER_BYTES = 256  # UART transmit buffer (see wire.py)
-BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE})
+MAX_ABORTS = 4  # different ABORTs noted during one sweep (SPEC §2.3)
+BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE, CapabilitiesRequest.TYPE})
+CAPABILITIES = Capabilities.of((*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE))  # what this mock implements
 OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPORTED here
 
 
@@ -144,7 +154,8 @@ class _SweepState:
     seq: int
     points: int
     sent: int = 0
-    aborts: list[int] = field(default_factory=list)  # seqs of ABORTs received while running
+    aborts: list[int] = field(default_factory=list)  # seqs of ABORTs received while running or stopping
+    stopping: bool = False  # DONE sent, parking: still busy, ABORTs still noted
 
 
 CONFIG_RANGES: dict[int, tuple[int, int]] = {
@@ -203,6 +214,8 @@ class MockModule:
         self._link: Link | None = None
         self._stopping = False
         self._reset_armed = False
+        self._rx_limited = False  # executing MOVE/READ/park: the main loop does not empty the receive ring
+        self._held_bytes = 0  # bytes decoded meanwhile that queued no frame (garbage, delimiters): still in the ring
         self._thread: threading.Thread | None = None
         self._hello_sent = threading.Event()  # set when the boot HELLO of the current boot has been sent
 
@@ -217,6 +230,7 @@ class MockModule:
         self._cache: _Cached | None = None
         self._executing: Message | None = None  # the request being executed (for the duplicate cache)
         self._sweep: _SweepState | None = None
+        self._last_sweep: tuple[int, Sweep] | None = None  # (seq, request) of the last SWEEP started
         self._hello_pending = False
         self.bytes_lost = 0  # output bytes written while no link was attached
         self.watchdog_resets = 0  # internal errors (the firmware thread rebooted instead of dying)
@@ -230,6 +244,7 @@ class MockModule:
             StatusRequest.TYPE: self._on_status,
             ConfigGet.TYPE: self._on_config_get,
             ConfigSet.TYPE: self._on_config_set,
+            CapabilitiesRequest.TYPE: self._on_capabilities,
         }
 
     # ---- lifecycle --------------------------------------------------------------------------------------
@@ -308,8 +323,13 @@ class MockModule:
             self._wake_link(self._link)  # the firmware may be waiting in a polled link's receive
 
     def _accept(self, data: bytes) -> None:
-        """Put received bytes in the receive buffer, losing what does not fit. Called holding ``_lock``."""
-        room = RX_BUFFER_BYTES - len(self._rx) - self._pending_bytes
+        """Put received bytes in the receive buffer, losing what does not fit. Called holding ``_lock``.
+
+        While the firmware executes MOVE, READ or a park it does not empty its 256-byte ring: what waits
+        (frames not yet executed, bytes not yet decoded) and what arrives must fit in 255 bytes. Otherwise
+        it takes bytes as they come (SPEC §5), so a write of any length is taken in whole."""
+        cap = RX_BUFFER_BYTES - 1 if self._rx_limited else RX_IDLE_CAP_BYTES
+        room = cap - len(self._rx) - self._pending_bytes - self._held_bytes
         if len(data) > room:
             self.counters.overruns += len(data) - max(room, 0)
             data = data[: max(room, 0)]
@@ -401,6 +421,7 @@ class MockModule:
         self.servos.reset_settings()
         self._cache = None
         self._sweep = None
+        self._last_sweep = None
         self._wire.clear()
         now = self.clock.now()
         self._sleep(self.servos.command(0.0, 0.0, now) - now)  # home the servos; the UART is not up yet
@@ -413,6 +434,8 @@ class MockModule:
             self._rx.clear()
             self._pending_bytes = 0
             self._reset_armed = False
+            self._rx_limited = False
+            self._held_bytes = 0
         self._decoder = Decoder()
         self._split.clear()
         self._pending.clear()
@@ -473,18 +496,35 @@ class MockModule:
                 self._dispatch(self._pop_pending(), busy=True)
 
     def _wait(self, seconds: float, busy: bool) -> None:
-        """Let ``seconds`` of virtual time pass, receiving (and, if busy, serving) frames meanwhile."""
+        """Let ``seconds`` of virtual time pass. Busy (a sweep): serve frames meanwhile, and return early
+        when an ABORT stops the sweep. Not busy (MOVE, READ, park): bytes wait in the receive buffer."""
         self._service(busy)
-        if seconds <= 0:
+        if seconds <= 0 or self._aborting():
             return
-        if self.clock.instant:
-            self.clock.advance(seconds)
-            self._service(busy)
-            return
-        end = self.clock.now() + seconds
-        while (remaining := end - self.clock.now()) > 0:
-            self._block(self.clock.real_seconds(remaining))
-            self._service(busy, receive=False)
+        if not busy:
+            with self._lock:
+                self._rx_limited = True
+        try:
+            if self.clock.instant:
+                self.clock.advance(seconds)
+                self._service(busy)
+                return
+            end = self.clock.now() + seconds
+            while (remaining := end - self.clock.now()) > 0:
+                self._block(self.clock.real_seconds(remaining))
+                self._service(busy, receive=False)
+                if self._aborting():
+                    return
+        finally:
+            if not busy:
+                with self._lock:
+                    self._rx_limited = False
+                    self._held_bytes = 0  # the main loop empties the ring as soon as it reads it again
+
+    def _aborting(self) -> bool:
+        """A running sweep has been told to stop (and is not yet parking)."""
+        sweep = self._sweep
+        return sweep is not None and bool(sweep.aborts) and not sweep.stopping
 
     def _sleep(self, seconds: float) -> None:
         """Let virtual time pass without receiving anything (the UART is off). Unwinds only on stop."""
@@ -502,11 +542,22 @@ class MockModule:
 
     # ---- receive path -----------------------------------------------------------------------------------
     def _pump(self) -> None:
+        """Decode what has arrived (counting and fault injection happen here, as in the firmware's ISR).
+        While the ring is not being read (``_rx_limited``) the bytes that queued no frame stay counted."""
         with self._lock:
             if not self._rx:
                 return
             data = bytes(self._rx)
             self._rx.clear()
+            limited, queued_before = self._rx_limited, self._pending_bytes
+        try:
+            self._decode(data)
+        finally:
+            if limited:
+                with self._lock:
+                    self._held_bytes += max(0, len(data) - (self._pending_bytes - queued_before))
+
+    def _decode(self, data: bytes) -> None:
         split, decoder, faults = self._split, self._decoder, self.faults
         if not (faults.corrupting or split):  # the usual case: the decoder splits the runs itself
             for item in decoder.feed(data):
@@ -602,9 +653,11 @@ class MockModule:
             self.counters.unknown_types += 1
             self._error(ErrorCode.UNKNOWN_TYPE, t, seq)
             return
+        if t == Sweep.TYPE and self._last_sweep == (seq, msg):
+            return  # a duplicate of the last SWEEP started, running or done: ignored (SPEC §2.3)
         sweep = self._sweep
-        if sweep is not None and ((t == Sweep.TYPE and seq == sweep.seq) or (t == Abort.TYPE and seq in sweep.aborts)):
-            return  # a duplicate of the running sweep or of an ABORT already taken: ignored
+        if sweep is not None and t == Abort.TYPE and seq in sweep.aborts:
+            return  # a duplicate of an ABORT already noted: its ACK follows the park
         cached = self._cache
         if cached is not None and cached.seq == seq and cached.type == t and cached.request in (None, msg):
             if cached.reply is not None:
@@ -714,38 +767,53 @@ class MockModule:
 
     def _run_sweep(self, seq: int, msg: Sweep, points: int) -> None:
         sweep = self._sweep = _SweepState(seq=seq, points=points)
-        self._cache = _Cached(seq, Sweep.TYPE, None, msg)
-        for i in range(points):
-            pos = msg.start_cdeg + i * msg.step_cdeg
-            yaw, pitch = (pos, msg.other_cdeg) if msg.axis == 0 else (msg.other_cdeg, pos)
-            self._move_to(yaw, pitch, msg.settle_ms, busy=True)
-            now = self.clock.now()
-            t_ms = self._uptime_ms()
-            rep_yaw, rep_pitch = self.servos.reported_cdeg(now)
-            s = self._sample(msg.face, msg.samples, busy=True)
-            self._send(Sample(index=(msg.first_index + i) & 0xFFFF, yaw_cdeg=rep_yaw, pitch_cdeg=rep_pitch,
-                              face=msg.face, uptime_ms=t_ms, samples=tuple(s)), seq)  # fmt: skip
-            sweep.sent += 1
-            self._service(busy=True)
+        self._cache = None  # the SWEEP is the last executed request; it has no reply to re-send
+        self._last_sweep = (seq, msg)
+        try:
+            for i in range(points):
+                pos = msg.start_cdeg + i * msg.step_cdeg
+                yaw, pitch = (pos, msg.other_cdeg) if msg.axis == 0 else (msg.other_cdeg, pos)
+                self._move_to(yaw, pitch, msg.settle_ms, busy=True)
+                if sweep.aborts:
+                    break  # ABORT while moving or settling: the point is dropped
+                now = self.clock.now()
+                t_ms = self._uptime_ms()
+                rep_yaw, rep_pitch = self.servos.reported_cdeg(now)
+                s = self._sample(msg.face, msg.samples, busy=True)
+                if sweep.aborts:
+                    break  # ABORT while sampling: dropped too, no SAMPLE after an ABORT (SPEC §4.3)
+                self._send(Sample(index=(msg.first_index + i) & 0xFFFF, yaw_cdeg=rep_yaw, pitch_cdeg=rep_pitch,
+                                  face=msg.face, uptime_ms=t_ms, samples=tuple(s)), seq)  # fmt: skip
+                sweep.sent += 1
+                self._service(busy=True)
+                if sweep.aborts:
+                    break
+            status = SweepStatus.ABORTED if sweep.sent < points else SweepStatus.COMPLETE
+            self._send(Done(points=points, sent=sweep.sent, status=status), seq)
             if sweep.aborts:
-                break
-        aborted = bool(sweep.aborts) and sweep.sent < points
-        status = SweepStatus.ABORTED if aborted else SweepStatus.COMPLETE
-        self._send(Done(points=points, sent=sweep.sent, status=status), seq)
-        self._sweep = None
-        if sweep.aborts:
-            self._park_and_ack(sweep.aborts)
+                sweep.stopping = True  # parking, still busy: the link is served, ABORTs are still noted
+                self._move_to(0, 0, 0, busy=True)
+                for s_ in sweep.aborts:
+                    self._executing = Abort()
+                    self._reply(s_, Abort.TYPE, Ack(acked_type=Abort.TYPE))
+        finally:
+            self._sweep = None
 
     def _park_and_ack(self, abort_seqs: list[int]) -> None:
         self._move_to(0, 0, 0, busy=False)
         for s in abort_seqs:
+            self._executing = Abort()
             self._reply(s, Abort.TYPE, Ack(acked_type=Abort.TYPE))
 
     def _on_abort(self, seq: int, msg: Abort) -> None:
-        if self._sweep is not None:
-            self._sweep.aborts.append(seq)  # the sweep stops after the current point, then parks and ACKs
+        if self._sweep is not None:  # the sweep stops at once, then parks and ACKs (SPEC §4.3)
+            if len(self._sweep.aborts) < MAX_ABORTS:
+                self._sweep.aborts.append(seq)
         else:
             self._park_and_ack([seq])
+
+    def _on_capabilities(self, seq: int, msg: CapabilitiesRequest) -> None:
+        self._reply(seq, msg.TYPE, CAPABILITIES)
 
     def _on_status(self, seq: int, msg: StatusRequest) -> None:
         yaw, pitch = self.servos.reported_cdeg(self.clock.now())

@@ -40,6 +40,9 @@ EXAMPLES: list[tuple[str, int, m.Message]] = [
     ("status", 11, m.Status(150, -20, 0, 99999, 120, 119, 2, 1, 0, 1)),
     ("config", 12, m.Config(m.ConfigKey.SETTLE_MS, 40)),
     ("error", 14, m.Error(m.ErrorCode.OUT_OF_RANGE, 0x03, 14, 0)),
+    # optional (SPEC §9)
+    ("capabilities_req", 15, m.CapabilitiesRequest()),
+    ("capabilities", 15, m.Capabilities.of((1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 0x10, 0x11, 0x12, 0x13, 0x14))),
 ]
 
 

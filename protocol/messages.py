@@ -16,7 +16,7 @@ import functools
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import ClassVar
+from typing import ClassVar, Iterable
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 64  # bytes of body, excluding the 4-byte header and the 2-byte CRC
@@ -315,20 +315,65 @@ class Error(Message):
     detail: int = 0
 
 
+# --- optional messages (SPEC.md §9): outside the schema hash, discovered with CAPABILITIES -------------------
+@dataclass(frozen=True)
+class CapabilitiesRequest(Message):
+    """0x0A: which request types does this module implement? Optional: a module without it answers
+    ERROR UNKNOWN_TYPE, which means "the v1 core (0x01-0x09) and nothing else"."""
+
+    TYPE: ClassVar[int] = 0x0A
+
+
+@dataclass(frozen=True)
+class Capabilities(Message):
+    """0x8B: bit t of ``request_types_lo`` set = request type t (0x00-0x1F) implemented; bit t-32 of
+    ``request_types_hi`` the same for 0x20-0x3F."""
+
+    TYPE: ClassVar[int] = 0x8B
+    LAYOUT: ClassVar = (("request_types_lo", "I"), ("request_types_hi", "I"))
+    request_types_lo: int = 0
+    request_types_hi: int = 0
+
+    @classmethod
+    def of(cls, types: "Iterable[int]") -> "Capabilities":
+        """The reply that lists request ``types`` (each 0x00..0x3F)."""
+        lo = hi = 0
+        for t in types:
+            if not 0 <= t <= 0x3F:
+                raise ValueError(f"request type 0x{t:02X} is outside 0x00..0x3F")
+            if t < 32:
+                lo |= 1 << t
+            else:
+                hi |= 1 << (t - 32)
+        return cls(lo, hi)
+
+    def types(self) -> tuple[int, ...]:
+        """The request types listed, ascending."""
+        bits = self.request_types_lo | (self.request_types_hi << 32)
+        return tuple(t for t in range(64) if bits >> t & 1)
+
+
+# The v1 core: what the schema hash covers and every module implements.
 MESSAGES: tuple[type[Message], ...] = (
     HelloRequest, Ping, Move, Read, Sweep, Abort, StatusRequest, ConfigGet, ConfigSet,
     Hello, Pong, Moved, ReadingRaw, ReadingStats, Sample, Done, Ack, Status, Config, Error,
 )  # fmt: skip
-BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES}
+# Optional messages this package can encode and decode (SPEC.md §9). Not in the schema hash: adding one
+# does not change the handshake, and a host learns whether a module has them from CAPABILITIES.
+OPTIONAL_MESSAGES: tuple[type[Message], ...] = (CapabilitiesRequest, Capabilities)
+BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES + OPTIONAL_MESSAGES}
+CORE_REQUEST_TYPES: tuple[int, ...] = tuple(m.TYPE for m in MESSAGES if m.TYPE < 0x80)
 
 # Requests that may be re-sent after a timeout without changing the outcome (SPEC.md §7).
 IDEMPOTENT: frozenset[type[Message]] = frozenset(
-    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort}
+    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort, CapabilitiesRequest}
 )
 
 
 def schema_text() -> str:
-    """The canonical text the schema hash is computed over: one line per message, in type order."""
+    """The canonical text the schema hash is computed over (SPEC.md §8 gives it in full): a first line
+    ``seres-protocol v1``, then one line per core message in type order, ``TT Name fields[;tail]``, each line
+    ending in a newline (the last one too). A field-less message's line ends in a space after its name."""
     lines = []
     for m in sorted(MESSAGES, key=lambda m: m.TYPE):
         body = ",".join(f"{name}:{code}" for name, code in m.LAYOUT)

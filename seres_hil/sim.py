@@ -45,7 +45,9 @@ from .argtypes import seed as seed_arg
 
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE_DIR = ROOT / "firmware"
-ELF = FIRMWARE_DIR / "build" / "seres.elf"
+ELF = FIRMWARE_DIR / "build" / "seres.elf"  # the release image: what `make flash` writes
+TEST_ELF = FIRMWARE_DIR / "build" / "test" / "seres-test.elf"  # release + test hooks (0x1F STALL); simulator only
+IMAGES: dict[str, Path] = {"release": ELF, "test": TEST_ELF}
 HARNESS = FIRMWARE_DIR / "sim" / "build" / "seres-sim"
 F_CPU = 4_000_000
 ADC_MAX = 1023
@@ -72,11 +74,12 @@ def missing_tools() -> list[str]:
 
 
 def build(quiet: bool = True) -> tuple[Path, Path]:
-    """``make -C firmware all sim`` (a no-op when up to date). Returns (firmware ELF, harness binary)."""
+    """``make -C firmware all test-image sim`` (a no-op when up to date): the release image, the test image
+    and the harness. Returns (release firmware ELF, harness binary); the test image is ``TEST_ELF``."""
     missing = missing_tools()
     if missing:
         raise SimError(f"cannot build the firmware: missing {', '.join(missing)} (run firmware/install-deps.sh)")
-    r = subprocess.run(["make", "-C", str(FIRMWARE_DIR), "all", "sim"], capture_output=True, text=True)
+    r = subprocess.run(["make", "-C", str(FIRMWARE_DIR), "all", "test-image", "sim"], capture_output=True, text=True)
     if r.returncode != 0:
         raise SimError(f"firmware build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
     if not quiet:
@@ -84,9 +87,9 @@ def build(quiet: bool = True) -> tuple[Path, Path]:
     return ELF, HARNESS
 
 
-def firmware_size() -> dict[str, int]:
-    """Flash and SRAM use of the built firmware (bytes), from avr-size."""
-    r = subprocess.run(["avr-size", "-A", str(ELF)], capture_output=True, text=True, check=True)
+def firmware_size(elf: Path = ELF) -> dict[str, int]:
+    """Flash and SRAM use of a built firmware image (bytes; the release image by default), from avr-size."""
+    r = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True, check=True)
     sec = {}
     for line in r.stdout.splitlines():
         parts = line.split()
@@ -143,6 +146,8 @@ class Simulator:
     ``speed``: simulated time per wall-clock time (1.0 = real time, 0 = as fast as possible).
     ``hold``: keep the CPU in reset until a client opens the pty, so the boot HELLO reaches it.
     ``eeprom``: file that keeps the EEPROM (boot counter, calibration) across runs.
+    ``image``: ``"release"`` (default; the image a real module is flashed with) or ``"test"`` (the same
+    firmware plus test hooks such as the 0x1F STALL watchdog test; never on a real module).
     """
 
     def __init__(
@@ -157,9 +162,14 @@ class Simulator:
         eeprom: str | Path | None = None,
         verbose: bool = False,
         do_build: bool = True,
+        image: str = "release",
     ):
         from mock_device.physics import from_preset  # the truth lives outside the firmware
 
+        if image not in IMAGES:
+            raise ValueError(f"image {image!r}: choose one of {', '.join(IMAGES)}")
+        self.image = image
+        self.elf = IMAGES[image]
         self.physics = from_preset(preset, source=source, distance_cm=distance_cm, response_table=response_table)
         self.server = PhysicsServer(self.physics, seed)
         self.speed = speed
@@ -180,9 +190,9 @@ class Simulator:
     def start(self, timeout: float = 10.0) -> str:
         if self.do_build:
             build()
-        if not HARNESS.exists() or not ELF.exists():
-            raise SimError(f"{HARNESS} or {ELF} missing: run make -C firmware all sim")
-        cmd = [str(HARNESS), "--elf", str(ELF), "--physics", "--speed", repr(float(self.speed))]
+        if not HARNESS.exists() or not self.elf.exists():
+            raise SimError(f"{HARNESS} or {self.elf} missing: run make -C firmware all test-image sim")
+        cmd = [str(HARNESS), "--elf", str(self.elf), "--physics", "--speed", repr(float(self.speed))]
         if not self.hold:
             cmd.append("--no-hold")
         if self.eeprom:
@@ -431,7 +441,8 @@ class BayesRow(pm.Message):
 
 @dataclass(frozen=True)
 class Stall(pm.Message):
-    """0x1F (test hook): the firmware ACKs, then stops its main loop so the watchdog resets it."""
+    """0x1F (test hook, test image only): the firmware ACKs, then stops its main loop so the watchdog resets
+    it. The release image answers NOT_SUPPORTED."""
 
     TYPE: ClassVar[int] = 0x1F
 
@@ -707,6 +718,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-hold", action="store_true",
                     help="start the CPU at once instead of when a client opens the pty")
     ap.add_argument("--eeprom", metavar="FILE", help="keep the module's EEPROM in FILE across runs")
+    ap.add_argument("--image", choices=tuple(IMAGES), default="release",
+                    help="firmware image: release (default, as flashed) or test (adds test hooks such as 0x1F STALL)")
     ap.add_argument("-v", "--verbose", action="store_true", help="show the harness's log on stderr")
     ap.add_argument("--json", action="store_true",
                     help="print one JSON object (port, preset, source, seed) instead of the bare pty path")
@@ -720,7 +733,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         sim = Simulator(preset=args.preset, source=args.source, seed=args.seed, response_table=args.response_table,
                         distance_cm=args.distance_cm, speed=args.speed, hold=not args.no_hold,
-                        eeprom=args.eeprom, verbose=args.verbose)
+                        eeprom=args.eeprom, verbose=args.verbose, image=args.image)
     except ValueError as e:
         print(f"seres-hil sim: {e}", file=sys.stderr)
         return 2

@@ -513,17 +513,31 @@ def test_calibration_sweep_and_paper_bayes_trial_on_the_bench_preset(built):
     assert summary["error_cells"] is not None and summary["error_cells"] <= 3, summary
 
 
-# --- watchdog (last: it resets the module) ------------------------------------------------------------------------
-def test_watchdog_resets_a_stalled_main_loop(sim, client):
-    boots = status(client)
-    h0 = client.request(m.HelloRequest(1)).msg
-    assert client.request(S.Stall()).msg == m.Ack(0x1F)
-    hello = frames_until(client, m.Hello, 3.0)[-1]
-    assert hello.seq == 0 and hello.msg.boot_count == h0.boot_count + 1
-    st = status(client)
-    assert st.uptime_ms < boots.uptime_ms and st.frames_rx == 1  # RAM state is gone
-    assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 30)
-    assert sim.resets, "the harness saw no restart"
+# --- the test hook 0x1F STALL: only in the test image ------------------------------------------------------------
+def test_release_image_has_no_stall_hook_and_lists_its_capabilities(client):
+    e = client.request(S.Stall()).msg
+    assert isinstance(e, m.Error) and (e.code, e.ref_type) == (m.ErrorCode.NOT_SUPPORTED, 0x1F)
+    caps = client.request(m.CapabilitiesRequest()).msg
+    assert caps == m.Capabilities(0x001F07FE, 0)
+    assert 0x1F not in caps.types() and set(caps.types()) == {*range(1, 11), *range(0x10, 0x15)}
+    assert status(client).busy == 0  # still running: no reset
+
+
+def test_watchdog_resets_a_stalled_main_loop_in_the_test_image(built):
+    with S.Simulator(preset="ideal", seed=3, do_build=False, image="test") as tsim:
+        with S.RawClient(tsim.port, timeout=3.0) as client:
+            assert client.receive(3.0).msg.boot_count >= 1  # the boot HELLO
+            assert client.request(m.CapabilitiesRequest()).msg == m.Capabilities(0x801F07FE, 0)
+            set_config(client, m.ConfigKey.SETTLE_MS, 12)
+            boots = status(client)
+            h0 = client.request(m.HelloRequest(1)).msg
+            assert client.request(S.Stall()).msg == m.Ack(0x1F)
+            hello = frames_until(client, m.Hello, 3.0)[-1]
+            assert hello.seq == 0 and hello.msg.boot_count == h0.boot_count + 1
+            st = status(client)
+            assert st.uptime_ms < boots.uptime_ms and st.frames_rx == 1  # RAM state is gone
+            assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 30)
+        assert tsim.resets, "the harness saw no restart"
 
 
 def test_eeprom_file_keeps_the_boot_count_across_runs(built, tmp_path):

@@ -25,7 +25,7 @@ from mock_device.tcp_server import TcpServer
 from mock_device.testing import FrameClient, raw_frame
 from protocol import SCHEMA_HASH, encode
 from protocol.messages import (
-    Abort, Ack, Config, ConfigGet, ConfigKey, ConfigSet, Done, Error, ErrorCode, Hello, HelloRequest, Move,
+    Abort, Ack, Capabilities, CapabilitiesRequest, Config, ConfigGet, ConfigKey, ConfigSet, Done, Error, ErrorCode, Hello, HelloRequest, Move,
     Moved, Ping, Pong, Read, ReadingRaw, ReadingStats, Sample, Status, StatusRequest, Sweep,
 )  # fmt: skip
 
@@ -313,6 +313,74 @@ def test_abort_mid_sweep_sends_done_aborted_parks_and_acks(serve, connect):
     assert c.request(Abort(), 5) == Ack(0x06)  # a re-sent ABORT gets the cached ACK
 
 
+def test_abort_stops_the_sweep_at_once_not_after_the_settle(serve, connect):
+    """SPEC §4.3: no SAMPLE after the ABORT, DONE within 10 ms (the mock finished a 1.5 s settle first)."""
+    dev, path = serve(time_scale=1.0)
+    c = connect(path)
+    c.request(ConfigSet(ConfigKey.SERVO_SPEED, 60000), 1)
+    c.send(Sweep(start_cdeg=0, stop_cdeg=2000, step_cdeg=500, samples=1, settle_ms=1500), 2)
+    first = c.frames(n=1, timeout=3.0)
+    assert first and isinstance(first[0].msg, Sample)  # now settling 1.5 s at the second point
+    t0 = time.monotonic()
+    c.send(Abort(), 3)
+    got = c.frames(until=lambda f: isinstance(f.msg, Done), timeout=2.0)
+    took = time.monotonic() - t0
+    assert [type(f.msg) for f in got] == [Done], got  # the point being settled is dropped
+    assert got[-1].msg == Done(points=5, sent=1, status=1)
+    assert took < 0.5, f"DONE {took:.3f} s after the ABORT"  # was 1.5 s; generous for a loaded CI machine
+    assert c.frames(until=lambda f: isinstance(f.msg, Ack), timeout=2.0)[-1] == (3, Ack(0x06))
+
+
+def test_duplicate_abort_while_parking_is_ignored(serve, connect):
+    """A duplicate ABORT that arrives between DONE and the ACK (the park) gets no second ACK."""
+    dev, path = serve(time_scale=1.0)
+    c = connect(path)
+    c.send(Sweep(axis=1, start_cdeg=4000, stop_cdeg=5000, step_cdeg=500, samples=1, settle_ms=1000), 1)
+    assert isinstance(c.frames(n=1, timeout=3.0)[0].msg, Sample)
+    c.send(Abort(), 2)
+    assert isinstance(c.frames(until=lambda f: isinstance(f.msg, Done), timeout=2.0)[-1].msg, Done)
+    c.send(Abort(), 2)  # the park from 45° takes 225 ms: this arrives during it
+    c.send(StatusRequest(), 3)  # still busy while parking
+    got = c.frames(timeout=0.8)
+    assert [(f.seq, type(f.msg)) for f in got] == [(3, Status), (2, Ack)], got
+    assert got[0].msg.busy == 1
+    assert c.request(Abort(), 2) == Ack(0x06)  # after the ACK, a duplicate gets the cached ACK
+
+
+def test_sweep_resent_after_done_is_ignored_even_after_other_requests(ideal):
+    c, _ = ideal
+    frame = encode(Sweep(start_cdeg=0, stop_cdeg=300, step_cdeg=100), 9)
+    c.send_raw(frame)
+    c.send(Ping(5), 10)  # served during the sweep: the last executed request is now this PING
+    frames = c.frames(until=lambda f: isinstance(f.msg, Done), timeout=1.0)
+    assert frames[-1].msg == Done(4, 4, 0)
+    assert c.request(ConfigGet(ConfigKey.SETTLE_MS), 11) == Config(ConfigKey.SETTLE_MS, 30)
+    c.send_raw(frame)  # a late duplicate of the SWEEP: not run again
+    assert c.quiet(0.15) == []
+    assert c.request(Sweep(start_cdeg=0, stop_cdeg=100, step_cdeg=100), 9).index == 0  # another body: runs
+    assert c.frames(until=lambda f: isinstance(f.msg, Done))[-1].msg == Done(2, 2, 0)
+
+
+def test_a_single_write_over_256_bytes_to_an_idle_module_loses_nothing(serve, connect):
+    dev, path = serve(time_scale=1.0)
+    c = connect(path)
+    c.send_raw(b"".join(encode(Ping(i), 100 + i) for i in range(40)))  # 480 bytes in one write
+    got = c.frames(n=40, timeout=3.0)
+    assert [f.seq for f in got] == list(range(100, 140))
+    st = status(c, 200)
+    assert (st.overruns, st.framing_errors, st.crc_errors) == (0, 0, 0)
+
+
+def test_capabilities_list_the_core_and_are_served_while_busy(serve, connect):
+    dev, path = serve(time_scale=0.02)
+    c = connect(path)
+    caps = c.request(CapabilitiesRequest(), 1)
+    assert caps == Capabilities(0x000007FE, 0) and caps.types() == tuple(range(1, 11))
+    c.send(Sweep(start_cdeg=-5000, stop_cdeg=5000, step_cdeg=100, settle_ms=100), 2)
+    assert c.request(CapabilitiesRequest(), 3) == caps
+    assert status(c, 4).busy == 1
+
+
 # ---- duplicate suppression ------------------------------------------------------------------------------
 def test_duplicate_request_is_answered_from_cache_not_executed(ideal):
     c, _ = ideal
@@ -430,6 +498,7 @@ def test_rx_overrun_is_counted(serve, connect):
     dev, path = serve(time_scale=1.0)
     c = connect(path)
     c.send(Move(-5000, 0), 1)  # 250 ms slew: the firmware is blocked
+    time.sleep(0.05)  # the MOVE is executing (a write that reaches an idle module is taken in whole)
     c.send_raw(encode(Ping(1), 2) * 60)  # 720 bytes > 256-byte receive buffer
     c.frames(until=lambda f: isinstance(f.msg, Moved), timeout=2)
     c.send_raw(b"\x00")  # the overrun left half a frame in the receiver: flush it (SPEC §2)

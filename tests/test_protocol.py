@@ -25,7 +25,7 @@ def test_schema_hash_matches_vectors():
 
 def test_every_message_has_a_vector():
     covered = {f["type"] for f in VECTORS["frames"]}
-    assert covered == {cls.__name__ for cls in m.MESSAGES}
+    assert covered == {cls.__name__ for cls in m.MESSAGES + m.OPTIONAL_MESSAGES}
 
 
 @pytest.mark.parametrize("vec", VECTORS["frames"], ids=lambda v: v["name"])
@@ -109,3 +109,32 @@ def test_decoder_takes_bytearray_and_memoryview_chunks():
         assert items[0].reason == "cobs" and type(items[0].raw) is bytes
         hash(items[0])
         assert items[1].msg == Ping(7) and items[1].seq == 3
+
+
+def _spec_schema_text() -> str:
+    """The canonical schema text as SPEC.md §8 gives it: the ```text block after 'canonical schema text'."""
+    spec = (Path(p.__file__).parent / "SPEC.md").read_text(encoding="utf-8")
+    section = spec[spec.index("## 8. Version negotiation and schema hash"):]
+    start = section.index("```text\n") + len("```text\n")
+    return section[start:section.index("```", start)]
+
+
+def test_schema_hash_is_computable_from_the_spec_alone():
+    """A client written from SPEC.md alone gets the hash: CRC-32 of the text between the fences."""
+    text = _spec_schema_text()
+    assert binascii.crc32(text.encode("ascii")) == p.SCHEMA_HASH == int(VECTORS["schema_hash"], 16)
+    assert text == m.schema_text()
+    spec = (Path(p.__file__).parent / "SPEC.md").read_text(encoding="utf-8")
+    assert f"Its length is {len(text)} bytes" in spec and f"**0x{p.SCHEMA_HASH:08X}**" in spec
+
+
+def test_optional_messages_are_outside_the_schema_hash_and_in_the_spec():
+    spec = (Path(p.__file__).parent / "SPEC.md").read_text(encoding="utf-8")
+    for cls in m.OPTIONAL_MESSAGES:
+        assert cls not in m.MESSAGES and f"{cls.TYPE:02X} " not in m.schema_text()
+        assert f"| 0x{cls.TYPE:02X} |" in spec.split("## 9. Optional messages")[1]
+    caps = m.Capabilities.of((1, 2, 0x0A, 0x1F, 0x20, 0x3F))
+    assert (caps.request_types_lo, caps.request_types_hi) == (0x80000406, 0x80000001)
+    assert caps.types() == (1, 2, 0x0A, 0x1F, 0x20, 0x3F)
+    with pytest.raises(ValueError, match="0x40"):
+        m.Capabilities.of((0x40,))

@@ -38,11 +38,17 @@ static uint16_t cur_crc;
 static uint8_t cur_type;
 static uint16_t cur_seq;
 
+/* the sweep: running (or stopping, until the ABORTs are ACKed), the last SWEEP started (seq and CRC: a
+ * duplicate of it is ignored, during and after the sweep, SPEC 2.3), and the ABORTs it owes an ACK */
+#define MAX_ABORTS 4
 static struct {
     uint8_t running;
-    uint16_t seq;
-    uint8_t abort;
-    uint16_t abort_seq;
+    uint8_t have_last;
+    uint16_t last_seq;
+    uint16_t last_crc;
+    uint8_t aborts; /* ABORTs received while running (0 = none); at most MAX_ABORTS are remembered */
+    uint16_t abort_seq[MAX_ABORTS];
+    uint16_t abort_crc[MAX_ABORTS];
 } sw;
 
 /* -------------------------------------------------------------------------------------------- */
@@ -126,7 +132,7 @@ static void send_hello(uint16_t seq, uint8_t cache)
     put16(b + 17, (uint16_t)POSE_MAX_CDEG);
     b[19] = DOCK_FACES;
     put16(b + 20, g_ee.boot_count);
-    if (cache) reply(T_HELLO, b, 22); /* 22 bytes as the golden vectors (SPEC 4.2 says 21) */
+    if (cache) reply(T_HELLO, b, 22); /* 22 bytes, SPEC 4.2 */
     else send_frame(T_HELLO, seq, b, 22);
 }
 
@@ -149,12 +155,14 @@ static void service(void)
     while ((n = link_poll(rx_raw)) != 0) handle(n, 1);
 }
 
+/* Wait for the servos. serve: 0 = the link waits (MOVE, a plain ABORT's park); 1 = serve it and return
+ * at an ABORT (a sweep's slew); 2 = serve it to the end (the park after an aborted sweep). */
 static void wait_motion(uint8_t serve)
 {
     while (servo_moving()) {
         if (serve) {
             service();
-            if (sw.abort) return;
+            if (sw.aborts && serve == 1) return;
         }
         idle();
     }
@@ -166,7 +174,7 @@ static void wait_ms(uint16_t ms, uint8_t serve)
     while ((uint32_t)(clock_ms() - t0) < ms) {
         if (serve) {
             service();
-            if (sw.abort) return;
+            if (sw.aborts) return;
         }
         idle();
     }
@@ -232,51 +240,64 @@ static void do_sweep(const uint8_t *b, uint16_t seq)
     uint16_t settle = get16(b + 11), first = get16(b + 13);
     int32_t span = (int32_t)stop - start;
 
-    if (axis > 1) { send_error(E_BAD_ARGUMENT, 0); return; }
-    if (face >= DOCK_FACES) { send_error(E_BAD_ARGUMENT, 1); return; }
-    if (step == 0 || (span > 0 && step < 0) || (span < 0 && step > 0)) { send_error(E_BAD_ARGUMENT, 2); return; }
-    if (samples == 0 || samples > MAX_SWEEP_SAMPLES) { send_error(E_BAD_ARGUMENT, 6); return; }
+    /* argument errors are replies to an executed request: cached (SPEC 2.3), as everywhere else */
+    if (axis > 1) { reply_error(E_BAD_ARGUMENT, 0); return; }
+    if (face >= DOCK_FACES) { reply_error(E_BAD_ARGUMENT, 1); return; }
+    if (step == 0 || (span > 0 && step < 0) || (span < 0 && step > 0)) { reply_error(E_BAD_ARGUMENT, 2); return; }
+    if (samples == 0 || samples > MAX_SWEEP_SAMPLES) { reply_error(E_BAD_ARGUMENT, 6); return; }
     uint16_t points = (uint16_t)(span / step + 1);
     int16_t last = (int16_t)(start + (int32_t)(points - 1) * step);
-    if (!in_limits(start) || !in_limits(last)) { send_error(E_OUT_OF_RANGE, axis); return; }
-    if (!in_limits(other)) { send_error(E_OUT_OF_RANGE, (int16_t)(1 - axis)); return; }
+    if (!in_limits(start) || !in_limits(last)) { reply_error(E_OUT_OF_RANGE, axis); return; }
+    if (!in_limits(other)) { reply_error(E_OUT_OF_RANGE, (int16_t)(1 - axis)); return; }
 
+    /* the SWEEP is now the last executed request: it has no cached reply, and a duplicate of it is
+     * ignored from now on (have_last), during the sweep and after it */
+    cache_len = 0;
+    sw.have_last = 1;
+    sw.last_seq = seq;
+    sw.last_crc = cur_crc;
     sw.running = 1;
-    sw.seq = seq;
-    sw.abort = 0;
+    sw.aborts = 0;
     uint16_t sent = 0;
-    for (uint16_t i = 0; i < points && !sw.abort; i++) {
+    for (uint16_t i = 0; i < points && !sw.aborts; i++) {
         int16_t pose = (int16_t)(start + (int32_t)i * step);
         if (axis == AXIS_YAW) servo_set_target(pose, other);
         else servo_set_target(other, pose);
         wait_motion(1);
-        if (sw.abort) break;
+        if (sw.aborts) break;
         wait_ms(settle, 1);
-        if (sw.abort) break;
+        if (sw.aborts) break;
         uint8_t *p = body;
         put16(p, (uint16_t)(first + i));
         put16(p + 2, (uint16_t)servo_reported(AXIS_YAW));
         put16(p + 4, (uint16_t)servo_reported(AXIS_PITCH));
         p[6] = face;
         put32(p + 7, clock_ms());
-        for (uint8_t s = 0; s < samples; s++) {
+        for (uint8_t s = 0; s < samples && !sw.aborts; s++) {
             put16(p + 11 + 2 * s, adc_sample(face, cfg_avg));
-            service(); /* an ABORT here lets this point finish */
+            service(); /* an ABORT here drops this point: no SAMPLE after an ABORT (SPEC 4.3) */
         }
+        if (sw.aborts) break;
         send_frame(T_SAMPLE, seq, p, (uint8_t)(11 + 2 * samples));
         sent++;
     }
     put16(body, points);
     put16(body + 2, sent);
-    body[4] = sw.abort ? SWEEP_ABORTED : SWEEP_COMPLETE;
+    body[4] = sent < points ? SWEEP_ABORTED : SWEEP_COMPLETE;
     send_frame(T_DONE, seq, body, 5);
-    sw.running = 0;
-    if (sw.abort) {
-        sw.abort = 0;
-        cur_type = T_ABORT;
-        cur_seq = sw.abort_seq;
-        park_and_ack();
+    if (sw.aborts) {
+        /* still busy while parking: the link is served, a duplicate ABORT is ignored (its ACK follows) */
+        servo_set_target(0, 0);
+        wait_motion(2);
+        for (uint8_t k = 0; k < sw.aborts; k++) {
+            cur_type = T_ABORT;
+            cur_seq = sw.abort_seq[k];
+            cur_crc = sw.abort_crc[k];
+            reply_ack(T_ABORT);
+        }
+        sw.aborts = 0;
     }
+    sw.running = 0;
 }
 
 static void do_status(void)
@@ -390,12 +411,15 @@ static int8_t request_len(uint8_t t)
     case T_STATUS_REQ: return 0;
     case T_CONFIG_GET: return 1;
     case T_CONFIG_SET: return 5;
+    case T_CAPS_REQ: return 0;
     case T_EIM: return 24;
     case T_BAYES_RESET: return 0;
     case T_BAYES_MODEL: return BAYES_MODEL_LEN;
     case T_BAYES_UPDATE: return 6;
     case T_BAYES_GET: return 1;
+#ifdef SERES_TEST_HOOKS
     case T_STALL: return 0;
+#endif
     default: return (t >= 0x10 && t <= 0x1F) ? -2 : -1;
     }
 }
@@ -421,23 +445,23 @@ static void handle(uint8_t n, uint8_t busy)
     if (blen != (uint8_t)want) { send_error(E_BAD_LENGTH, want); return; }
 
     if (type == T_SWEEP) {
-        if (sw.running) {
-            if (seq != sw.seq) send_error(E_BUSY, 0); /* the running sweep's own seq: ignored */
-            return;
-        }
+        if (sw.have_last && seq == sw.last_seq && cur_crc == sw.last_crc) return; /* duplicate: ignored */
     } else if (cache_len && type == cache_type && seq == cache_seq && cur_crc == cache_crc) {
         link_send_raw(cache_raw, cache_len); /* duplicate: re-send, do not execute again */
         return;
     }
     if (busy) {
         if (type == T_ABORT) {
-            if (!sw.abort) {
-                sw.abort = 1;
-                sw.abort_seq = seq;
+            for (uint8_t k = 0; k < sw.aborts; k++)
+                if (sw.abort_seq[k] == seq && sw.abort_crc[k] == cur_crc) return; /* duplicate: ACK follows */
+            if (sw.aborts < MAX_ABORTS) {
+                sw.abort_seq[sw.aborts] = seq;
+                sw.abort_crc[sw.aborts] = cur_crc;
+                sw.aborts++;
             }
             return; /* DONE, park and ACK follow from the sweep loop */
         }
-        if (type != T_HELLO_REQ && type != T_PING && type != T_STATUS_REQ) {
+        if (type != T_HELLO_REQ && type != T_PING && type != T_STATUS_REQ && type != T_CAPS_REQ) {
             send_error(E_BUSY, 0);
             return;
         }
@@ -468,6 +492,11 @@ static void handle(uint8_t n, uint8_t busy)
         else reply_config(b[0]);
         break;
     case T_CONFIG_SET: do_config_set(b); break;
+    case T_CAPS_REQ:
+        put32(body, CAPS_TYPES_LO);
+        put32(body + 4, 0);
+        reply(T_CAPS, body, 8);
+        break;
     case T_EIM: do_eim(b); break;
     case T_BAYES_RESET:
         bayes_reset();
@@ -486,12 +515,14 @@ static void handle(uint8_t n, uint8_t busy)
         bayes_get_row(b[0], body + 1);
         reply(T_BAYES_ROW, body, 1 + 2 * BAYES_N);
         break;
+#ifdef SERES_TEST_HOOKS
     case T_STALL:
-        /* test hook: acknowledge, then stall the main loop so the watchdog resets the module */
+        /* test hook (test image only): acknowledge, then stall the main loop so the watchdog resets the module */
         reply_ack(T_STALL);
         cli();
         for (;;) {
         }
+#endif
     }
 }
 
