@@ -32,12 +32,12 @@ def _date(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, description="Browse the run catalog (records of procedures, sweeps, "
+    ap = argparse.ArgumentParser(prog=PROG, allow_abbrev=False, description="Browse the run catalog (records of procedures, sweeps, "
                                  "calibrations and trials).", epilog="Exit codes: 0 ok, 2 error.")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="list|show|compare|export|reindex")
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
-        sp = sub.add_parser(name, help=help_, description=help_)
+        sp = sub.add_parser(name, help=help_, description=help_, allow_abbrev=False)
         sp.add_argument("--data-dir", help="data directory (default $SERES_DATA, else ./seres-hil-data)")
         sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         return sp

@@ -83,13 +83,13 @@ def _common(sp: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog=PROG, description="The bench session as one procedure: link check, yaw/pitch/raster sweeps, fit, "
+        prog=PROG, allow_abbrev=False, description="The bench session as one procedure: link check, yaw/pitch/raster sweeps, fit, "
         "model checks, verification trials with the beacon placed by the operator, and a test record.",
         epilog="Example: seres-hil procedure run --port 'mock://?preset=bench&seed=1&time_scale=0' --yes "
         "--operator ada --station s1. Exit codes: 0 PASS or MARGINAL, 1 FAIL or paused, 2 error. "
         "See docs/PROCEDURE.md.")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="run|resume|limits")
-    r = sub.add_parser("run", help="run the whole procedure", description="Run the whole procedure.")
+    r = sub.add_parser("run", allow_abbrev=False, help="run the whole procedure", description="Run the whole procedure.")
     _common(r)
     r.add_argument("--limits", metavar="FILE", help="TOML limits overriding the defaults (see `procedure limits`)")
     r.add_argument("--operator", default=os.environ.get("USER", ""), help="your name, for the record")
@@ -100,12 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, default=8, help="ADC samples per sweep point, 1..24 (default 8)")
     r.add_argument("--settle-ms", type=int, default=20, help="settle time per sweep point, ms (default 20)")
     r.add_argument("--distance", type=positive_float, default=30.0, help="beacon distance, cm (default 30)")
-    s = sub.add_parser("resume", help="continue a paused or failed run from its first unfinished phase",
+    s = sub.add_parser("resume", allow_abbrev=False, help="continue a paused or failed run from its first unfinished phase",
                        description="Continue a paused or failed run from its first unfinished phase.")
     s.add_argument("record", metavar="RECORD", help="the run's record file, or its run id")
     _common(s)
     s.add_argument("--limits", metavar="FILE", help="judge by these limits instead of the record's")
-    li = sub.add_parser("limits", help="print the limits in force as a file --limits accepts",
+    li = sub.add_parser("limits", allow_abbrev=False, help="print the limits in force as a file --limits accepts",
                         description="Print the default limits (or FILE merged over them) as TOML.")
     li.add_argument("--limits", metavar="FILE", help="a partial limits file to merge over the defaults")
     li.add_argument("--json", action="store_true", help="print them as JSON")
