@@ -161,6 +161,56 @@ def record_standalone(kind: str, *, files: Iterable[tuple[str | Path, str]] = ()
         return None
 
 
+def record_calibration(result: Any, sweeps: list[Any], output: str | Path, report: str | Path | None,
+                       operator: str | None) -> Path | None:
+    """``seres-hil calibrate``'s record: the sweep files read, the model and report written, and the fit's
+    and model's measurements judged by the default limits."""
+    from .limits import load_limits, worst
+    from .procedure.phases import calibration_record_measurements
+
+    ms = [m.to_dict() for m in calibration_record_measurements(result, load_limits())]
+    first = sweeps[0].start if sweeps else {}
+    prov = first.get("provenance") or {}
+    ident = _Ident(first.get("module_id"), prov.get("firmware"), prov.get("schema_hash"), prov.get("protocol_version"))
+    files = [(s.path, f"sweep-{s.axis}") for s in sweeps] + [(output, "model")] + ([(report, "report")] if report else [])
+    return record_standalone("calibration", files=files, identity=ident, port=prov.get("port"),
+                             operator=operator or "", model=output, measurements=ms,
+                             outcome=worst(m["outcome"] for m in ms))
+
+
+class _Ident:
+    """A module identity as a sweep file's start record gives it (schema hash already a 0x string)."""
+
+    def __init__(self, module_id: Any, firmware: Any, schema_hash: Any, protocol_version: Any):
+        self.module_id, self.firmware, self.protocol_version = module_id, firmware, protocol_version
+        self._hash = schema_hash
+
+    @property
+    def schema_hash(self) -> int:
+        try:
+            return int(str(self._hash), 0)
+        except ValueError:
+            return 0
+
+
+def record_trial(out: dict, limits: Any, *, log: Path | None, identity: Any, port: str | None,
+                 model: str | Path, operator: str = "") -> Path | None:
+    """``seres-hil trial``'s record: per method the error in cells judged by ``limits`` (when the truth
+    was given); the outcome is the best method's verdict, as the exit code has it."""
+    from .limits import FAIL, PASS, MARGINAL
+
+    ms = []
+    for name, d in (out.get("methods") or {}).items():
+        if "verdict" in d:
+            ms.append(limits.measure(f"{name}_error_cells", d.get("error_cells"), limit="verification_error_cells",
+                                     phase="trial").to_dict())
+    verdicts = [m["outcome"] for m in ms]
+    outcome = next((v for v in (PASS, MARGINAL, FAIL) if v in verdicts), None)
+    return record_standalone("trial", files=[(log, "trials")] if log else [], identity=identity, port=port,
+                             operator=operator or os.environ.get("USER", ""), model=model, measurements=ms,
+                             outcome=outcome, extra={"truth_deg": out.get("truth_deg")})
+
+
 def csv_header(meta: dict[str, Any]) -> str:
     """A CSV's metadata header: ``# key: value`` lines (pandas skips them with ``comment="#"``).
 
@@ -182,6 +232,6 @@ def sweep_csv_meta(src: str | Path, start: dict[str, Any]) -> dict[str, Any]:
             "units": "angles deg, counts 10-bit ADC, host_time s (Unix), device_time_ms ms"}
 
 
-__all__ = ["KIND", "csv_header", "sweep_csv_meta", "SCHEMA", "RecordError", "data_dir", "file_entry", "finish", "module_info", "new_id",
+__all__ = ["KIND", "csv_header", "record_calibration", "record_trial", "sweep_csv_meta", "SCHEMA", "RecordError", "data_dir", "file_entry", "finish", "module_info", "new_id",
            "new_record", "now_iso", "read_record", "record_path", "record_standalone", "sha256_file",
            "write_record"]

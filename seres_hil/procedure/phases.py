@@ -197,10 +197,8 @@ def fit(ctx: Context, st: dict) -> None:
     res.model.save(path)
     ctx.record["model"] = {"path": str(path), "sha256": sha256_file(path)}
     ctx.add_file(path, "model")
+    ctx.add(fit_rms_over_sigma(res, ctx.limits, st["name"]))
     per_axis = {ax: math.sqrt(af.fit_dict()["chi2_per_dof"]) for ax, af in res.axes.items()}
-    worst_ax = max(per_axis, key=per_axis.get)  # type: ignore[arg-type]
-    ctx.add(ctx.limits.measure("fit_rms_over_sigma", per_axis[worst_ax], phase=st["name"],
-                               note=f"worst axis {worst_ax}"))
     st["outputs"] = {"model": str(path), "axes": {ax: {"model": af.chosen, "rms_counts": af.best.rms_counts,
                                                        "rms_over_sigma": per_axis[ax]} for ax, af in res.axes.items()},
                      "fit_s": round(res.stats["fit_s"], 3)}
@@ -219,6 +217,29 @@ def _heldout_ratio(yaw: Any, pitch: Any) -> float:
     return float(max(ratios))
 
 
+def model_measurements(model: Any, brightest_counts: float, lim: Limits, phase: str) -> list[Measurement]:
+    """What a fitted model says of the module: out-of-range widths (deg), noise floor, saturation margin
+    (ADC full scale - ``brightest_counts``, the brightest point mean seen) and peak brightness (counts)."""
+    wy, wp = model.out_of_range_deg
+    return [lim.measure("oor_width_yaw_deg", wy, phase=phase), lim.measure("oor_width_pitch_deg", wp, phase=phase),
+            lim.measure("noise_floor_sigma_counts", model.noise.s0_counts, phase=phase),
+            lim.measure("saturation_margin_counts", model.adc_max - brightest_counts, phase=phase),
+            lim.measure("peak_brightness_counts", min(model.yaw.peak_signal, model.pitch.peak_signal), phase=phase)]
+
+
+def fit_rms_over_sigma(result: Any, lim: Limits, phase: str) -> Measurement:
+    """``fit_rms_over_sigma`` of a ``calibration.CalibrationResult``: the worst axis's sqrt(χ²/dof)."""
+    per_axis = {ax: math.sqrt(af.fit_dict()["chi2_per_dof"]) for ax, af in result.axes.items()}
+    worst_ax = max(per_axis, key=per_axis.get)  # type: ignore[arg-type]
+    return lim.measure("fit_rms_over_sigma", per_axis[worst_ax], phase=phase, note=f"worst axis {worst_ax}")
+
+
+def calibration_record_measurements(result: Any, lim: Limits) -> list[Measurement]:
+    """The measurements ``seres-hil calibrate`` records: the fit's and the model's (not the held-out ones)."""
+    brightest = max(float(np.max(p.mean)) for p in result.points.values())
+    return [fit_rms_over_sigma(result, lim, "calibrate"), *model_measurements(result.model, brightest, lim, "calibrate")]
+
+
 def model_checks(ctx: Context, st: dict) -> None:
     """Held-out accuracy, widths, noise floor, saturation margin, peak brightness, oblique leftover."""
     from calibration import load_model, oblique_mask
@@ -234,13 +255,9 @@ def model_checks(ctx: Context, st: dict) -> None:
     if "raster" in sw:
         cv = ctx.add(lim.measure("raster_cv_rms_counts", model.meta.get("stats", {}).get("raster_cv_rms_counts"),
                                  phase=ph))
-    wy, wp = model.out_of_range_deg
-    ctx.add(lim.measure("oor_width_yaw_deg", wy, phase=ph))
-    ctx.add(lim.measure("oor_width_pitch_deg", wp, phase=ph))
-    ctx.add(lim.measure("noise_floor_sigma_counts", model.noise.s0_counts, phase=ph))
     brightest = max(float(np.max(s.points.mean)) for s in sw.values())
-    ctx.add(lim.measure("saturation_margin_counts", model.adc_max - brightest, phase=ph))
-    ctx.add(lim.measure("peak_brightness_counts", min(model.yaw.peak_signal, model.pitch.peak_signal), phase=ph))
+    for m in model_measurements(model, brightest, lim, ph):
+        ctx.add(m)
     if "raster" in sw:
         r = sw["raster"].points
         mask = oblique_mask(r.dyaw, r.dpitch)
