@@ -232,6 +232,9 @@ def _calibrate(a: argparse.Namespace) -> dict:
         with atomic_path(a.report) as tmp:
             make_report(res, tmp, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
                     f"{provenance['distance_cm']} cm, {provenance['date']}")
+    from .records import record_calibration
+
+    record_calibration(res, sweeps + holdouts, a.output, a.report, provenance.get("operator"))
     summary = res.summary_dict()
     summary["holdout"] = hold
     out = {"ok": True, "output": str(a.output), "report": a.report, **summary,

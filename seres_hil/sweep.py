@@ -177,6 +177,10 @@ def _run(a: argparse.Namespace) -> int:
             finally:
                 signal.signal(signal.SIGTERM, old)
         counters = mod.counters.to_dict()
+    from .records import record_standalone  # the run's test record, in the data directory's catalog
+
+    record_standalone("sweep", files=[(out_path, f"sweep-{plan.axis}")], identity=ident, port=a.port,
+                      operator=setup.operator, status=status, extra={"points": len(runner.done_indices)})
     if a.csv:
         export_csv(out_path, csv_path_for(out_path))
         wrote(csv_path_for(out_path))

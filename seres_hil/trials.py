@@ -209,6 +209,8 @@ def trial_parser() -> argparse.ArgumentParser:
                     help="EIM out-of-range semi-axes, degrees (paper: 45,36 or 50,50; default: the model's)")
     ap.add_argument("--name", default="", help="trial name for the log and tables (e.g. B-a)")
     ap.add_argument("--log", help="append the trial to this JSON Lines trials log")
+    ap.add_argument("--limits", metavar="FILE", help="TOML limits for the verdict: verification_error_cells "
+                    "(default PASS <= 1 cell, MARGINAL <= 2; see seres-hil procedure limits)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
 
@@ -239,6 +241,9 @@ def _trial(a: argparse.Namespace) -> int:
     if a.sigma_deg is not None and not a.sigma_deg > 0:
         raise ValueError(f"--sigma-deg {a.sigma_deg} must be a positive number of degrees")
     methods = expand_methods(a.method)
+    from .limits import load_limits
+
+    limits = load_limits(a.limits)  # a bad file is refused before anything moves
     model = load_model(a.model)
     grid = Grid()
     if a.truth is not None:
@@ -260,6 +265,9 @@ def _trial(a: argparse.Namespace) -> int:
                            "readings": readings.to_dict(),
                            "methods": {n: summarize(n, r, grid, a.truth) for n, r in results.items()}}
     out["truth_cell"] = [int(v) for v in out["truth_cell"]] if out["truth_cell"] else None
+    for d in out["methods"].values():  # the verdict by the limits in force (--limits, else the defaults)
+        if "verdict" in d:
+            d["verdict"] = limits.trial_verdict(d["error_cells"])
     if log is not None:  # opened only now: a port that fails leaves no half-made log behind
         rec = {"record": "trial", "name": a.name, "host_time": round(time.time(), 3), "port": a.port,
                "model": str(a.model),
@@ -274,6 +282,9 @@ def _trial(a: argparse.Namespace) -> int:
             writer.write(rec)
         finally:
             writer.close()
+    from .records import record_trial
+
+    record_trial(out, limits, log=log, identity=ident, port=a.port, model=a.model)
     if a.json:
         print(json.dumps(out))
     else:

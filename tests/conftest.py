@@ -18,6 +18,12 @@ import protocol as p
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _records_outside_the_repo(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Commands write test records to $SERES_DATA (else ./seres-hil-data): keep the tests' out of the tree."""
+    os.environ["SERES_DATA"] = str(tmp_path_factory.mktemp("seres-data"))
+
+
 class MockProcess:
     """``python -m mock_device ARGS`` in a subprocess; ``.port`` is the first line it printed."""
 
