@@ -91,3 +91,35 @@ def test_append_keeps_a_complete_last_record_without_newline(tmp_path):
     with RecordWriter(p, append=True) as w:
         w.write({"record": "point", "index": 1})
     assert [r.get("index") for r in read_records(p)] == [None, 0, 1]
+
+
+def test_deeply_nested_line_is_one_error(tmp_path):
+    p = tmp_path / "a.jsonl"
+    p.write_text(json.dumps(START) + "\n" + '{"record": "point", "x": ' + "[" * 50_000 + "]" * 50_000 + "}\n")
+    with pytest.raises(DataFileError, match=r"a.jsonl:2: JSON nested too deeply"):
+        read_file(p)
+
+
+def test_other_kinds_of_file_are_named(tmp_path):
+    model = tmp_path / "m.json"
+    model.write_text(json.dumps({"kind": "seres-hil.calibration", "schema_version": 1, "axes": {}}, indent=1))
+    with pytest.raises(DataFileError, match="is a calibration file"):
+        read_file(model)
+    png = tmp_path / "r.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe")
+    with pytest.raises(DataFileError, match="is a PNG image"):
+        read_file(png)
+
+
+def test_damaged_last_line_hint_only_for_the_last_line(tmp_path):
+    p = tmp_path / "a.jsonl"
+    write(p, [START, {"record": "point", "index": 0}])
+    with open(p, "a") as fh:
+        fh.write("{oops\n")
+    with pytest.raises(DataFileError, match=r":3: invalid JSON .*delete line 3 \(sed -i '3d'"):
+        read_file(p, tolerate_partial=True)
+    with open(p, "a") as fh:
+        fh.write(json.dumps({"record": "stop"}) + "\n")
+    with pytest.raises(DataFileError) as e:
+        read_file(p)
+    assert ":3: invalid JSON" in str(e.value) and "sed -i" not in str(e.value)  # a middle line: no blind advice

@@ -100,3 +100,48 @@ def test_trials_log_hand_edited_wrong_type(tmp_path):
     log = tmp_path / "trials.jsonl"
     log.write_text('{"record": "start", "kind": "trials", "schema": 1}\n{"record": "trial", "methods": "eim"}\n')
     one_line_error(cli("trials", "table", str(log)), f"{log}:2", "methods")
+
+
+# --- issue 16 part 5: say what is wrong first --------------------------------------------------------------
+def test_truncated_sweep_says_incomplete_first(sweeps, tmp_path):
+    lines = (sweeps / "yaw.jsonl").read_text().splitlines()
+    n = json.loads(lines[0])["n_points"]
+    short = tmp_path / "short.jsonl"
+    short.write_text("\n".join(lines[:4]) + "\n")  # start + 3 points, no stop record: too few to fit
+    r = cli("calibrate", str(short), str(sweeps / "pitch.jsonl"), "-o", str(tmp_path / "m.json"))
+    one_line_error(r, f"{short}: incomplete: 3/{n} points, no stop record; then the fit")
+    assert r.stderr.startswith(f"seres-hil calibrate: {short}: incomplete")
+    half = tmp_path / "half.jsonl"
+    half.write_text("\n".join(lines[:12]) + "\n")  # enough to fit: a warning, first thing on stderr
+    r = cli("calibrate", str(half), str(sweeps / "pitch.jsonl"), "-o", str(tmp_path / "m.json"))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines()[0] == f"warning: {half}: incomplete: 11/{n} points, no stop record; using the points it has"
+
+
+def test_a_model_or_image_passed_as_a_sweep_is_named(sweeps, tmp_path):
+    model, png = tmp_path / "model.json", tmp_path / "r.png"
+    assert cli("calibrate", str(sweeps / "yaw.jsonl"), str(sweeps / "pitch.jsonl"), "-o", str(model), "--report",
+               str(png)).returncode == 0
+    one_line_error(cli("calibrate", str(model), str(sweeps / "pitch.jsonl"), "-o", str(tmp_path / "m2.json")),
+                   f"{model}: is a calibration file", "not a JSON Lines data file")
+    one_line_error(cli("export", str(png), "-o", "-"), f"{png}: is a PNG image")
+    csv = tmp_path / "yaw.csv"
+    assert cli("export", str(sweeps / "yaw.jsonl"), "-o", str(csv)).returncode == 0
+    one_line_error(cli("calibrate", str(csv), str(sweeps / "pitch.jsonl"), "-o", str(tmp_path / "m3.json")),
+                   f"{csv}: is a CSV")
+
+
+def test_corrupt_last_line_resume_says_how_to_recover(tmp_path):
+    out = tmp_path / "yaw.jsonl"
+    port = "mock://?preset=ideal&seed=1&time_scale=0"
+    r = cli("sweep", "--port", port, "--axis", "yaw", "--step", "5", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    lines = out.read_text().splitlines()
+    out.write_text("\n".join(lines[:8] + ['{"record": "point", "index": 7, "samp\x00\x00\x00']) + "\n")  # torn, then a newline
+    r = cli("sweep", "--port", port, "--resume", str(out), "--no-progress")
+    one_line_error(r, f"{out}:9", "invalid JSON", f"sed -i '9d' {out}", "--resume")
+    subprocess.run(["sed", "-i", "9d", str(out)], check=True)  # what the hint says
+    r = cli("sweep", "--port", port, "--resume", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    recs = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [x["index"] for x in recs if x["record"] == "point"] == list(range(21)) and recs[-1]["status"] == "complete"
