@@ -57,7 +57,7 @@ def main() -> int:
         run("sweep", "--port", f"{base}&seed={a.seed}", "--axis", axis, "--out", str(f), "--distance",
             str(a.distance), "--no-progress")
     model = out / "model.json"
-    run("calibrate", str(out / "yaw.jsonl"), str(out / "pitch.jsonl"), "-o", str(model))
+    run("calibrate", str(out / "yaw.jsonl"), str(out / "pitch.jsonl"), "-o", str(model), "--force")  # a re-run replaces it
     log = out / "trials.jsonl"
     log.unlink(missing_ok=True)
     seed = a.seed + 100
