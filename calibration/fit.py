@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 
 from .curves import FAMILIES, AxisCurve, get_family
 from .model import ADC_MAX, SensorModel
+from .model_error import fit_model_error
 from .noise import NoiseModel, fit_noise, shrunk_sigma
 from .points import PointSet, mean_sigma
 from .raster import ResponseMap, checkerboard_errors
@@ -316,6 +317,14 @@ def calibrate(
         stats["raster_1d_max_abs_counts"] = float(np.max(np.abs(resid)))
         stats["raster_cv_rms_counts"] = _checkerboard_cv(raster, resid)
         model = SensorModel(yc, pc, noise, floor_counts, rmap, adc_max, meta)
+        held_out = raster
+        errors = checkerboard_errors(raster.dyaw, raster.dpitch, resid)
+    else:
+        held_out = PointSet.concat([yaw, pitch])
+        errors = held_out.mean - model.brightness(held_out.dyaw, held_out.dpitch)
+    merr = fit_model_error(held_out.mean, held_out.n, errors, model.sigma(held_out.mean), noise.floor_counts)
+    model = SensorModel(yc, pc, noise, floor_counts, model.raster, adc_max, meta, merr)
+    stats["model_error_max_counts"] = float(max(merr.sd_counts))
     stats["fit_s"] = time.perf_counter() - t0
     pts = dict(sets)
     if raster is not None:

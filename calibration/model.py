@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .curves import AxisCurve
+from .model_error import ModelError
 from .noise import NoiseModel
 from .raster import ResponseMap
 
@@ -65,6 +66,8 @@ class SensorModel:
         raster: ResponseMap | None = None,
         adc_max: int = ADC_MAX,
         meta: dict[str, Any] | None = None,
+        model_error: ModelError | None = None,
+        pose_sigma_deg: float | None = None,
     ):
         self.yaw = yaw
         self.pitch = pitch
@@ -73,6 +76,8 @@ class SensorModel:
         self.raster = raster
         self.adc_max = int(adc_max)
         self.meta: dict[str, Any] = dict(meta or {})
+        self.model_error = model_error  # std-dev of the expected brightness itself (None: not fitted)
+        self.pose_sigma_deg = pose_sigma_deg  # pose uncertainty, degrees (None: not calibrated)
         # readings >= this mean offset 0° on both axes
         self.saturation_counts = float(min(yaw.saturation_counts, pitch.saturation_counts))
         if self.saturation_counts <= self.floor_counts:
@@ -108,6 +113,12 @@ class SensorModel:
         """Noise std-dev (counts) of one reading at expected brightness ``counts``."""
         return self.noise.sigma(counts)
 
+    def model_error_sd(self, counts: np.ndarray | float) -> np.ndarray:
+        """Std-dev (counts) of the model's own error at expected brightness ``counts`` (0 if not fitted)."""
+        if self.model_error is None:
+            return np.zeros(np.shape(counts))
+        return self.model_error.sd(counts, self.noise.floor_counts)
+
     def offsets(self, counts: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """EIM semi-axes for readings: (a_deg yaw, b_deg pitch, out_of_range bool mask), same shape as input."""
         c = np.asarray(counts, dtype=float)
@@ -132,7 +143,8 @@ class SensorModel:
 
     def without_raster(self) -> "SensorModel":
         """The same model with the 1D curves only (to compare, or when a raster is not trusted)."""
-        return SensorModel(self.yaw, self.pitch, self.noise, self.floor_counts, None, self.adc_max, self.meta)
+        return SensorModel(self.yaw, self.pitch, self.noise, self.floor_counts, None, self.adc_max, self.meta,
+                           None, self.pose_sigma_deg)
 
     def axis(self, name: str) -> AxisCurve:
         """The ``yaw`` or ``pitch`` curve."""
@@ -169,6 +181,8 @@ class SensorModel:
             "axes": axes,
             "noise": self.noise.to_dict(),
             "raster": self.raster.to_dict() if self.raster is not None else None,
+            "model_error": self.model_error.to_dict() if self.model_error is not None else None,
+            "pose_sigma_deg": self.pose_sigma_deg,
         }
         for key, val in self.meta.items():
             if key != "axes":
@@ -208,6 +222,14 @@ class SensorModel:
             adc_max = int(doc.get("adc_max", ADC_MAX))
             field = "raster"
             raster = ResponseMap.from_dict(doc["raster"]) if doc.get("raster") else None
+            field = "model_error"
+            merr = ModelError.from_dict(doc["model_error"]) if doc.get("model_error") else None
+            field = "pose_sigma_deg"
+            psig = doc.get("pose_sigma_deg")
+            if psig is not None:
+                psig = float(psig)
+                if not (math.isfinite(psig) and psig >= 0):
+                    raise ValueError("must be a finite number >= 0 degrees")
         except KeyError as e:
             raise CalibrationFileError(source, f"missing or unknown entry in field {field}: {e.args[0]}") from None
         except (TypeError, ValueError) as e:
@@ -223,7 +245,7 @@ class SensorModel:
             a: {k: v for k, v in doc["axes"][a].items() if k in ("fit", "candidates")} for a in ("yaw", "pitch")
         }
         try:
-            return cls(yaw, pitch, noise, floor, raster, adc_max, meta)
+            return cls(yaw, pitch, noise, floor, raster, adc_max, meta, merr, psig)
         except ValueError as e:
             raise CalibrationFileError(source, str(e)) from None
 

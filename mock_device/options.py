@@ -23,7 +23,7 @@ class MockOptions:
     """How to build a ``MockModule``. Angles in degrees, distance in cm, ``time_scale`` real s per virtual s."""
 
     preset: str = "bench"
-    source: tuple[float, float] = (0.0, 0.0)
+    source: tuple[float, float] | None = (0.0, 0.0)  # None: no beacon (source=none)
     distance_cm: float = 30.0
     seed: int | None = None
     time_scale: float = 1.0
@@ -50,15 +50,17 @@ def parse_preset(text: str, name: str = "preset") -> str:
     return text
 
 
-def parse_source(text: str, name: str = "source") -> tuple[float, float]:
-    """``"YAW,PITCH"`` in degrees -> (yaw, pitch)."""
+def parse_source(text: str, name: str = "source") -> tuple[float, float] | None:
+    """``"YAW,PITCH"`` in degrees -> (yaw, pitch); ``"none"`` -> None (no beacon in the scene)."""
+    if text.strip().lower() == "none":
+        return None
     parts = text.split(",")
     try:
         if len(parts) != 2:
             raise ValueError
         yaw, pitch = float(parts[0]), float(parts[1])
     except ValueError:
-        raise OptionError(f"{name}: expected YAW,PITCH in degrees, got {text!r}") from None
+        raise OptionError(f"{name}: expected YAW,PITCH in degrees or none, got {text!r}") from None
     if not (math.isfinite(yaw) and math.isfinite(pitch)):
         raise OptionError(f"{name}: angles must be finite, got {text!r}")
     return yaw, pitch

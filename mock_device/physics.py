@@ -70,6 +70,7 @@ class LightPhysics:
     noise_shot: float = 0.0  # counts of variance per count of signal
     anomalies: tuple[Anomaly, ...] = ()
     table: "ResponseTable | None" = field(default=None, compare=False)
+    beacon_present: bool = True  # False (``source=none``): no beacon anywhere, the detector sees ambient light only
 
     # -- response ---------------------------------------------------------------------------------------
     def scale(self) -> float:
@@ -80,6 +81,8 @@ class LightPhysics:
         """Noise-free brightness (fraction of full scale) at detector-frame offsets (degrees)."""
         dy = np.asarray(dyaw, dtype=float)
         dp = np.asarray(dpitch, dtype=float)
+        if not self.beacon_present:
+            return np.zeros(np.broadcast(dy, dp).shape)
         if self.shape == "table":
             assert self.table is not None
             f = self.table(dy, dp)
@@ -234,11 +237,13 @@ PRESETS: dict[str, dict] = {
 
 def from_preset(
     preset: str = "bench",
-    source: tuple[float, float] = (0.0, 0.0),
+    source: tuple[float, float] | None = (0.0, 0.0),
     distance_cm: float = 30.0,
     response_table: str | Path | None = None,
 ) -> LightPhysics:
     """Build the physics of a preset (``ideal`` | ``bench``), optionally with a measured response table.
+
+    ``source=None`` builds a scene with no beacon at all (``mock://?source=none``).
 
     With a table, the table replaces the response shape and the preset keeps its noise and ambient light.
     """
@@ -249,4 +254,6 @@ def from_preset(
     kw = dict(PRESETS[preset])
     if response_table is not None:
         kw.update(shape="table", table=ResponseTable(response_table), anomalies=())
+    if source is None:
+        return LightPhysics(distance_cm=distance_cm, beacon_present=False, **kw)
     return LightPhysics(source_yaw=float(source[0]), source_pitch=float(source[1]), distance_cm=distance_cm, **kw)

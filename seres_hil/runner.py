@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from calibration.geometry import detector_offsets
 from protocol.messages import ConfigKey
 
 from . import __version__
@@ -115,6 +116,7 @@ class SweepRunner:
     def _point_record(self, pt: PlannedPoint, yaw: float, pitch: float, face: int, samples: Iterable[int],
                       device_ms: int) -> dict:
         by, bp = self.setup.beacon
+        dy, dp = detector_offsets(yaw, pitch, by, bp)  # the beacon in the detector's frame (pan/tilt)
         return {
             "record": "point",
             "index": pt.index,
@@ -124,8 +126,8 @@ class SweepRunner:
             "cmd_pitch": pt.cmd_pitch,
             "yaw": yaw,
             "pitch": pitch,
-            "yaw_offset": round(by - yaw, 4),
-            "pitch_offset": round(bp - pitch, 4),
+            "yaw_offset": round(float(dy), 4),
+            "pitch_offset": round(float(dp), 4),
             "face": face,
             "samples": list(samples),
             "host_time": round(time.time(), 4),

@@ -23,6 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .argtypes import add_baud, baud_of, pose, semi_axes
+from .link_options import add_link_options, link_kwargs
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
 from .grid import Grid
@@ -198,9 +199,13 @@ def trial_parser() -> argparse.ArgumentParser:
         "1 the truth was given and every method's verdict is FAIL, 2 usage, port, file or device error.")
     ap.add_argument("--port", default=__import__("os").environ.get("SERES_PORT"), help="device path or URL")
     add_baud(ap)
+    add_link_options(ap)
     ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
     ap.add_argument("--method", default="all", help=f"{', '.join(METHOD_NAMES)}, all, or a comma list")
-    ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)) or a JSON file")
+    ap.add_argument("--plan", default="paper", help="paper (cells (12,12),(5,12),(14,6),(14,14)), a JSON file, or "
+                    "adaptive (poses chosen by expected information gain: the same as seres-hil locate)")
+    ap.add_argument("--max-readings", type=int, default=12, help="--plan adaptive: most readings (default 12)")
+    ap.add_argument("--stop-deg", type=float, default=4.2, help="--plan adaptive: stop at a 90%% region of D² deg²")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per pose, 1..28 (default 8)")
     ap.add_argument("--truth", type=pose,
                     help="beacon direction YAW,PITCH (degrees) as measured on the bench, e.g. --truth -30,25")
@@ -234,6 +239,11 @@ def trial_main(argv: list[str]) -> int:
 def _trial(a: argparse.Namespace) -> int:
     from calibration import load_model
 
+    if a.plan == "adaptive":
+        from .locate import run_locate_cli
+
+        return run_locate_cli(a)
+
     if not a.port:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
     if not 1 <= a.samples <= 28:
@@ -256,7 +266,8 @@ def _trial(a: argparse.Namespace) -> int:
     appending = bool(log and log.exists() and log.stat().st_size)
     if appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
-    with Module(a.port, baudrate=baud_of(a)) as mod:
+    with Module(a.port, baudrate=baud_of(a), **link_kwargs(a),
+                on_notice=lambda line: print(f"seres-hil trial: {line}", file=sys.stderr)) as mod:
         readings = measure(mod, poses, a.samples)
         ident = mod.identity
     results = apply_methods(readings, model, methods, grid, method_options(a))

@@ -68,23 +68,56 @@ def test_ring_sigma_from_model_and_shapes():
                                                    sigma_deg="model"))
 
 
-def test_forward_likelihood_censoring():
+def test_forward_likelihood_shape_spread_and_mean_noise():
     m = LobeModel()
     pose = (0.0, 0.0)
-    oor = forward_likelihood(GRID, pose, 2.0, m)
+    dark = forward_likelihood(GRID, pose, 2.0, m)
     # a dark reading is impossible where the lobe would be bright, likely where it is dark
-    assert oor[12, 12] < 1e-6 and oor[0, 0] > 0.99
+    assert dark[12, 12] < 1e-5 * dark[0, 0]  # only the outlier floor is left there
+    zero = forward_likelihood(GRID, pose, 0.0, m, outlier=0.0)  # every sample at the ADC floor: censored
+    assert zero[0, 0] > 0.05 and zero[12, 12] < 1e-9
     c = m.brightness(8.4, 8.4)
-    sharp = forward_likelihood(GRID, pose, c, m, outlier=0.0, cell_spread=False)
+    sharp = forward_likelihood(GRID, pose, c, m, outlier=0.0, cell_spread=False, pose_sigma_deg=0.0)
     assert tuple(peak_cell(sharp)) in {(14, 14), (10, 14), (14, 10), (10, 10)}
     assert sharp[14, 14] == pytest.approx(sharp[10, 10])  # symmetric lobe: mirror cells equal
     # with the within-cell spread the ring is wider: more cells keep a fair share of the peak
-    lit = forward_likelihood(GRID, pose, c, m, outlier=0.0)
+    lit = forward_likelihood(GRID, pose, c, m, outlier=0.0, pose_sigma_deg=0.0)
     assert lit[14, 14] == pytest.approx(lit[10, 10]) and lit[14, 14] > 0.5 * lit.max()
     assert (lit > 0.1 * lit.max()).sum() > 1.5 * (sharp > 0.1 * sharp.max()).sum()
-    for extra in ({"direction_sigma_deg": 3.0}, {"model_error": 0.2}):  # opt-in widening
-        wider = forward_likelihood(GRID, pose, c, m, outlier=0.0, **extra)
-        assert (wider > 0.1 * wider.max()).sum() > (lit > 0.1 * lit.max()).sum()
+    wider = forward_likelihood(GRID, pose, c, m, outlier=0.0, pose_sigma_deg=3.0)
+    assert (wider > 0.1 * wider.max()).sum() > (lit > 0.1 * lit.max()).sum()
+    # the mean of 8 samples is known sqrt(8) times better than one: a sharper likelihood
+    one = forward_likelihood(GRID, pose, c, m, outlier=0.0, cell_spread=False, pose_sigma_deg=0.0)
+    eight = forward_likelihood(GRID, pose, c, m, samples=8, outlier=0.0, cell_spread=False, pose_sigma_deg=0.0)
+    assert (eight > 0.1 * eight.max()).sum() < (one > 0.1 * one.max()).sum()
+
+
+def test_forward_likelihood_refuses_bad_readings():
+    m = LobeModel()
+    for bad in (float("nan"), -1.0, float("inf")):
+        with pytest.raises(ValueError, match="reading 1 is"):
+            forward_likelihood(GRID, np.zeros((2, 2)), np.array([5.0, bad]), m)
+
+
+def test_likelihoods_use_the_pan_tilt_geometry():
+    """Away from the equator the detector sees a yaw difference shrunk by about cos(pitch): a beacon 20°
+    of yaw away at 45° of pitch is only ~14° off the axis, so the ring of a reading made there passes
+    through it (with flat offsets the ring would miss it by ~6°)."""
+    from calibration.geometry import detector_offsets
+
+    m = LobeModel()
+    fine = Grid.covering(100.0, 1.0)
+    pose = (0.0, 40.0)
+    src = (20.0, 40.0)
+    dy, dp = detector_offsets(pose[0], pose[1], *src)
+    assert 14.0 < float(np.hypot(dy, dp)) < 16.0
+    c = float(m.brightness(dy, dp))
+    for lik in (forward_likelihood(fine, pose, c, m, outlier=0.0, samples=8),
+                ring_likelihood(fine, pose, c, m, sigma_deg=1.0)):
+        iy, ip = fine.deg_to_cell(*src)
+        row = lik[:, ip]  # along yaw at the source's pitch
+        best = int(np.argmax(row[fine.deg_to_cell(0.0, 0.0)[0]:])) + fine.deg_to_cell(0.0, 0.0)[0]
+        assert abs(fine.yaw_centres[best] - src[0]) <= 1.5
 
 
 def test_float32_fine_grid_matches_float64():
@@ -107,8 +140,10 @@ def test_ring_where_exp_underflows_is_the_formula_and_floored_at_eps():
     c = float(m.brightness(10.0, 0.0))  # a ring of 10 x 8 deg
     a, b, _ = m.offsets(c)
     sigma, eps = 0.5, 1e-6
-    yy, pp = np.meshgrid(fine.yaw_centres, fine.pitch_centres, indexing="ij")
-    rho = np.hypot((yy - pose[0]) / a, (pp - pose[1]) / b)
+    from calibration.geometry import detector_offsets
+
+    dy, dp = detector_offsets(pose[0], pose[1], fine.yaw_deg, fine.pitch_deg)
+    rho = np.hypot(dy / a, dp / b)
     sn = sigma / (0.5 * (a + b))
     want = eps + (1 - eps) * np.exp(-0.5 * ((rho - 1) / sn) ** 2)
     for dtype, rtol in ((np.float32, 1e-4), (np.float64, 1e-9)):
@@ -170,7 +205,7 @@ def test_batch_matches_single():
     m = LobeModel(ay=45.0, ap=36.0)
     cells = rng.integers(0, 24, (12, 2))
     counts = np.array([readings(m, tuple(cl)) for cl in cells])
-    counts = np.round(counts + rng.normal(0, 2, counts.shape))
+    counts = np.clip(np.round(counts + rng.normal(0, 2, counts.shape)), 0, None)
     counts[0, 0] = 1.0  # an out-of-range reading
     counts[1, 2] = 1000.0  # a saturated one
     for lik in ("ring", "forward"):
@@ -203,7 +238,7 @@ def test_many_readings_no_underflow():
     c = np.full(200, m.brightness(8.4, 8.4))
     r = bayes(poses, c, m, sigma_deg=1.0)
     assert np.isfinite(r.belief).all() and r.belief.sum() == pytest.approx(1.0)
-    assert r.belief.max() > 0.2
+    assert r.belief.max() > 0.1  # mass on the few ring cells, not spread (uniform would be 1/576)
 
 
 # ---------------------------------------------------------------- belief helpers

@@ -10,6 +10,10 @@ normalized after every reading, and every likelihood map has a positive floor, s
 
 Two observation models:
 
+Both compute a cell's offset from the pose with the pan/tilt geometry (`calibration.geometry`), not as
+the flat difference cell - pose, which is up to 8.8° wrong inside the detection range away from the
+equator.
+
 ``ring`` (the paper's three regimes, `ring_likelihood`), from the reading B at pose (h, k):
     * B >= model.saturation_counts: the source is at offset 0: a Gaussian blob at the pose,
       std-dev `peak_sigma_deg` (default `sigma_deg`);
@@ -46,6 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import log_ndtr
 
+from calibration.geometry import detector_offsets
 from seres_hil.grid import Grid
 from seres_hil.localize.result import GridBatchResult, GridResult
 
@@ -162,14 +167,12 @@ def ring_likelihood(
     sp = np.where(sat, peak_sigma_deg, b)
     # scale folded into the 1-D terms: blob q/2 ; ring rho / (sqrt2 sigma_n) ; valley rho / sigma_n
     fac = np.where(reg == 1, _SQRT_HALF, np.where(reg == 0, _SQRT_HALF / sn, _LOGISTIC / sn))
-    yc = grid.yaw_centres.astype(dtype, copy=False)
-    pc = grid.pitch_centres.astype(dtype, copy=False)
-    X = ((yc - pose[..., :1].astype(dtype)) * (fac / sy)[..., None].astype(dtype)) ** 2
-    Y = ((pc - pose[..., 1:].astype(dtype)) * (fac / sp)[..., None].astype(dtype)) ** 2
+    ex = (...,) + (None, None)
+    dy, dp = detector_offsets(pose[..., 0][ex], pose[..., 1][ex], grid.yaw_deg, grid.pitch_deg)
     if out is None:
         out = np.empty(c.shape + grid.shape, dtype=dtype)
-    out[...] = Y[..., None, :]  # a broadcast copy then an in-place add beats a broadcast add
-    out += X[..., :, None]
+    np.square(dy * (fac / sy)[ex], out=out, casting="unsafe")
+    out += np.square(dp * (fac / sp)[ex]).astype(dtype, copy=False)
     flat_reg = reg.ravel()
     flat_fac = fac.ravel()
     o2 = out.reshape((-1,) + grid.shape)
@@ -211,18 +214,11 @@ def _ring_scalar(grid, h, k, c, model, sigma_deg, peak_sigma, oor_axes, oor_low,
             sn = float(sigma_deg) / max(0.5 * (a + b), 1e-9)
         fac = _SQRT_HALF / sn if reg == 0 else _LOGISTIC / sn
         fy, fp = fac / a, fac / b
-    X = grid.yaw_centres - h
-    X *= fy
-    X *= X
-    Y = grid.pitch_centres - k
-    Y *= fp
-    Y *= Y
+    dy, dp = detector_offsets(h, k, grid.yaw_deg, grid.pitch_deg)
     if out is None:
         out = np.empty(grid.shape, dtype=dtype)
-    # a broadcast copy + an in-place add beats a broadcast add; copying the column and adding the row
-    # (contiguous) beats the other way round
-    out[...] = X.astype(dtype, copy=False)[:, None]
-    out += Y.astype(dtype, copy=False)
+    np.square(dy * fy, out=out, casting="unsafe")
+    out += np.square(dp * fp).astype(dtype, copy=False)
     _regime_inplace(out, reg, fac, dtype, oor_low, eps)
     return out
 
@@ -282,56 +278,38 @@ def forward_likelihood(
     counts: ArrayLike,
     model: Any,
     *,
+    samples: int = 1,
     outlier: float = 1e-3,
     cell_spread: bool = True,
-    direction_sigma_deg: float = 0.0,
-    model_error: float = 0.0,
+    pose_sigma_deg: float | None = None,
 ) -> np.ndarray:
-    """P(B | source in cell) from the forward sensor model, censored at the floor and ADC ceiling.
+    """P(B | source in cell) from the forward sensor model: `seres_hil.localize.reading`'s distribution
+    of a mean of ``samples`` readings (noise sigma / sqrt(n), the model error fitted at calibration,
+    censored at the ADC rails), with the offsets from the pan/tilt geometry.
 
     Args:
-        pose_deg: (..., 2) detector pose, degrees; counts: (...) readings, ADC counts.
+        pose_deg: (..., 2) detector pose, degrees; counts: (...) readings (means of ``samples``), ADC counts.
+        samples: ADC samples averaged into each reading.
         outlier: probability of a reading unrelated to the source (uniform over 0..adc_max).
         cell_spread: the source is anywhere in the cell, not at its centre: add the variance of the
-            expected brightness over the cell (uniform position: (grad_yaw^2 + grad_pitch^2) / 12,
-            gradients per cell step) to the noise variance. Without it, a sharp model evaluated at
+            expected brightness over the cell (uniform position). Without it, a sharp model evaluated at
             cell centres makes the posterior collapse onto the wrong cell when the source is off-centre.
-        direction_sigma_deg: further std-dev of the source direction relative to the detector
-            (servo slop, backlash, pose quantization), degrees, propagated through the same gradient.
-        model_error: relative std-dev of the model's expected counts (calibration mismatch), added
-            in quadrature: (model_error * (mu - floor_counts))^2.
+        pose_sigma_deg: std-dev of the detector's real pointing about the reported pose (servo slop),
+            degrees; default the model's calibrated value, else `reading.DEFAULT_POSE_SIGMA_DEG`.
     Returns:
         (..., n_yaw, n_pitch) likelihood (density per count for in-range readings).
     """
+    from seres_hil.localize.reading import expected_counts, log_likelihood
+    from seres_hil.localize.validate import check_readings
+
     pose = np.asarray(pose_deg, dtype=float)
-    c = np.asarray(counts, dtype=float)
+    c = check_readings(counts)
     if pose.shape[-1] != 2 or pose.shape[:-1] != c.shape:
         raise ValueError(f"pose_deg shape {pose.shape} does not match counts shape {c.shape}")
+    mu, var = expected_counts(model, pose, grid.yaw_deg, grid.pitch_deg, grid.cell_deg, samples,
+                              pose_sigma_deg, cell_spread)
     ex = (...,) + (None, None)
-    dy = grid.yaw_deg - pose[..., 0][ex]
-    dp = grid.pitch_deg - pose[..., 1][ex]
-    mu = np.asarray(model.brightness(dy, dp), dtype=float)
-    var = np.maximum(np.asarray(model.sigma(mu), dtype=float), 1e-6) ** 2
-    if cell_spread or direction_sigma_deg:
-        w = (1.0 / 12.0 if cell_spread else 0.0) + (float(direction_sigma_deg) / grid.cell_deg) ** 2
-        if grid.n_yaw > 1:
-            var = var + w * np.gradient(mu, axis=-2) ** 2
-        if grid.n_pitch > 1:
-            var = var + w * np.gradient(mu, axis=-1) ** 2
-    if model_error:
-        var = var + (float(model_error) * np.maximum(mu - float(model.floor_counts), 0.0)) ** 2
-    sig = np.sqrt(var)
-    cc = c[ex]
-    floor = float(model.floor_counts)
-    top = float(model.adc_max)
-    z = (cc - mu) / sig
-    logl = np.where(cc <= floor, log_ndtr((floor - mu) / sig),
-                    np.where(cc >= top, log_ndtr((mu - top) / sig),
-                             -0.5 * z * z - np.log(sig) - 0.5 * math.log(2 * math.pi)))
-    lik = np.exp(logl)
-    if outlier:
-        lik = (1.0 - outlier) * lik + outlier / (top + 1.0)
-    return lik
+    return np.exp(log_likelihood(c[ex], mu, var, samples, float(model.adc_max), outlier))
 
 
 def likelihood(kind: str, grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,

@@ -1,0 +1,182 @@
+"""Active localization: choose the next pose by expected information gain (pure math, arrays in and out).
+
+The gain of a candidate pose c is the mutual information between the beacon's cell S (or "no beacon in
+view", an explicit hypothesis) and the next reading Y, a mean of n samples (`seres_hil.localize.reading`):
+
+    I(S; Y | c) = H(Y | c) - sum_s P(s) H(Y | s, c)
+
+Fox, Burgard and Thrun's active Markov localization chooses the same pose (least expected posterior
+entropy). Y's distribution under a cell is Gaussian (mean ``mu[c, s]``, variance ``var(mu)``), so
+P(Y | c) is a mixture over the belief's cells. Its entropy has no closed form; we compute it by
+quadrature on reading bins:
+
+* **Bins.** The reading axis is cut into bins half a noise std-dev wide (the std-dev of an n-sample mean
+  at that brightness, model error included), from below the far-field level to above the brightest
+  expected reading, the tails folded into the end bins. The same edges bin the expected readings: each
+  (candidate, cell) pair is stored once as the index of its ``mu``'s bin (a uint16 table). Moving a
+  component by at most a quarter of a std-dev changes the entropies by far less than the gap between
+  the candidates the policy has to tell apart.
+* **Mixture.** For the cells that hold the belief, the weights are summed per (candidate, bin) in one
+  ``bincount``; the reading's distribution is the kernel matrix ``K[y, m] = P(Y in bin y | mu in bin m)``
+  times those weights, and ``H(Y | s)`` is a precomputed entropy per bin.
+* **Pruning.** Only the most probable cells enter, up to ``prune_mass`` of the belief left out and at
+  most ``max_cells`` cells (their weights renormalized); after a few readings almost all the mass is
+  in a few cells.
+* **Not modelled** in the gain: the position blur (cell size, servo slop) the update adds to the
+  variance, and the ADC rails (the readings of the ``bench`` detector stay far from both).
+
+The first choice, from the uniform prior, is the same in every trial: `ActivePolicy.first_choice`
+caches it.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.special import ndtr
+
+from seres_hil.grid import Grid
+from seres_hil.localize.reading import expected_counts, far_field_counts, reading_variance
+
+__all__ = ["candidate_poses", "ActivePolicy", "expected_gain", "fine_grid"]
+
+#: Fine belief grid of the sequential localizer: 1.4° cells, three per paper cell along each axis,
+#: aligned with the paper's 24 x 24 grid (fine cell 3 i + 1 is the centre of paper cell i) and
+#: spanning ±52.5° so that the whole ±50° workspace lies inside.
+FINE_CELL_DEG = 1.4
+
+
+def fine_grid() -> Grid:
+    """75 x 75 cells of 1.4° centred on (0°, 0°): the sequential localizer's belief grid."""
+    return Grid(n_yaw=75, n_pitch=75, cell_deg=FINE_CELL_DEG, centre_yaw=37, centre_pitch=37)
+
+
+def candidate_poses(yaw_limits: tuple[float, float] = (-50.0, 50.0),
+                    pitch_limits: tuple[float, float] = (-50.0, 50.0), step_deg: float = 5.0) -> np.ndarray:
+    """(C, 2) candidate poses (yaw, pitch) degrees: a regular grid over the servo limits (21 x 21 = 441
+    at the default 5° over ±50°)."""
+    def axis(lo: float, hi: float) -> np.ndarray:
+        n = int(np.floor((hi - lo) / step_deg + 1e-9)) + 1
+        return lo + (hi - lo - (n - 1) * step_deg) / 2 + step_deg * np.arange(n)
+    y, p = np.meshgrid(axis(*yaw_limits), axis(*pitch_limits), indexing="ij")
+    return np.stack([y.ravel(), p.ravel()], axis=1)
+
+
+@dataclass
+class ActivePolicy:
+    """Precomputed tables for choosing poses with one model, sample count and candidate set.
+
+    Attributes:
+        model: SensorModel-like (brightness, sigma, floor_counts; optional model_error, pose_sigma_deg).
+        samples: samples per reading (n).
+        candidates: (C, 2) candidate poses, degrees.
+        grid: belief grid (default `fine_grid`).
+        prune_mass: belief mass the gain may leave out.
+        max_cells: most cells the gain looks at.
+    """
+
+    model: Any
+    samples: int = 8
+    candidates: np.ndarray = field(default_factory=candidate_poses)
+    grid: Grid = field(default_factory=fine_grid)
+    prune_mass: float = 1e-3
+    max_cells: int = 1500
+
+    def __post_init__(self) -> None:
+        self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)
+        g = self.grid
+        mu, _ = expected_counts(self.model, self.candidates, g.yaw_deg, g.pitch_deg, g.cell_deg, self.samples)
+        self.mu = mu.reshape(len(self.candidates), -1)  # (C, S) expected counts
+        self.mu_none = far_field_counts(self.model)
+        self.edges, centres = _bin_edges(self.model, self.samples, min(self.mu.min(), self.mu_none),
+                                         max(self.mu.max(), self.mu_none))
+        M = len(centres)
+        self.n_bins = M
+        self.bin_of = np.clip(np.searchsorted(self.edges, self.mu) - 1, 0, M - 1).astype(np.uint16)
+        self.bin_none = int(np.clip(np.searchsorted(self.edges, self.mu_none) - 1, 0, M - 1))
+        sd = np.sqrt(reading_variance(self.model, centres, self.samples))
+        cdf = ndtr((self.edges[None, :] - centres[:, None]) / sd[:, None])  # (M, M+1)
+        cdf[:, 0], cdf[:, -1] = 0.0, 1.0
+        self.kernel = np.ascontiguousarray(np.diff(cdf, axis=1).T)  # K[y, m]
+        self.bin_entropy = _entropy(self.kernel, axis=0)  # H(Y | mu in bin m), nats
+
+    @functools.cached_property
+    def first_choice(self) -> tuple[int, np.ndarray]:
+        """(candidate index, gains) under the uniform prior with the default not-found mass."""
+        from seres_hil.localize.sequential import Belief
+
+        b = Belief(self.grid)
+        gains = expected_gain(self, np.exp(b.log_cells), float(b.p_none))
+        return int(np.argmax(gains)), gains
+
+    def choose(self, belief: ArrayLike, p_none: float, current_pose: ArrayLike | None = None,
+               travel_weight: float = 0.0, slew_deg_per_s: float = 60.0) -> tuple[int, np.ndarray]:
+        """The next pose: (candidate index, gains (C,) in nats).
+
+        Args:
+            belief: (n_yaw, n_pitch) or flat posterior mass of the direction cells (summing to 1 - p_none).
+            p_none: posterior mass of "no beacon in view".
+            current_pose: (yaw, pitch) degrees, for the travel penalty.
+            travel_weight: nats lost per second of servo travel (0: no penalty).
+            slew_deg_per_s: servo speed for the travel time, degrees per second.
+        """
+        gains = expected_gain(self, belief, p_none)
+        score = gains
+        if travel_weight and current_pose is not None:
+            d = np.abs(self.candidates - np.asarray(current_pose, float)[None, :]).max(axis=1)
+            score = gains - travel_weight * d / slew_deg_per_s
+        return int(np.argmax(score)), gains
+
+
+def expected_gain(policy: ActivePolicy, belief: ArrayLike, p_none: float) -> np.ndarray:
+    """Mutual information (nats) between the cell and the next reading, for every candidate (C,)."""
+    b = np.asarray(belief, dtype=float).ravel()
+    C, M = len(policy.candidates), policy.n_bins
+    keep = _significant(b, policy.prune_mass, policy.max_cells)
+    w = b[keep]
+    total = w.sum() + p_none
+    w = w / total
+    pn = p_none / total
+    idx = policy.bin_of[:, keep].astype(np.intp)
+    idx += (np.arange(C) * M)[:, None]
+    W = np.bincount(idx.ravel(), weights=np.broadcast_to(w, idx.shape).ravel(), minlength=C * M)
+    W = W.reshape(C, M)
+    W[:, policy.bin_none] += pn
+    used = np.flatnonzero(W.any(axis=0))
+    Ku = policy.kernel[:, used]
+    rows = np.flatnonzero(Ku.max(axis=1) > 1e-14)
+    P = Ku[rows] @ W[:, used].T  # (G', C) reading distribution per candidate
+    return _entropy(P, axis=0) - W[:, used] @ policy.bin_entropy[used]
+
+
+def _significant(b: np.ndarray, prune_mass: float, max_cells: int) -> np.ndarray:
+    """Indices of the most probable cells holding all but ``prune_mass`` of b (at most max_cells)."""
+    n = len(b)
+    k = min(max_cells, n)
+    top = np.argpartition(-b, k - 1)[:k] if k < n else np.arange(n)
+    top = top[np.argsort(-b[top], kind="stable")]
+    cum = np.cumsum(b[top])
+    need = int(np.searchsorted(cum, (1.0 - prune_mass) * b.sum())) + 1
+    return top[:min(need, k)]
+
+
+def _entropy(p: np.ndarray, axis: int) -> np.ndarray:
+    """Discrete entropy (nats) along an axis of non-negative probabilities."""
+    q = np.where(p > 1e-300, p, 1.0)
+    return -(p * np.log(q)).sum(axis=axis)
+
+
+def _bin_edges(model: Any, n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Reading-bin edges half an n-sample std-dev wide from lo - 6 sd to hi + 6 sd (counts), and centres."""
+    def sd(x: float) -> float:
+        return float(np.sqrt(reading_variance(model, x, n)))
+    edges = [lo - 6.0 * sd(lo)]
+    stop = hi + 6.0 * sd(hi)
+    while edges[-1] < stop:
+        edges.append(edges[-1] + max(0.5 * sd(edges[-1]), 1e-3))
+    e = np.array(edges)
+    return e, 0.5 * (e[1:] + e[:-1])

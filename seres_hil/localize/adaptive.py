@@ -1,0 +1,152 @@
+"""The adaptive plan: choose a pose, read, update, repeat, for one trial or for T trials at once.
+
+`run_adaptive` is the loop of ``seres-hil locate`` and of ``evaluate --plan adaptive``. It owns no I/O:
+readings come from a callback, ``read(trial_indices, poses) -> (reported_poses, counts)``, which moves a
+module (or simulates T of them) to the commanded poses and returns the mean of n samples per trial.
+
+A trial stops when its 90 % credible region is one connected part whose area is at most ``stop_deg²``
+(and P(no beacon) is below `FOUND_P_NONE`), when P(no beacon) reaches `NOT_FOUND_P_NONE`, or after ``max_readings``.
+
+Choosing the second pose of many trials at once: the belief after the first reading is a function of
+that reading alone (the first pose is the same in every trial), so the choice is cached by the
+reading rounded to 1/n count (computed once from the commanded pose); every later choice is computed
+from the trial's own belief.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from seres_hil.grid import Grid
+from seres_hil.localize.active import ActivePolicy
+from seres_hil.localize.bayes import credible_region
+from seres_hil.localize.sequential import Belief, summarize
+
+__all__ = ["FOUND_P_NONE", "NOT_FOUND_P_NONE", "AdaptiveRun", "run_adaptive", "region_area_deg2"]
+
+FOUND_P_NONE = 0.01
+NOT_FOUND_P_NONE = 0.99
+
+ReadFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class AdaptiveRun:
+    """What `run_adaptive` did, per trial.
+
+    Attributes:
+        poses: (T, R, 2) commanded poses, degrees (NaN after a trial stopped).
+        reported: (T, R, 2) reported poses, degrees.
+        counts: (T, R) readings (mean counts).
+        gains: (T, R) expected gain of each chosen pose, nats.
+        readings_used: (T,) readings per trial.
+        belief: the final `Belief` of all trials.
+        results: per trial, the `summarize` dict.
+    """
+
+    poses: np.ndarray
+    reported: np.ndarray
+    counts: np.ndarray
+    gains: np.ndarray
+    readings_used: np.ndarray
+    belief: Belief
+    results: list[dict] = field(default_factory=list)
+
+
+def region_area_deg2(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> np.ndarray:
+    """Area (deg²) of the smallest region holding ``mass`` of each map (..., n_yaw, n_pitch)."""
+    b = np.asarray(cells, float)
+    tot = b.sum(axis=(-2, -1), keepdims=True)
+    _, n = credible_region(b / np.where(tot > 0, tot, 1.0), mass)
+    return np.asarray(n) * grid.cell_deg ** 2
+
+
+def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_readings: int = 12,
+                 stop_deg: float = 4.2, on_step: Callable[[int, dict], None] | None = None) -> AdaptiveRun:
+    """Run T sequential trials with one policy (see the module docstring).
+
+    Args:
+        policy: the tables for the model, sample count and candidate poses.
+        read: ``read(trial_indices (k,), poses (k, 2) deg) -> (reported (k, 2) deg, counts (k,))``.
+        trials: number of trials T run side by side.
+        max_readings: most readings per trial.
+        stop_deg: stop when the 90 % region's area is at most stop_deg² (deg²).
+        on_step: called as ``on_step(trial, record)`` after every reading with the step's record
+            (pose, reported pose, counts, expected gain, posterior summary).
+    """
+    T, R = int(trials), int(max_readings)
+    grid, n = policy.grid, policy.samples
+    bel = Belief(grid, T)
+    poses = np.full((T, R, 2), np.nan)
+    reported = np.full((T, R, 2), np.nan)
+    counts = np.full((T, R), np.nan)
+    gains = np.full((T, R), np.nan)
+    used = np.zeros(T, dtype=int)
+    active = np.ones(T, dtype=bool)
+    second: dict[int, tuple[int, float]] = {}
+    first_idx, first_gains = policy.first_choice
+    for r in range(R):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        choice = np.empty(idx.size, dtype=int)
+        gain = np.empty(idx.size)
+        for j, t in enumerate(idx):
+            if r == 0:
+                choice[j], gain[j] = first_idx, first_gains[first_idx]
+                continue
+            if r == 1:
+                key = int(round(counts[t, 0] * n))
+                if key not in second:
+                    second[key] = _second_choice(policy, first_idx, key / n)
+                choice[j], gain[j] = second[key]
+                continue
+            c, g = policy.choose(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])))
+            choice[j], gain[j] = c, g[c]
+        cmd = policy.candidates[choice]
+        rep, cnt = read(idx, cmd)
+        rep = np.asarray(rep, float).reshape(-1, 2)
+        cnt = np.asarray(cnt, float).ravel()
+        sub = Belief(grid, idx.size)
+        sub.log_cells, sub.log_none = bel.log_cells[idx], bel.log_none[idx]
+        sub.update(policy.model, rep, cnt, n)
+        bel.log_cells[idx], bel.log_none[idx] = sub.log_cells, sub.log_none
+        poses[idx, r], reported[idx, r], counts[idx, r], gains[idx, r] = cmd, rep, cnt, gain
+        used[idx] += 1
+        cells = np.exp(sub.log_cells)
+        area = region_area_deg2(cells, grid)
+        pn = np.exp(sub.log_none)
+        done = (area <= stop_deg ** 2) & (pn < FOUND_P_NONE)
+        for j in np.flatnonzero(done):
+            done[j] = single_mode(cells[j], grid)
+        done |= pn >= NOT_FOUND_P_NONE
+        if on_step is not None:
+            for j, t in enumerate(idx):
+                on_step(int(t), {"reading": r + 1, "cmd": cmd[j].tolist(), "pose": rep[j].tolist(),
+                                 "counts": float(cnt[j]), "expected_gain_nats": float(gain[j]),
+                                 "posterior": summarize(cells[j], float(pn[j]), grid)})
+        active[idx[done]] = False
+    results = [summarize(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])), grid) for t in range(T)]
+    for t, res in enumerate(results):
+        res["readings_used"] = int(used[t])
+    return AdaptiveRun(poses, reported, counts, gains, used, bel, results)
+
+
+def single_mode(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> bool:
+    """True when the ``mass`` credible region of a map is one connected part (8-neighbours)."""
+    from scipy import ndimage
+
+    b = np.asarray(cells, float)
+    mask, _ = credible_region(b / b.sum(), mass)
+    return ndimage.label(mask, structure=np.ones((3, 3), bool))[1] == 1
+
+
+def _second_choice(policy: ActivePolicy, first_idx: int, reading: float) -> tuple[int, float]:
+    """(candidate, gain) of the second pose after ``reading`` (counts) at the first pose."""
+    b = Belief(policy.grid)
+    b.update(policy.model, policy.candidates[first_idx], np.asarray(reading), policy.samples)
+    c, g = policy.choose(np.exp(b.log_cells), float(np.exp(b.log_none)))
+    return c, float(g[c])

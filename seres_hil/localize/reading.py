@@ -1,0 +1,110 @@
+"""The distribution of one reading: the mean of n ADC samples, given the beacon's direction.
+
+This is the observation model of the sequential (active) localizer, from a calibrated `SensorModel`:
+
+* **Mean.** ``mu = model.brightness(offsets)``, counts, with the offsets from the pan/tilt geometry
+  (`calibration.geometry.detector_offsets`). The model was fitted to means of real readings, ADC
+  clipping and rounding included, so ``mu`` is already the expected reading.
+* **Spread of an n-sample mean.** ``var = sigma(mu)^2 / n + model_error(mu)^2 + blur``:
+  the noise model's single-reading sigma shrinks with sqrt(n); the model error fitted at calibration
+  (``model.model_error_sd(mu)``, `calibration.model_error`) does not; ``blur`` is the
+  variance of ``mu`` over where the beacon may be relative to the detector: uniform over the cell
+  (``cell_deg^2 / 12`` per axis) and the servo's pose uncertainty (``pose_sigma_deg``), propagated
+  through the brightness gradient.
+* **Shape.** Gaussian in the mean, censored at the ADC rails: a mean of 0 (every sample at the ADC
+  floor) has probability ``P(mean <= 0.5/n)``, a mean at ``adc_max`` ``P(mean >= adc_max - 0.5/n)``.
+  Mixed with a small uniform outlier probability, so one bad reading cannot zero a cell.
+
+The Gaussian is good enough for n >= 4 (the policy's default is 8): the sum of n clipped, rounded
+samples is close to normal by the central-limit theorem, and near the rails, where it is not, the
+censoring takes the mass the Gaussian would put beyond them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.special import log_ndtr
+
+from calibration.geometry import detector_offsets
+from seres_hil.localize.validate import check_readings
+
+__all__ = ["DEFAULT_POSE_SIGMA_DEG", "OUTLIER", "pose_sigma_of", "reading_variance", "expected_counts",
+           "log_likelihood", "far_field_counts"]
+
+#: Default std-dev of where the detector really points relative to the reported pose, degrees
+#: (servo slop and half the backlash of a hobby servo); a model file's ``pose_sigma_deg`` overrides it.
+DEFAULT_POSE_SIGMA_DEG = 0.2
+#: Probability that a reading has nothing to do with the beacon (uniform over the ADC range).
+OUTLIER = 1e-3
+
+
+def pose_sigma_of(model: Any) -> float:
+    """The model's calibrated pose uncertainty (degrees), else `DEFAULT_POSE_SIGMA_DEG`."""
+    v = getattr(model, "pose_sigma_deg", None)
+    return DEFAULT_POSE_SIGMA_DEG if v is None else float(v)
+
+
+def far_field_counts(model: Any) -> float:
+    """Expected reading (counts) with no beacon in view: the model's level far off the axis."""
+    return float(model.brightness(179.0, 0.0))
+
+
+def reading_variance(model: Any, mu: ArrayLike, n: int) -> np.ndarray:
+    """Variance (counts^2) of the mean of ``n`` samples whose expected value is ``mu`` (counts),
+    without the position blur: sigma(mu)^2 / n plus the model-error floor."""
+    mu = np.asarray(mu, dtype=float)
+    s = np.asarray(model.sigma(mu), dtype=float)
+    me = model.model_error_sd(mu) if hasattr(model, "model_error_sd") else 0.0
+    return s * s / max(int(n), 1) + np.asarray(me, dtype=float) ** 2
+
+
+def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_deg: np.ndarray,
+                    cell_deg: float, n: int, pose_sigma_deg: float | None = None,
+                    cell_spread: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (counts) and variance (counts^2) of a reading at ``pose_deg`` for beacons on a grid.
+
+    Args:
+        pose_deg: (..., 2) detector (yaw, pitch), degrees.
+        yaw_deg, pitch_deg: (n_yaw, n_pitch) cell-centre directions, degrees (a regular grid).
+        cell_deg: the grid's cell size, degrees.
+        n: samples per reading.
+        pose_sigma_deg: pose uncertainty, degrees (default: the model's, see `pose_sigma_of`).
+        cell_spread: include the beacon's uniform position within its cell.
+    Returns:
+        (mu, var), each (..., n_yaw, n_pitch).
+    """
+    pose = np.asarray(pose_deg, dtype=float)
+    ex = (...,) + (None, None)
+    dy, dp = detector_offsets(pose[..., 0][ex], pose[..., 1][ex], yaw_deg, pitch_deg)
+    mu = np.asarray(model.brightness(dy, dp), dtype=float)
+    var = reading_variance(model, mu, n)
+    ps = pose_sigma_of(model) if pose_sigma_deg is None else float(pose_sigma_deg)
+    w = (cell_deg * cell_deg / 12.0 if cell_spread else 0.0) + ps * ps  # deg^2 of position spread
+    if mu.shape[-2] > 1:
+        var = var + w * (np.gradient(mu, axis=-2) / cell_deg) ** 2
+    if mu.shape[-1] > 1:
+        var = var + w * (np.gradient(mu, axis=-1) / cell_deg) ** 2
+    return mu, var
+
+
+def log_likelihood(counts: ArrayLike, mu: ArrayLike, var: ArrayLike, n: int, adc_max: float,
+                   outlier: float = OUTLIER) -> np.ndarray:
+    """log P(reading | mu, var) for a mean of ``n`` samples (density per count; censored at the rails).
+
+    ``counts`` broadcasts against ``mu`` and ``var`` (e.g. (T, 1, 1) readings against (T, ny, np)).
+    """
+    c = np.asarray(counts, dtype=float)
+    mu = np.asarray(mu, dtype=float)
+    sd = np.sqrt(np.maximum(np.asarray(var, dtype=float), 1e-12))
+    half = 0.5 / max(int(n), 1)
+    z = (c - mu) / sd
+    logl = np.where(c <= 0.0, log_ndtr((half - mu) / sd),
+                    np.where(c >= adc_max, log_ndtr((mu - adc_max + half) / sd),
+                             -0.5 * z * z - np.log(sd) - 0.5 * math.log(2.0 * math.pi)))
+    if outlier:
+        logl = np.logaddexp(logl + math.log1p(-outlier), math.log(outlier / (adc_max + 1.0)))
+    return logl
