@@ -6,8 +6,8 @@ receives with ``feed`` from its own thread (TCP, ``mock://``), or is *polled*: i
 and ``wake()``, and the firmware thread reads it itself whenever it waits (the pty, which saves a thread
 hand-off per request). One firmware thread runs the main loop of a real module:
 
-* bytes are split into delimited runs, passed through fault injection, decoded and counted as they arrive
-  while the module is idle or sweeping (as the firmware's main loop takes them from its UART ring); while it
+* bytes are split into delimited runs, passed through fault injection and decoded as they arrive (counted
+  when the main loop takes them, in order, as the firmware counts) while the module is idle or sweeping (as the firmware's main loop takes them from its UART ring); while it
   executes MOVE, READ or an idle ABORT's park the bytes stay in a receive buffer of ``RX_BUFFER_BYTES`` − 1
   usable bytes together with the frames not yet executed, and bytes beyond it are lost (``overruns``), as in
   the firmware's 256-byte ring (SPEC §5, "Receive buffer");
@@ -103,6 +103,7 @@ RX_BUFFER_BYTES = 256  # UART receive ring of the emulated firmware (one slot st
 RX_IDLE_CAP_BYTES = 1 << 16  # taken in at once while idle; beyond this a flood is lost (bounded memory)
 TX_BUFFER_BYTES = 256  # UART transmit buffer (see wire.py)
 MAX_ABORTS = 4  # different ABORTs noted during one sweep (SPEC §2.3)
+DROPPED = frozenset({"cobs", "short", "oversize", "crc"})  # decoder errors dropped silently (SPEC §5)
 BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE, CapabilitiesRequest.TYPE})
 CAPABILITIES = Capabilities.of((*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE))  # what this mock implements
 OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPORTED here
@@ -172,7 +173,7 @@ class MockModule:
         self,
         preset: str = "bench",
         *,
-        source: tuple[float, float] = (0.0, 0.0),
+        source: tuple[float, float] | None = (0.0, 0.0),
         distance_cm: float = 30.0,
         response_table: str | Path | None = None,
         seed: int | None = None,
@@ -355,7 +356,8 @@ class MockModule:
 
     def set_source(self, yaw_deg: float, pitch_deg: float) -> None:
         """Move the beacon to (yaw, pitch), degrees. Takes effect for the next ADC conversion."""
-        self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg))
+        self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg),
+                                            beacon_present=True)
 
     def truth(self) -> dict:
         """The simulated truth: beacon direction and distance, true detector pose, expected brightness."""
@@ -576,20 +578,30 @@ class MockModule:
             split.clear()
 
     def _receive(self, item: Frame | FrameError, nbytes: int) -> None:
-        """Count a decoded item (the ISR's job) and queue it if it needs an answer."""
-        if isinstance(item, FrameError):
-            if item.reason in ("cobs", "short", "oversize"):
-                self.counters.framing_errors += 1
+        """Queue a decoded item in arrival order.
+
+        The STATUS counters count what the main loop has taken in, as the firmware's do (SPEC §4.3): a
+        dropped run when the main loop reaches it, a frame when it is taken for execution. So a STATUS
+        counts the frames before it and itself, never those behind it in the same write."""
+        if isinstance(item, FrameError) and item.reason in DROPPED:
+            if not self._pending:
+                self._count_dropped(item)
                 return
-            if item.reason == "crc":
-                self.counters.crc_errors += 1
-                return
-        self.counters.frames_rx += 1
+            with self._lock:
+                self._pending_bytes += nbytes
+            self._pending.append((item, nbytes))  # counted when the main loop gets to it
+            return
         with self._lock:
             self._pending_bytes += nbytes
         self._pending.append((item, nbytes))
         if events := self.faults.on_frame_received():
             self._on_events(events)
+
+    def _count_dropped(self, item: FrameError) -> None:
+        if item.reason == "crc":
+            self.counters.crc_errors += 1
+        else:
+            self.counters.framing_errors += 1
 
     def _on_events(self, events: list[str]) -> None:
         for event in events:
@@ -645,8 +657,13 @@ class MockModule:
     # ---- dispatch ---------------------------------------------------------------------------------------
     def _dispatch(self, item: Frame | FrameError, busy: bool) -> None:
         if isinstance(item, FrameError):
+            if item.reason in DROPPED:
+                self._count_dropped(item)
+                return
+            self.counters.frames_rx += 1
             self._answer_bad_frame(item)
             return
+        self.counters.frames_rx += 1
         seq, msg = item.seq, item.msg
         t = msg.TYPE
         if t >= 0x80:

@@ -371,6 +371,16 @@ def test_a_single_write_over_256_bytes_to_an_idle_module_loses_nothing(serve, co
     assert (st.overruns, st.framing_errors, st.crc_errors) == (0, 0, 0)
 
 
+def test_status_counts_what_came_before_it_not_what_is_behind_it(ideal):
+    """SPEC §4.3: counters count what the main loop has taken in (the mock counted whole writes at once)."""
+    c, _ = ideal
+    c.send_raw(encode(Ping(1), 1) + encode(StatusRequest(), 2) + b"\x01" * 100 + b"\x00" + encode(Ping(3), 3))
+    got = {f.seq: f.msg for f in c.frames(n=3)}
+    assert (got[2].frames_rx, got[2].framing_errors, got[2].frames_tx) == (2, 0, 2)  # boot HELLO, PONG
+    st = status(c, 4)
+    assert (st.frames_rx, st.framing_errors) == (4, 1)
+
+
 def test_capabilities_list_the_core_and_are_served_while_busy(serve, connect):
     dev, path = serve(time_scale=0.02)
     c = connect(path)
