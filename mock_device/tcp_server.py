@@ -1,12 +1,16 @@
 """Serve a ``MockModule`` on a TCP port, for hosts that open ``socket://127.0.0.1:PORT`` with pyserial.
 
-One client at a time: a new connection replaces the current one, and when a client goes away the next one
-is accepted. Output while no client is connected is lost. The fault ``disconnect`` drops the current
-client (pyserial raises ``SerialException``); the host reconnects to the same URL.
+One controller at a time, as on the pty (where the host opens the port exclusively): while a client is
+connected, another connection is accepted and closed at once, so the second host's handshake fails (its
+``seres-hil`` command says the port is busy) and the first one keeps the link. When a client goes away (it
+closed the socket, or its process died), the next one is accepted. Output while no client is connected is
+lost. The fault ``disconnect`` drops the current client (pyserial raises ``SerialException``); the host
+reconnects to the same URL.
 """
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 
@@ -33,6 +37,7 @@ class TcpServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.clients = 0
+        self.refused = 0  # connections closed at once because another client held the link
         self.bytes_dropped = 0
 
     @property
@@ -98,13 +103,36 @@ class TcpServer:
                 continue
             except OSError:
                 return
+            with self._lock:
+                current = self._conn
+            if current is not None and self._alive(current):
+                self.refused += 1  # one controller: the host that has the link keeps it
+                try:
+                    conn.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+                conn.close()
+                continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.settimeout(self.write_timeout_s)
-            self._drop_client()
+            self._drop_client()  # one that has closed its end, but whose reader has not noticed yet
             with self._lock:
                 self._conn = conn
             self.clients += 1
             threading.Thread(target=self._read_loop, args=(conn,), name="mock-tcp-client", daemon=True).start()
+
+    @staticmethod
+    def _alive(conn: socket.socket) -> bool:
+        """False if the client has closed its end (a peek sees the end of the stream) or the socket failed."""
+        try:
+            readable, _, _ = select.select([conn], [], [], 0)
+            if not readable:
+                return True  # nothing to read: still connected
+            return conn.recv(1, socket.MSG_PEEK) != b""
+        except (BlockingIOError, TimeoutError):
+            return True  # the reader took the bytes first
+        except (OSError, ValueError):
+            return False
 
     def _read_loop(self, conn: socket.socket) -> None:
         while not self._stop.is_set():

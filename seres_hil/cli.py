@@ -18,6 +18,7 @@ from typing import Callable, Sequence
 from . import __version__
 from .argtypes import add_baud, baud_of, join_negative_pairs, non_negative_float
 from .link import LinkError, Module, available_ports
+from .link_options import add_link_options, link_kwargs
 from .outputs import check_capture, wrote
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -42,11 +43,11 @@ def _port(args: argparse.Namespace) -> str:
 
 
 def _open(args: argparse.Namespace) -> Module:
-    if args.timeout <= 0 or args.retries < 0:
-        raise CliError(f"--timeout must be > 0 s and --retries >= 0 (got {args.timeout}, {args.retries})")
     check_capture(args.capture)
-    return Module(_port(args), timeout=args.timeout, retries=args.retries, baudrate=baud_of(args),
-                  capture=args.capture).open()
+    # hello, status and abort work on a module still running a stale sweep (abort is how to end one)
+    on_busy = "ignore" if args.command in ("hello", "status", "abort") and not args.take_over else None
+    return Module(_port(args), baudrate=baud_of(args), capture=args.capture, **link_kwargs(args, on_busy),
+                  on_notice=lambda line: print(f"seres-hil {args.command}: {line}", file=sys.stderr)).open()
 
 
 # --- commands -----------------------------------------------------------------------------------------
@@ -180,8 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
         if port:
             sp.add_argument("--port", help="device path or pyserial URL (default: $SERES_PORT)")
             add_baud(sp)
-            sp.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s (default 0.25)")
-            sp.add_argument("--retries", type=int, default=3, help="re-sends of idempotent requests (default 3)")
+            add_link_options(sp)
             sp.add_argument("--capture", metavar="FILE", help="append every byte received to FILE (see monitor)")
         return sp
 

@@ -80,6 +80,7 @@ _WRAP_MS = 1 << 32  # uptime_ms is a uint32: it wraps after 49.7 days
 _HOUR_MS = 3_600_000
 
 T = TypeVar("T")
+_REDONE_BY_CALLER = (m.Move, m.Read)  # after a reset, move() and read() re-establish the pose themselves
 
 if "mock_device" not in serial.protocol_handler_packages:
     # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
@@ -175,6 +176,11 @@ class Module:
                 with self._lock:
                     self._call(lambda: self._hello_once(backoff=1.0))
                     self._read_config()
+        except Disconnected as e:
+            self.close()
+            raise port_error(self.port, f"busy? the connection closed during the handshake "
+                             f"({str(e).rsplit('(', 1)[-1].rstrip(')')}); a module serves one host at a time, "
+                             "is another one connected?") from None
         except BaseException:
             self.close()
             raise
@@ -369,9 +375,16 @@ class Module:
         Every failure of the port or the link comes out as a ``LinkError`` (never a raw pyserial error).
         """
         with self._lock:
-            out = self._call(lambda: self._request_once(msg, extra_s, reply))
-            if self._reset_flag and not isinstance(msg, m.HelloRequest):
-                self._after_reset()  # the module rebooted meanwhile: restore our settings
+            for _ in range(self.retries + 2):
+                epoch = self._epoch
+                out = self._call(lambda: self._request_once(msg, extra_s, reply))
+                if isinstance(msg, m.HelloRequest):
+                    return out
+                if self._reset_flag:
+                    self._after_reset()  # the module rebooted meanwhile: restore our settings
+                if self._epoch == epoch or type(msg) in _REDONE_BY_CALLER or type(msg) not in m.IDEMPOTENT:
+                    return out
+                # the reply may come from the rebooted module before its settings were restored: ask again
             return out
 
     def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None,
@@ -553,6 +566,8 @@ class Module:
                     "or stopped mid-sweep); nothing was changed. Add --take-over to abort that sweep and go on, "
                     f"or run: seres-hil abort --port {self.port}")
             if self.on_busy == "ignore":
+                self._notice(f"{self.port}: the module is still running a sweep that no host reads (a killed "
+                             "host's?); `seres-hil abort` or --take-over ends it")
                 return
             self._notice(f"{self.port}: the module was still running a sweep left by an earlier host; "
                          "aborting it and parking the servos (--take-over)")

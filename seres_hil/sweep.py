@@ -20,10 +20,12 @@ from pathlib import Path
 from .argtypes import add_baud, baud_of, pose, positive_float
 from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
-from .link import Module
+from .link import LinkError, Module, ModuleBusy
+from .link_options import add_link_options, link_kwargs, policy_flags
 from .outputs import atomic_open, check_capture, check_outputs, wrote
 from .plans import SweepPlan
 from .runner import Progress, RunSetup, SweepRunner, seed_from_port
+from .sweep_resume import completing_stop, missing_stop, recorded_points, torn_start
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,9 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--force", action="store_true", help="with --csv: replace an existing FILE.csv")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     ap.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
-    ap.add_argument("--timeout", type=float, default=0.25, help="base reply timeout, s")
-    ap.add_argument("--reconnect-s", type=float, default=10.0, help="wait this long for a lost port to return")
     ap.add_argument("--capture", metavar="FILE", help="append every byte received to FILE (seres-hil monitor FILE)")
+    add_link_options(ap)
     return ap
 
 
@@ -96,6 +97,13 @@ def _refuse_conflicts(a: argparse.Namespace, plan: SweepPlan, beacon: tuple, dis
                              f"keeps its plan; drop {opt}, or start a new file with --out")
 
 
+def resume_hint(a: argparse.Namespace, out_path: Path) -> str:
+    """The command that continues this sweep file with the same port and link policy."""
+    baud = f" --baud {a.baud}" if a.baud is not None else ""
+    return (f"continue with: seres-hil sweep --resume {shlex.quote(str(out_path))} --port {shlex.quote(a.port)}"
+            f"{baud}{policy_flags(a)}")
+
+
 def _run(a: argparse.Namespace) -> int:
     out = a.out
     if isinstance(a.resume, str):
@@ -107,11 +115,17 @@ def _run(a: argparse.Namespace) -> int:
     out_path = Path(out)
     done: set[int] = set()
     resume_note = None
-    if a.resume:
+    records: list[dict] = []
+    torn = torn_start(out_path)
+    if torn:
+        print(f"{out_path}: holds only a torn start record (a run killed as it began; no data): "
+              "starting it afresh", file=sys.stderr)
+    if a.resume and not torn:
         if not out_path.exists():
             raise ValueError(f"{out_path}: nothing to resume (file does not exist)")
         res = read_file(out_path, kind="sweep", tolerate_partial=True)
-        start = res.records[0]
+        records = res.records
+        start = records[0]
         try:
             plan = SweepPlan.from_dict(start["plan"])
             beacon, distance = tuple(start["beacon"]), float(start["distance_cm"])
@@ -122,15 +136,22 @@ def _run(a: argparse.Namespace) -> int:
         elif plan.axis != a.axis:
             raise ValueError(f"{out_path}: is a {plan.axis} sweep, not {a.axis}")
         _refuse_conflicts(a, plan, beacon, distance)
-        check_fields(out_path, res.records, "point", {"index": int, "samples": list})
-        done = {r["index"] for r in res.records if r["record"] == "point"}
+        check_fields(out_path, records, "point", {"index": int, "samples": list})
+        done, mismatched = recorded_points(records, plan)
         setup = RunSetup(beacon=beacon, distance_cm=distance,
                          module_id=start.get("module_id"), operator=start.get("operator", ""),
                          notes=start.get("notes", ""), seed=seed_from_port(a.port or ""))
-        resume_note = (f"resuming {out_path}: {len(done)}/{plan.n_points} points recorded"
-                       + (f"; {res.warnings[0]}" if res.warnings else ""))
+        resume_note = f"resuming {out_path}: {len(done)}/{plan.n_points} points recorded"
+        if mismatched:
+            resume_note += (f"; {len(mismatched)} point record(s) do not match the plan at their index (index "
+                            f"or pose corrupted, e.g. index {mismatched[0]}): those points are measured again")
+        if res.warnings:
+            resume_note += f"; {res.warnings[0]}"
     else:
         if a.axis is None:
+            if torn:
+                raise ValueError(f"{out_path}: its start record is torn, so the file does not say what sweep it "
+                                 "was; give --axis yaw|pitch|raster and the plan options")
             raise ValueError("--axis yaw|pitch|raster is required (unless --resume FILE)")
         plan = plan_from_args(a)
         setup = RunSetup(beacon=a.beacon, distance_cm=a.distance, module_id=a.module_id, operator=a.operator,
@@ -142,41 +163,57 @@ def _run(a: argparse.Namespace) -> int:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
     if out_path.is_dir():
         raise ValueError(f"{out_path}: is a directory; give a file name with --out")
-    if not a.resume and out_path.exists() and out_path.stat().st_size:
+    if not a.resume and not torn and out_path.exists() and out_path.stat().st_size:
         raise ValueError(f"{out_path}: exists; pass --resume to continue it or choose another --out")
     check_outputs([("--csv", csv_path_for(out_path))] if a.csv else [], inputs=[out_path], force=a.force)
     check_capture(a.capture, [("--out", out_path)] + ([("--csv", csv_path_for(out_path))] if a.csv else []))
     if resume_note:
         print(resume_note, file=sys.stderr)
-    if len(done) >= plan.n_points:
-        print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
+    if a.resume and not torn and len(done) >= plan.n_points:
+        if missing_stop(records):
+            with RecordWriter(out_path, append=True) as w:
+                w.write(completing_stop(plan, len(done)))
+            print(f"{out_path}: all {plan.n_points} points were recorded; added the missing stop record",
+                  file=sys.stderr)
+        else:
+            print(f"{out_path}: already complete ({plan.n_points} points)", file=sys.stderr)
         return 0
+    appending = bool(a.resume) or torn
 
-    with Module(a.port, timeout=a.timeout, baudrate=baud_of(a), reconnect_s=a.reconnect_s, capture=a.capture) as mod:
-        mod.on_notice = lambda line: print(f"\nseres-hil sweep: {line}", file=sys.stderr, flush=True)
-        if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
-            raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
-        if a.resume and setup.module_id is not None and mod.identity and mod.identity.module_id != setup.module_id:
-            raise ValueError(f"{out_path}: was recorded on module {setup.module_id}, but {a.port} is module "
-                             f"{mod.identity.module_id}; resume on the same module")
-        ident = mod.identity
-        assert ident is not None
-        plan.check_limits(ident.yaw_limits, ident.pitch_limits)
-        if not 0 <= plan.face < ident.dock_faces:
-            raise ValueError(f"--face {plan.face} does not exist; this module has faces 0..{ident.dock_faces - 1}")
-        with RecordWriter(out_path, append=bool(a.resume)) as writer:
-            subs = [writer.write]
-            if not a.no_progress and not a.json:
-                subs.append(Progress(plan.n_points - len(done)))
-            runner = SweepRunner(mod, plan, setup, subs, done_indices=set(done))
-            old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-            try:
-                status = runner.run(write_start=not a.resume)
-            except KeyboardInterrupt:
-                status = "interrupted"
-            finally:
-                signal.signal(signal.SIGTERM, old)
-        counters = mod.counters.to_dict()
+    def notice(line: str) -> None:
+        print(f"\nseres-hil sweep: {line}", file=sys.stderr, flush=True)
+
+    try:
+        with Module(a.port, baudrate=baud_of(a), capture=a.capture, on_notice=notice, **link_kwargs(a)) as mod:
+            if a.module_id is not None and mod.identity and mod.identity.module_id != a.module_id:
+                raise ValueError(f"{a.port}: module id is {mod.identity.module_id}, expected {a.module_id}")
+            if a.resume and setup.module_id is not None and mod.identity and mod.identity.module_id != setup.module_id:
+                raise ValueError(f"{out_path}: was recorded on module {setup.module_id}, but {a.port} is module "
+                                 f"{mod.identity.module_id}; resume on the same module")
+            ident = mod.identity
+            assert ident is not None
+            plan.check_limits(ident.yaw_limits, ident.pitch_limits)
+            if not 0 <= plan.face < ident.dock_faces:
+                raise ValueError(f"--face {plan.face} does not exist; this module has faces 0..{ident.dock_faces - 1}")
+            with RecordWriter(out_path, append=appending) as writer:
+                subs = [writer.write]
+                if not a.no_progress and not a.json:
+                    subs.append(Progress(plan.n_points - len(done)))
+                runner = SweepRunner(mod, plan, setup, subs, done_indices=set(done))
+                old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+                try:
+                    status = runner.run(write_start=not a.resume or torn)
+                except KeyboardInterrupt:
+                    status = "interrupted"
+                finally:
+                    signal.signal(signal.SIGTERM, old)
+            counters = mod.counters.to_dict()
+    except LinkError as e:
+        if a.resume and out_path.exists():  # nothing recorded this time: say how to try again
+            take = " --take-over" if isinstance(e, ModuleBusy) else ""
+            raise LinkError(f"{e}; {len(done)}/{plan.n_points} points kept in {out_path}; "
+                            f"{resume_hint(a, out_path)}{take}") from None
+        raise
     from .records import record_standalone  # the run's test record, in the data directory's catalog
 
     record_standalone("sweep", files=[(out_path, f"sweep-{plan.axis}")], identity=ident, port=a.port,
@@ -188,18 +225,16 @@ def _run(a: argparse.Namespace) -> int:
                "n_points": plan.n_points, "link": counters}
     if status == "error":
         print(f"seres-hil sweep: {runner.error}; {len(runner.done_indices)}/{plan.n_points} points kept in "
-              f"{out_path}", file=sys.stderr)
+              f"{out_path}; {resume_hint(a, out_path)}", file=sys.stderr)
         if a.json:
-            print(json.dumps(summary | {"error": runner.error}))
+            print(json.dumps(summary | {"error": runner.error, "resume": resume_hint(a, out_path)[15:]}))
         return 2
     if a.json:
         print(json.dumps(summary))
     elif status == "complete":
         print(f"{out_path}: complete, {len(runner.done_indices)}/{plan.n_points} points", file=sys.stderr)
     else:
-        baud = f" --baud {a.baud}" if a.baud is not None else ""
-        print(f"{out_path}: {status}; continue with: seres-hil sweep --resume {shlex.quote(str(out_path))} "
-              f"--port {shlex.quote(a.port)}{baud}", file=sys.stderr)
+        print(f"{out_path}: {status}; {resume_hint(a, out_path)}", file=sys.stderr)
     return 0 if status == "complete" else 1
 
 
@@ -207,7 +242,7 @@ def _dry_run(a: argparse.Namespace, plan: SweepPlan) -> int:
     speed, limits = 200.0, ((-50.0, 50.0), (-50.0, 50.0))
     source = "defaults (no --port)"
     if a.port:
-        with Module(a.port, timeout=a.timeout, baudrate=baud_of(a)) as mod:
+        with Module(a.port, baudrate=baud_of(a), **link_kwargs(a, on_busy="ignore")) as mod:
             assert mod.identity is not None
             speed = mod.speed_cdeg_s / 100.0
             limits = (mod.identity.yaw_limits, mod.identity.pitch_limits)

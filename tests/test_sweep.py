@@ -110,10 +110,10 @@ def test_resume_keeps_the_files_plan_and_export_to_stdout(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])
 def test_interrupt_then_resume_completes_without_duplicates(tmp_path, mock_factory, sig):
-    mock = mock_factory("--preset", "bench", "--seed", "5", "--time-scale", "1")  # real time: ~20 ms a point
+    mock = mock_factory("--preset", "bench", "--seed", "5", "--time-scale", "1")  # real time: ~50 ms a point
     out = tmp_path / "pitch.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "sweep", "--port", mock.port, "--axis", "pitch",
-                             "--out", str(out), "--samples", "2", "--settle-ms", "10", "--no-progress"],
+                             "--out", str(out), "--samples", "2", "--settle-ms", "40", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30
@@ -134,9 +134,18 @@ def test_interrupt_then_resume_completes_without_duplicates(tmp_path, mock_facto
         assert proc.returncode == 1
         assert res.records[-1]["record"] == "stop" and res.records[-1]["status"] == "interrupted"
         assert res.partial_line is None
-    r = subprocess.run([sys.executable, "-m", "seres_hil", "sweep", "--port", mock.port, "--axis", "pitch",
-                        "--resume", str(out), "--json"], capture_output=True, text=True, timeout=60)
+    resume = [sys.executable, "-m", "seres_hil", "sweep", "--port", mock.port, "--axis", "pitch", "--resume", str(out),
+              "--json"]
+    if sig == signal.SIGKILL:
+        # the killed host left the module streaming: the handshake sees it, changes nothing and says so
+        before = out.read_bytes()
+        r = subprocess.run(resume, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "still running a sweep" in r.stderr and "--take-over" in r.stderr
+        assert out.read_bytes() == before
+        resume.append("--take-over")
+    r = subprocess.run(resume, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+    assert ("aborting it" in r.stderr) == (sig == signal.SIGKILL)
     final = points(out)
     assert [p["index"] for p in final] == list(range(101))  # none lost, none duplicated, in order
     assert read_records(out)[-1]["status"] == "complete"
