@@ -3,26 +3,33 @@
     python bench/localize.py            human-readable lines, with the targets
     python bench/localize.py --json     one JSON object
 
-Figures (best of several timeit repeats, one process, one core):
-    eim_triangle_us          one EIM triangle with the default solver (closed form), readings -> estimate,
-                             over 300 triangles of noisy readings of beacons anywhere in the workspace
-    eim_speedup_vs_newton    root finding per ellipse pair (the step the solvers differ in; same code as
-                             the scalar EIM path): the paper-faithful Newton / the closed form + polish.
+Targets (marked ok / MISSED): eim_batch_per_s, bayes24_update_us, evaluate_trials_per_s. Every other key
+is a figure, printed without a verdict (issue 13 retired the targets of eim_speedup_vs_newton,
+eim_triangle_us and bayes400_ratio_to_floor: no user waits on them).
+
+Keys (best of several timeit repeats, one process, one core):
+    eim_triangle_us          one EIM triangle through the scalar API (`eim`, which runs the batched code with
+                             T = 1), readings -> estimate, over triangles of noisy readings of beacons
+                             anywhere in the workspace; eim_triangle_companion_us with the companion solver,
+                             eim_newton_triangle_us with the paper's Newton (the reference, 8 starts)
+    eim_speedup_vs_newton    root finding for all the workload's ellipse pairs at once (the step the solvers
+                             differ in): a vectorized Newton / the closed form + polish as EIM runs it.
                              "Equal accuracy": the Newton configuration is the fastest of NEWTON_LADDER
-                             (starts x iterations) that finds the same real roots (1e-9) as the closed
-                             form on every pair of the workload; the ladder, from one start up, is
-                             printed, with ``eim_newton_8_starts_speedup`` (eim's default for its
-                             Newton solver) beside it
+                             (starts x iterations) that finds the same real roots (1e-9) as the closed form
+                             on every pair; the ladder is printed (eim_newton_ladder)
+    eim_newton_reference_us_per_pair
+                             the paper-literal Newton (`localize.newton`, pure Python, 8 starts) per pair
     eim_closed_quadratic_us_per_pair, eim_closed_quartic_us_per_pair
-                             the closed form's cost on the pairs that reduce to a quadratic (equal yaw
+                             the closed form's cost per pair on the pairs that reduce to a quadratic (equal yaw
                              centres; eim_closed_quadratic_pairs of them) and on the true quartics
-    eim_triangle_speedup_vs_newton
-                             the same ratio over whole triangles (shared steps included)
-    eim_batch_speedup_vs_newton
-                             the same root finding for all pairs at once, both solvers vectorized with
-                             numpy (the closed form as eim_batch runs it; Newton from the same starts,
-                             iterating only the unconverged), the same equal-accuracy rule; informative
     eim_batch_per_s          triangles per second through eim_batch (vectorized closed form)
+    eim_lsq_batch_per_s      noisy triangles per second through eim_lsq_batch (Levenberg-Marquardt, batched)
+    eim_flat_geometry_median_deg, eim_flat_geometry_p90_deg, eim_flat_geometry_max_deg
+                             what EIM's flat offsets cost: exact readings of an ideal lobe as the pan/tilt
+                             detector sees them (`calibration.geometry.detector_offsets`), beacons seen by
+                             the whole triangle; the error of the closed-form intersection (clustering
+                             iterated, which is exact on flat ellipses); eim_lsq_detector_p90_deg and
+                             eim_lsq_flat_p90_deg: eim-lsq on the same readings with each geometry
     bayes24_update_us        one ring-likelihood Bayes update (likelihood + multiply + normalize), 24 x 24
     bayes400_ratio_to_floor  the same update on 400 x 400 (0.25 deg cells) divided by the time numpy
                              takes for one multiply-and-sum ``np.sum(a * b)`` over 400 x 400 float64
@@ -38,11 +45,17 @@ import argparse
 import json
 import sys
 import timeit
+from pathlib import Path
 
 import numpy as np
 
-from seres_hil.grid import Grid
-from seres_hil.localize import (
+# Run as a script, this file's directory comes first on sys.path, and bench/calibration.py would shadow the
+# ``calibration`` package the localizers import: drop that entry before importing.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+from seres_hil.grid import Grid  # noqa: E402
+from seres_hil.localize import (  # noqa: E402
     EIM_TRIANGLE_CELLS,
     PAPER_PLAN_CELLS,
     bayes_batch,
@@ -52,16 +65,13 @@ from seres_hil.localize import (
     plan_poses_deg,
     ring_likelihood,
 )
-from seres_hil.localize.eim import eim
-
-E = sys.modules["seres_hil.localize.eim"]  # the module (the package re-exports a function `eim`)
+from seres_hil.localize import ellipse as E  # noqa: E402
+from seres_hil.localize import eim_lsq_batch, ellipses_from_readings  # noqa: E402
+from seres_hil.localize.eim import eim  # noqa: E402
 
 TARGETS = {
-    "eim_triangle_us": ("<=", 100.0),
-    "eim_speedup_vs_newton": (">=", 20.0),
     "eim_batch_per_s": (">=", 1e5),
     "bayes24_update_us": ("<=", 50.0),
-    "bayes400_ratio_to_floor": ("<=", 3.0),
     "evaluate_trials_per_s": (">=", 2000.0),
 }
 
@@ -116,61 +126,25 @@ def eim_workload(model, rng, n: int = 300) -> tuple[np.ndarray, list[np.ndarray]
     return poses, list(counts)
 
 
-def _pairs_of(model, poses, counts) -> list:
-    """Every proper ellipse pair (the ones that reach root finding) of the given triangles."""
-    from seres_hil.localize import ellipses_from_readings
-
-    out = []
-    for c in counts:
-        h, k, a, b, _ = ellipses_from_readings(poses, c, model)
-        for i, j in ((0, 1), (0, 2), (1, 2)):
-            if min(a[i], b[i], a[j], b[j]) <= E._ZERO_AXIS:
-                continue
-            p = E._Pair(h[i], k[i], a[i], b[i], h[j], k[j], a[j], b[j])
-            if p.kind in ("quart", "quad"):
-                out.append(p)
-    return out
+def pairs_of(model, poses, counts) -> "object":
+    """Every proper ellipse pair of the given triangles that reaches root finding, as `ellipse.pair_setup`."""
+    T = len(counts)
+    h, k, a, b, _ = ellipses_from_readings(np.broadcast_to(poses, (T, 3, 2)), np.array(counts), model)
+    i, j = np.array([0, 0, 1]), np.array([1, 2, 2])
+    args = [v[:, c].ravel() for c in (i, j) for v in (h, k, a, b)]
+    proper = np.minimum.reduce([np.abs(v) for v in (args[2], args[3], args[6], args[7])]) > E._ZERO_AXIS
+    ps = E.pair_setup(*(v[proper] for v in args))
+    keep = np.nonzero(ps.feasible)[0]
+    return E.pair_setup(*(v[proper][keep] for v in args))
 
 
-class PairArrays:
-    """The proper pairs as arrays: resultant (P, 5), the quadratic of the reduced ones, feasible interval."""
-
-    def __init__(self, prs: list) -> None:
-        self.n = len(prs)
-        self.poly = np.array([p.poly for p in prs])
-        self.is_quad = np.array([p.kind == "quad" for p in prs])
-        self.quad = np.array([p.quad if p.quad is not None else (0.0, 0.0, 0.0) for p in prs])
-        self.lo = np.array([p.lo for p in prs])
-        self.hi = np.array([p.hi for p in prs])
-
-    def in_range(self, own: np.ndarray, phi: np.ndarray, margin: float) -> np.ndarray:
-        return (phi >= self.lo[own] - margin) & (phi <= self.hi[own] + margin)
-
-
-def batch_roots_closed(pa: PairArrays) -> tuple[np.ndarray, np.ndarray]:
-    """(pair index, root) of every pair: quadratic or Ferrari, prefilter, one polish step (as eim_batch)."""
-    roots = np.zeros((pa.n, 4))
-    ok = np.zeros((pa.n, 4), dtype=bool)
-    e = np.nonzero(pa.is_quad)[0]
-    roots[e, :2], ok[e, :2] = E._quadratic_roots_vec(pa.quad[e, 0], pa.quad[e, 1], pa.quad[e, 2])
-    e = np.nonzero(~pa.is_quad)[0]
-    roots[e], ok[e] = E._quartic_roots_closed(pa.poly[e])
-    own, col = np.nonzero(ok)
-    phi = roots[own, col]
-    keep = pa.in_range(own, phi, E._PREFILTER)
-    own, phi = own[keep], E._polish_vec(pa.poly[own[keep]], phi[keep], iters=1)
-    keep = pa.in_range(own, phi, 1e-7)
-    return own[keep], phi[keep]
-
-
-def batch_roots_newton(pa: PairArrays, n_starts: int, max_iter: int,
+def batch_roots_newton(pa, n_starts: int, max_iter: int,
                        tol: float = 1e-13) -> tuple[np.ndarray, np.ndarray]:
     """(pair index, root): Newton from ``n_starts`` guesses over each feasible interval, all starts at once,
-    with the scalar variant's rules (``eim._newton_scalar``): the same polynomial (the quadratic of an
-    equal-yaw pair; leading coefficients below 1e-14 of the largest dropped), the same stops; converged
-    or failed starts leave the active set."""
-    c = np.where((pa.is_quad & (pa.poly[:, 0] == 0.0))[:, None],
-                 np.concatenate([np.zeros((pa.n, 2)), pa.quad], axis=1), pa.poly)
+    with the rules of the paper-literal reference (``newton.newton_roots``): the same polynomial (the
+    quadratic of an equal-yaw pair; leading coefficients below 1e-14 of the largest dropped), the same
+    stops; converged or failed starts leave the active set. ``pa``: an `ellipse.pair_setup`."""
+    c = pa.poly.copy()  # for equal yaw centres the quadratic itself, with two leading zeros
     big = np.abs(c).max(axis=1, keepdims=True)
     lead = np.cumprod(np.abs(c[:, :3]) <= 1e-14 * big, axis=1).astype(bool)  # leading ~0, up to 3 of them
     c[:, :3][lead] = 0.0
@@ -197,7 +171,7 @@ def batch_roots_newton(pa: PairArrays, n_starts: int, max_iter: int,
             break
     ok = ~np.isnan(found)
     own, phi = own[ok], found[ok]
-    keep = pa.in_range(own, phi, 1e-7)
+    keep = (phi >= pa.lo[own] - 1e-7) & (phi <= pa.hi[own] + 1e-7)
     own, phi = own[keep], phi[keep]
     order = np.lexsort((phi, own))
     own, phi = own[order], phi[order]
@@ -221,70 +195,45 @@ def _per_pair(own: np.ndarray, phi: np.ndarray, n: int) -> list[list[float]]:
 
 def bench_eim(model, rng) -> dict:
     poses, counts = eim_workload(model, rng)
-    n = len(counts)
-    prs = _pairs_of(model, poses, counts)
+    ps = pairs_of(model, poses, counts)
+    n = ps.n
 
-    # root finding per pair, the step the solvers differ in (same code as the scalar EIM path)
-    def roots(solver, ns=8, mi=200, pairs=prs):
-        return [E._pair_roots(p, solver, None, ns, False, mi) for p in pairs]
-
-    ref = roots("closed")
-
-    t_roots_closed = best(lambda: roots("closed"), 3, 5)
-    by_kind = {k: [p for p in prs if p.kind == k] for k in ("quad", "quart")}  # equal yaw centres / the rest
-    t_kind = {k: best(lambda ps=ps: roots("closed", pairs=ps), 3, 5) / max(len(ps), 1) * 1e6
-              for k, ps in by_kind.items()}
+    ref = _per_pair(*E.pair_roots(ps, "closed"), n)
+    t_closed = best(lambda: E.pair_roots(ps, "closed"), 10, 5)
+    quad = ps.equal_h | ps.lowdeg
+    t_kind = {name: best(lambda m=m: E.pair_roots(_subset(ps, m), "closed"), 10, 5) / max(int(m.sum()), 1) * 1e6
+              for name, m in (("quad", quad), ("quart", ~quad))}
     ladder = []
     for ns, mi in NEWTON_LADDER:
-        miss = mismatches_to(ref, roots("newton", ns, mi))
+        miss = mismatches_to(ref, _per_pair(*batch_roots_newton(ps, ns, mi), n))
         ladder.append({"n_starts": ns, "max_iter": mi, "mismatched_pairs": miss,
-                       "roots_us_per_pair": round(best(lambda ns=ns, mi=mi: roots("newton", ns, mi), 1, 3)
-                                                     / len(prs) * 1e6, 2)})
+                       "roots_us_per_pair": round(best(lambda ns=ns, mi=mi: batch_roots_newton(ps, ns, mi), 3, 5)
+                                                  / n * 1e6, 3)})
     equal = [c for c in ladder if c["mismatched_pairs"] == 0]
     base = min(equal or ladder, key=lambda c: (c["mismatched_pairs"], c["roots_us_per_pair"]))
-    t_roots_newton = base["roots_us_per_pair"] * 1e-6 * len(prs)
-    # whole triangles, readings -> estimate, with that same Newton configuration
-    ns, mi = base["n_starts"], base["max_iter"]
-    t_closed = best(lambda: [eim(poses, c, model) for c in counts], 2, 5) / n
-    t_comp = best(lambda: [eim(poses, c, model, solver="companion") for c in counts], 2, 5) / n
-    t_newton = best(lambda: [eim(poses, c, model, solver="newton", n_starts=ns, max_iter=mi)
-                             for c in counts], 1, 3) / n
-    eight = min((c for c in ladder if c["n_starts"] == 8), key=lambda c: c["roots_us_per_pair"])
+    t_ref = best(lambda: E.pair_roots(ps, "newton", 8, False, 200), 1, 3)
+    few = counts[:60]
+    t_tri = best(lambda: [eim(poses, c, model) for c in few], 1, 5) / len(few)
+    t_comp = best(lambda: [eim(poses, c, model, solver="companion") for c in few], 1, 5) / len(few)
+    t_newton = best(lambda: [eim(poses, c, model, solver="newton") for c in few], 1, 3) / len(few)
     out = {
-        "eim_triangle_us": t_closed * 1e6,
+        "eim_triangle_us": t_tri * 1e6,
         "eim_triangle_companion_us": t_comp * 1e6,
-        "eim_speedup_vs_newton": t_roots_newton / t_roots_closed,
-        "eim_closed_roots_us_per_pair": t_roots_closed / len(prs) * 1e6,
-        "eim_closed_quadratic_pairs": len(by_kind["quad"]),
+        "eim_newton_triangle_us": t_newton * 1e6,
+        "eim_speedup_vs_newton": base["roots_us_per_pair"] * 1e-6 * n / t_closed,
+        "eim_closed_roots_us_per_pair": t_closed / n * 1e6,
+        "eim_closed_quadratic_pairs": int(quad.sum()),
         "eim_closed_quadratic_us_per_pair": t_kind["quad"],
         "eim_closed_quartic_us_per_pair": t_kind["quart"],
         "eim_newton_roots_us_per_pair": base["roots_us_per_pair"],
         "eim_newton_equal_accuracy": bool(equal),
-        "eim_newton_n_starts": ns,
-        "eim_newton_max_iter": mi,
-        "eim_pairs": len(prs),
+        "eim_newton_n_starts": base["n_starts"],
+        "eim_newton_max_iter": base["max_iter"],
+        "eim_newton_reference_us_per_pair": t_ref / n * 1e6,
+        "eim_newton_reference_mismatched_pairs": mismatches_to(ref, _per_pair(*E.pair_roots(ps, "newton"), n)),
+        "eim_pairs": n,
         "eim_newton_ladder": ladder,
-        "eim_newton_8_starts_speedup": eight["roots_us_per_pair"] * 1e-6 * len(prs) / t_roots_closed,
-        "eim_newton_triangle_us": t_newton * 1e6,
-        "eim_triangle_speedup_vs_newton": t_newton / t_closed,
     }
-
-    # the same root finding batched: both solvers vectorized, the same equal-accuracy rule
-    pa = PairArrays(prs)
-    ref_b = _per_pair(*batch_roots_closed(pa), pa.n)
-    t_b_closed = best(lambda: batch_roots_closed(pa), 10, 5)
-    b_ladder = []
-    for ns, mi in NEWTON_LADDER:
-        miss = mismatches_to(ref_b, _per_pair(*batch_roots_newton(pa, ns, mi), pa.n))
-        b_ladder.append((miss, best(lambda ns=ns, mi=mi: batch_roots_newton(pa, ns, mi), 3, 5), ns, mi))
-    b_miss, t_b_newton, b_ns, b_mi = min(b_ladder, key=lambda c: (c[0], c[1]))
-    out.update({
-        "eim_batch_closed_roots_us_per_pair": t_b_closed / pa.n * 1e6,
-        "eim_batch_newton_roots_us_per_pair": t_b_newton / pa.n * 1e6,
-        "eim_batch_newton_n_starts": b_ns,
-        "eim_batch_newton_equal_accuracy": b_miss == 0,
-        "eim_batch_speedup_vs_newton": t_b_newton / t_b_closed,
-    })
 
     # batched: T triangles from random sources (exact ellipses, random aspect ratios)
     T = 20000
@@ -295,8 +244,49 @@ def bench_eim(model, rng) -> dict:
     b = np.hypot((s[:, None, 0] - h) / asp, s[:, None, 1] - k)
     a = asp * b
     eim_batch(h[:100], k[:100], a[:100], b[:100])
-    t_batch = best(lambda: eim_batch(h, k, a, b), 1, 5)
-    out["eim_batch_per_s"] = T / t_batch
+    out["eim_batch_per_s"] = T / best(lambda: eim_batch(h, k, a, b), 1, 5)
+    T2 = 2000
+    noisy = (h[:T2], k[:T2], a[:T2] * rng.uniform(0.9, 1.1, (T2, 3)), b[:T2] * rng.uniform(0.9, 1.1, (T2, 3)))
+    out["eim_lsq_batch_per_s"] = T2 / best(lambda: eim_lsq_batch(*noisy), 1, 3)
+    return out
+
+
+def _subset(ps, mask: np.ndarray):
+    """The pairs of a pair setup selected by mask (every (P,) array indexed)."""
+    from types import SimpleNamespace
+
+    idx = np.nonzero(mask)[0]
+    d = {key: (v[idx] if isinstance(v, np.ndarray) else v) for key, v in vars(ps).items()}
+    d["n"] = len(idx)
+    return SimpleNamespace(**d)
+
+
+def bench_geometry(rng) -> dict:
+    """What EIM's flat offsets cost when the detector sees the beacon in its own (pan/tilt) frame."""
+    from calibration.geometry import detector_offsets
+    from seres_hil.localize import eim_batch as batch
+
+    poses = plan_poses_deg(EIM_TRIANGLE_CELLS, Grid())
+    T = 4000
+    src = rng.uniform(-50.0, 50.0, (T, 2))
+    dy, dp = detector_offsets(poses[None, :, 0], poses[None, :, 1], src[:, None, 0], src[:, None, 1])
+    asp = 45.0 / 36.0  # ideal lobe, the paper's ranges: a / b = 45 / 36 at every brightness
+    b = np.hypot(dy / asp, dp)
+    a = asp * b
+    seen = (b <= 36.0).all(axis=1) & (b > 1.0).all(axis=1)  # in range of all three, not saturated
+    h = np.broadcast_to(poses[:, 0], (T, 3))[seen]
+    k = np.broadcast_to(poses[:, 1], (T, 3))[seen]
+    a, b, src = a[seen], b[seen], src[seen]
+    r = batch(h, k, a, b, rounds=None)
+    err = np.hypot(*(r.estimate_deg[r.ok] - src[r.ok]).T)
+    out = {"eim_flat_geometry_trials": int(seen.sum()), "eim_flat_geometry_ok": float(r.ok.mean()),
+           "eim_flat_geometry_median_deg": float(np.median(err)), "eim_flat_geometry_p90_deg": float(np.percentile(err, 90)),
+           "eim_flat_geometry_max_deg": float(err.max())}
+    for g in ("detector", "flat"):
+        lr = eim_lsq_batch(h, k, a, b, geometry=g)
+        e = np.hypot(*(lr.estimate_deg - src).T)
+        out[f"eim_lsq_{g}_median_deg"] = float(np.median(e))
+        out[f"eim_lsq_{g}_p90_deg"] = float(np.percentile(e, 90))
     return out
 
 
@@ -367,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     res: dict = {}
     res.update(bench_eim(model, rng))
+    res.update(bench_geometry(rng))
     res.update(bench_bayes(model, rng))
     res.update(bench_evaluate(model, rng))
     if args.json:

@@ -9,11 +9,17 @@
    pose, the ADC adds noise and quantization, and the localizer sees the mean of ``--samples`` samples and
    the reported (quantized) pose. The beacon directions are drawn here, so the truth is known without
    asking a mock: evaluation uses the mock's physics functions, never a module's ``truth()``.
-3. **Localize.** Every method runs batched over all trials (``eim_batch``, ``bayes_batch``, ``elfes_batch``;
-   ``eim-lsq`` per trial).
+3. **Localize.** Every method runs batched over all trials (``eim_batch``, ``eim_lsq_batch``, ``bayes_batch``,
+   ``elfes_batch``). Every option of ``eim`` and ``eim-lsq`` passes through (``--eim-option KEY=VALUE``,
+   ``--eim-lsq-option KEY=VALUE``, ``--oor A,B``).
 4. **Report.** Per method: median and p90 error in degrees and in cells, the fractions within 1 and 2 cells
-   and the fraction "insufficient" (EIM). Errors of EIM are over its ``ok`` trials. Cells: Chebyshev distance
-   of cell indices; grid methods are scored at their peak cell (as the paper reports them).
+   and the fraction "insufficient" (EIM). Errors of EIM are over its ``ok`` trials; the ``*_all`` keys
+   (``median_deg_all``, ``p90_deg_all``, ``median_cells_all``, ``p90_cells_all``, ``within_1_cell_all``,
+   ``within_2_cells_all``) are over all trials, an insufficient trial counted as a miss (an infinite error:
+   a quantile that falls on a miss is null). Near a triangle pose EIM is insufficient almost always, so the
+   two differ most there. Elfes reports ties: ``peak_ties_median`` (cells tied at the peak) and
+   ``tied_fraction`` (trials whose peak is not unique). Cells: Chebyshev distance of cell indices; grid
+   methods are scored at their peak cell (as the paper reports them).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .argtypes import seed as seed_arg
+from .argtypes import semi_axes
 from .grid import Grid
 from .errors import guarded
 from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
@@ -74,10 +81,9 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
                  progress: Callable[[str], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,).
 
-    ``progress`` gets a short line per method, and every tenth of the trials for ``eim-lsq``, the one
-    method that runs trial by trial."""
+    ``progress`` gets a short line per method."""
     say = progress or (lambda _text: None)
-    from .localize import bayes_batch, eim_batch, eim_lsq, elfes_batch, ellipses_from_readings
+    from .localize import bayes_batch, eim_batch, eim_lsq_batch, elfes_batch, ellipses_from_readings, peak_ties
 
     options = options or {}
     out: dict[str, dict[str, np.ndarray]] = {}
@@ -87,19 +93,13 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
         if name in EIM_METHODS:
             idx = eim_subset(sim.poses_cmd, grid)
             poses, counts = sim.poses_rep[:, idx], sim.counts[:, idx]
+            opts = dict(opts)
+            h, k, a, b, oor = ellipses_from_readings(poses, counts, model, oor_axes=opts.pop("oor_axes", None))
             if name == "eim":
-                h, k, a, b, _ = ellipses_from_readings(poses, counts, model, oor_axes=opts.get("oor_axes"))
-                res = eim_batch(h, k, a, b)
-                est, ok = res.estimate_deg, res.ok
+                res = eim_batch(h, k, a, b, **opts)
             else:
-                est = np.full((T, 2), np.nan)
-                ok = np.zeros(T, bool)
-                for t in range(T):
-                    if t and t % max(T // 10, 1) == 0:
-                        say(f"{name}: {t}/{T} trials")
-                    r = eim_lsq(poses[t], counts[t], model, **opts)
-                    if r.status == "ok":
-                        est[t], ok[t] = r.estimate_deg, True
+                res = eim_lsq_batch(h, k, a, b, out_of_range=oor, **opts)
+            est, ok = res.estimate_deg, res.ok
             cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
         else:
             fn = elfes_batch if name == "elfes" else bayes_batch
@@ -109,6 +109,8 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
             est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
             ok = np.ones(T, bool)
         out[name] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
+        if name == "elfes":
+            out[name]["ties"] = peak_ties(res.belief)
         say(f"{name}: done")
     return out
 
@@ -129,12 +131,29 @@ def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) ->
             "median_cells": float(np.median(c)) if len(c) else None,
             "within_1_cell": float((c <= 1).sum() / n) if len(c) else 0.0,
             "within_2_cells": float((c <= 2).sum() / n) if len(c) else 0.0,
+            "p90_cells": float(np.percentile(c, 90)) if len(c) else None,
             "insufficient": float(1.0 - ok.mean()),
             "trials": int(len(ok)),
         }
+        if name in EIM_METHODS:  # over all trials, an insufficient one a miss
+            out[name].update(_all_trials(np.where(ok, err_deg, np.inf), np.where(ok, err_cells, np.inf)))
+        if "ties" in e:
+            out[name]["peak_ties_median"] = float(np.median(e["ties"]))
+            out[name]["tied_fraction"] = float((e["ties"] > 1).mean())
         e["err_deg"] = err_deg
         e["err_cells"] = err_cells
     return out
+
+
+def _all_trials(err_deg: np.ndarray, err_cells: np.ndarray) -> dict[str, float | None]:
+    """The ``*_all`` statistics: misses are infinite errors; a quantile that lands on one is None."""
+    def q(v, pct):
+        x = float(np.percentile(np.minimum(v, 1e300), pct))  # interpolating towards a miss is a miss too
+        return x if x < 1e299 else None
+
+    return {"median_deg_all": q(err_deg, 50), "p90_deg_all": q(err_deg, 90),
+            "median_cells_all": q(err_cells, 50), "p90_cells_all": q(err_cells, 90),
+            "within_1_cell_all": float((err_cells <= 1).mean()), "within_2_cells_all": float((err_cells <= 2).mean())}
 
 
 def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, title: str) -> None:
@@ -222,6 +241,12 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--plan", default="paper", help="paper or a JSON plan file")
     ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
     ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
+    ap.add_argument("--oor", type=semi_axes, default=None, metavar="A,B",
+                    help="EIM out-of-range semi-axes, degrees, for eim and eim-lsq (default: the model's)")
+    ap.add_argument("--eim-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an option of eim, repeatable: " + ", ".join(OPTION_KINDS["eim"]))
+    ap.add_argument("--eim-lsq-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an option of eim-lsq, repeatable: " + ", ".join(OPTION_KINDS["eim-lsq"]))
     ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
@@ -240,13 +265,17 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
         raise ValueError(f"{a.plot}: cannot write the plot: its directory does not exist")
     if not 0 < a.source_range <= 50:
         raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
+    options = {"eim": parse_options("eim", a.eim_option), "eim-lsq": parse_options("eim-lsq", a.eim_lsq_option)}
+    if a.oor is not None:
+        for o in options.values():
+            o.setdefault("oor_axes", a.oor)
     model = None
     if a.model:
         from calibration import load_model
 
         model = load_model(a.model)
     res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
-                   a.response_table, a.raster, a.source_range, plot_path=a.plot,
+                   a.response_table, a.raster, a.source_range, options=options, plot_path=a.plot,
                    progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True))
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if a.json:
@@ -256,6 +285,53 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
     return 0
 
 
+#: The options ``--eim-option`` / ``--eim-lsq-option`` accept, with the kind of value each takes.
+OPTION_KINDS: dict[str, dict[str, str]] = {
+    "eim": {"solver": "closed|companion|newton", "rounds": "int|none", "min_intersections": "int",
+            "point_tol": "float", "n_starts": "int", "deflate": "bool", "max_iter": "int", "oor_axes": "A,B"},
+    "eim-lsq": {"geometry": "detector|flat", "oor_mode": "ellipse|outside", "min_samples": "int", "n_best": "int",
+                "max_iter": "int", "x0": "YAW,PITCH", "bounds_deg": "Y0,Y1,P0,P1", "oor_axes": "A,B"},
+}
+
+
+def parse_options(method: str, pairs: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> the keyword options of a method, checked against `OPTION_KINDS`."""
+    flag = f"--{method}-option"
+    kinds = OPTION_KINDS[method]
+    out: dict[str, Any] = {}
+    for text in pairs:
+        key, sep, val = text.partition("=")
+        key, val = key.strip().replace("-", "_"), val.strip()
+        if not sep or key not in kinds:
+            raise ValueError(f"{flag} {text!r}: expected KEY=VALUE with KEY one of {', '.join(kinds)}")
+        kind = kinds[key]
+        try:
+            if "|" in kind and not kind.startswith("int"):
+                if val not in kind.split("|"):
+                    raise ValueError
+                out[key] = val
+            elif kind == "int|none":
+                out[key] = None if val.lower() == "none" else int(val)
+            elif kind == "int":
+                out[key] = int(val)
+            elif kind == "float":
+                out[key] = float(val)
+            elif kind == "bool":
+                out[key] = {"true": True, "1": True, "false": False, "0": False}[val.lower()]
+            else:
+                nums = tuple(float(v) for v in val.split(","))
+                if len(nums) != len(kind.split(",")) or not all(np.isfinite(nums)):
+                    raise ValueError
+                if key == "oor_axes" and min(nums) <= 0:
+                    raise ValueError
+                out[key] = nums
+        except (ValueError, KeyError):
+            raise ValueError(f"{flag} {key}={val!r}: expected {kind}") from None
+        if kind in ("int", "int|none") and out[key] is not None and out[key] < (0 if key == "rounds" else 1):
+            raise ValueError(f"{flag} {key}={val!r}: must be at least {0 if key == 'rounds' else 1}")
+    return out
+
+
 def format_table(res: dict) -> str:
     lines = [f"{res['preset']}: {res['trials']} trials, plan {res['plan']}, {res['samples']} samples per pose",
              f"{'method':14s} {'median°':>8s} {'p90°':>7s} {'med cells':>9s} {'≤1 cell':>8s} {'≤2 cells':>8s} "
@@ -263,6 +339,12 @@ def format_table(res: dict) -> str:
     for n, s in res["methods"].items():
         def f(v, fmt):
             return format(v, fmt) if v is not None else "—"
+        note = ""
+        if "median_deg_all" in s:  # EIM over all trials, an insufficient one a miss
+            note = (f"  all trials: median {f(s['median_deg_all'], '.1f')}°, p90 {f(s['p90_cells_all'], '.0f')} cells, "
+                    f"≤1 cell {s['within_1_cell_all']:.2f}, ≤2 cells {s['within_2_cells_all']:.2f}")
+        if "peak_ties_median" in s:
+            note = f"  peak ties: median {s['peak_ties_median']:.0f} cells, {s['tied_fraction']:.0%} of trials tied"
         lines.append(f"{n:14s} {f(s['median_deg'], '8.1f')} {f(s['p90_deg'], '7.1f')} {f(s['median_cells'], '9.1f')} "
-                     f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}")
+                     f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}{note}")
     return "\n".join(lines)

@@ -311,13 +311,13 @@ def test_batch_rounds_none_exact():
 # ---------------------------------------------------------------- least squares
 def test_lsq_exact_and_non_meeting():
     src = np.array([5.0, -3.0])
-    h, k, a, b = triangle_ellipses(src, asp=(1.2, 1.0, 1.3))
-    r = eim_lsq_ellipses(h, k, a, b)
+    h, k, a, b = triangle_ellipses(src, asp=(1.2, 1.0, 1.3))  # flat offsets: the paper's ellipses
+    r = eim_lsq_ellipses(h, k, a, b, geometry="flat")
     assert r.status == "ok" and np.hypot(*(r.estimate_deg - src)) < 1e-4
     # shrink all ellipses by 30 %: they no longer meet, EIM has nothing, LSQ still localizes
     r0 = eim_ellipses(h, k, 0.7 * a, 0.7 * b)
     assert r0.status == "insufficient" and len(r0.intersections) == 0
-    r = eim_lsq_ellipses(h, k, 0.7 * a, 0.7 * b)
+    r = eim_lsq_ellipses(h, k, 0.7 * a, 0.7 * b, geometry="flat")
     assert r.status == "ok" and np.hypot(*(r.estimate_deg - src)) < 8.0
     assert r.info["rms_deg"] > 1.0
 
@@ -357,63 +357,154 @@ def test_unknown_solver_rejected():
         intersect_ellipses((0, 0, 1, 1), (1, 0, 1, 1), solver="bisect")
 
 
-def test_scalar_ferrari_finds_every_real_root():
-    """The real-arithmetic Ferrari of the scalar path against quartics with known roots."""
-    from seres_hil.localize.eim import _py_polish, _py_quartic_closed
+def test_closed_form_finds_every_real_root():
+    """The real-arithmetic Ferrari (every EIM path) against quartics with known roots: general quartics,
+    biquadratics (q = 0), double roots (tangency), no real roots, and an ill-conditioned case."""
+    from seres_hil.localize.ellipse import _polish_vec, _quartic_roots_closed
 
     rng = np.random.default_rng(5)
+    coefs, want = [], []
     for trial in range(400):
         n_real = (0, 2, 4)[trial % 3]
         real = np.sort(rng.uniform(-3, 3, n_real))
         pairs = [complex(rng.uniform(-3, 3), rng.uniform(0.05, 2)) for _ in range((4 - n_real) // 2)]
         roots = list(real) + [z for c in pairs for z in (c, c.conjugate())]
-        coef = list(np.real(np.poly(roots)) * rng.uniform(0.1, 10))
-        got = np.sort([_py_polish(coef, x) for x in _py_quartic_closed(coef)])
-        if n_real and np.min(np.diff(real, prepend=-np.inf)) > 1e-3:
-            assert len(got) == n_real and np.allclose(got, real, atol=1e-9), (roots, got)
-        elif not n_real:
-            assert len(got) == 0
+        coefs.append(np.real(np.poly(roots)) * rng.uniform(0.1, 10))
+        want.append(real if not n_real or np.min(np.diff(real, prepend=-np.inf)) > 1e-3 else None)
+    for r, s_ in rng.uniform(0.1, 3, (50, 2)):  # biquadratic
+        coefs.append(np.poly([r, -r, s_, -s_]))
+        want.append(np.sort([r, -r, s_, -s_]))
+    C = np.array(coefs)
+    roots, ok = _quartic_roots_closed(C)
+    for c, rr, kk, w in zip(C, roots, ok, want):
+        if w is None:
+            continue
+        got = np.sort(_polish_vec(np.repeat(c[None], kk.sum(), 0), rr[kk]))
+        assert len(got) == len(w) and np.allclose(got, w, atol=1e-9), (c, got, w)
     # a double root (tangency) is returned as a candidate, not lost to rounding
-    coef = list(np.poly([1.0, 1.0, -2.0, 0.5]))
-    got = [_py_polish(coef, x) for x in _py_quartic_closed(coef)]
+    c = np.poly([1.0, 1.0, -2.0, 0.5])
+    rr, kk = _quartic_roots_closed(c[None])
+    got = _polish_vec(np.repeat(c[None], kk.sum(), 0), rr[0][kk[0]])
     assert min(abs(g - 1.0) for g in got) < 1e-6
+    # ill-conditioned (a root near -3e5): a multiply by 1/c0 instead of a division once lost two of the
+    # four candidates here. (Their accuracy near 0 is poor on such a quartic; pair normalization keeps
+    # EIM's resultants far from it.)
+    c = np.array([-0.001696102324392706, -502.0473702143462, -35.12491650629998, 0.0014767879292603217,
+                  6.59293540075475])
+    rr, kk = _quartic_roots_closed(c[None])
+    assert kk.sum() == 4 and np.min(np.abs(rr[0] + 2.96000568e5)) < 1.0
 
 
-def test_scalar_polish_reaches_rounding_level_and_never_makes_a_root_worse():
-    from seres_hil.localize.eim import _py_polish
+def test_polish_reaches_rounding_level_and_never_makes_a_root_worse():
+    from seres_hil.localize.ellipse import _polish_vec
 
     rng = np.random.default_rng(8)
+    cs, xs, rs = [], [], []
     for _ in range(200):
         roots = np.sort(rng.uniform(-2, 2, 4))
         if np.min(np.diff(roots)) < 0.05:
             continue
-        coef = list(np.poly(roots) * rng.uniform(0.1, 10))
+        coef = np.poly(roots) * rng.uniform(0.1, 10)
         for r in roots:
             for err in (1e-13, 1e-11, 1e-6):  # the unguarded branch, and the guarded one
-                assert abs(_py_polish(coef, r + err) - r) <= 1e-12 * (1 + abs(r)), (roots, r, err)
-    coef = list(np.poly([1.0, 1.0, -2.0, 0.5]))  # a double root (tangency): steps are rounding noise
-    for x0 in (1.0, 1.0 + 1e-12, 1.0 + 1e-9, 1.0 + 1e-7, 1.0 - 1e-7):
-        assert abs(_py_polish(coef, x0) - 1.0) <= max(abs(x0 - 1.0), 1e-12)
-    assert _py_polish(coef, 10.0) == 10.0  # a step of 0.1 or more is refused, not taken
+                cs.append(coef), xs.append(r + err), rs.append(r)
+    got = _polish_vec(np.array(cs), np.array(xs))
+    rs = np.array(rs)
+    assert np.all(np.abs(got - rs) <= 1e-12 * (1 + np.abs(rs)))
+    coef = np.poly([1.0, 1.0, -2.0, 0.5])  # a double root (tangency): steps are rounding noise
+    x0 = np.array([1.0, 1.0 + 1e-12, 1.0 + 1e-9, 1.0 + 1e-7, 1.0 - 1e-7, 10.0])
+    got = _polish_vec(np.repeat(coef[None], len(x0), 0), x0)
+    assert np.all(np.abs(got[:-1] - 1.0) <= np.maximum(np.abs(x0[:-1] - 1.0), 1e-12))
+    assert got[-1] == 10.0  # a step of 0.1 or more is refused, not taken
 
 
-def test_batched_ferrari_finds_what_the_scalar_one_finds():
-    """The vectorized closed form (eim_batch) against the scalar one, candidate for candidate: general
-    quartics, biquadratics (q = 0), double roots (tangency) and no real roots."""
-    from seres_hil.localize.eim import _py_quartic_closed, _quartic_roots_closed
+# ---------------------------------------------------------------- least squares, batched and in the detector frame
+def _scipy_lsq(h, k, a, b):
+    """The eim-lsq of before issue 13: scipy's least_squares from the best 3 starts, flat offsets."""
+    from scipy.optimize import least_squares
 
-    rng = np.random.default_rng(11)
-    coefs = [np.poly(rng.uniform(-3, 3, 4)) * rng.uniform(0.1, 10) for _ in range(300)]
-    coefs += [np.poly([r, -r, s, -s]) for r, s in rng.uniform(0.1, 3, (50, 2))]  # biquadratic
-    coefs += [np.poly([1.0, 1.0, -2.0, x]) for x in rng.uniform(-3, 3, 50)]  # a double root
-    coefs += [np.real(np.poly([complex(a, b), complex(a, -b), complex(c, d), complex(c, -d)]))
-              for a, b, c, d in rng.uniform(0.2, 2, (50, 4))]  # no real root
-    # ill-conditioned: a multiply by 1/c0 instead of the scalar's division once lost two candidates here
-    coefs.append(np.array([-0.001696102324392706, -502.0473702143462, -35.12491650629998,
-                           0.0014767879292603217, 6.59293540075475]))
-    roots, ok = _quartic_roots_closed(np.array(coefs))
-    assert ok.any(axis=1).sum() >= 400
-    for c, r, k in zip(coefs, roots, ok):
-        want = np.sort(_py_quartic_closed(list(c)))
-        got = np.sort(r[k])
-        assert len(got) == len(want) and np.allclose(got, want, rtol=1e-12, atol=1e-12), (c, got, want)
+    def res(x):
+        dx, dy = x[0] - h, x[1] - k
+        r, rho = np.hypot(dx, dy), np.hypot(dx / a, dy / b)
+        return np.where(rho > 1e-12, r - r / np.maximum(rho, 1e-300), -np.minimum(a, b))
+
+    base = eim_ellipses(h, k, a, b)
+    starts = [np.array([h.mean(), k.mean()])] + ([base.estimate_deg] if base.ok else []) + list(base.intersections)
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    for m in range(len(h)):
+        starts.extend(np.stack([h[m] + a[m] * np.cos(ang), k[m] + b[m] * np.sin(ang)], axis=1))
+    S = sorted(starts, key=lambda s: float(np.sum(res(s) ** 2)))[:3]
+    sols = [least_squares(res, s, x_scale=10.0, xtol=1e-10, ftol=1e-12, gtol=1e-12) for s in S]
+    return min(sols, key=lambda s: s.cost)
+
+
+def test_lsq_batch_minimizes_the_same_objective_as_scipy():
+    from seres_hil.localize import eim_lsq_batch
+
+    rng = np.random.default_rng(21)
+    T = 120
+    src = rng.uniform(-40, 40, (T, 2))
+    tri = [triangle_ellipses(s, asp=rng.uniform(0.8, 1.5, 3)) for s in src]
+    H, K, A, B = (np.array([t[i] for t in tri]) for i in range(4))
+    A = A * rng.uniform(0.85, 1.15, (T, 3))  # noisy: most no longer meet in one point
+    r = eim_lsq_batch(H, K, A, B, geometry="flat")
+    assert r.ok.all() and r.estimate_deg.shape == (T, 2) and r.residuals_deg.shape == (T, 3)
+    same = 0
+    for t in range(T):
+        ref = _scipy_lsq(H[t], K[t], A[t], B[t])
+        assert r.cost[t] <= ref.cost * (1 + 1e-6) + 1e-9, (t, r.cost[t], ref.cost)
+        same += np.hypot(*(r.estimate_deg[t] - ref.x)) < 1e-5
+    assert same >= 0.95 * T
+
+
+def test_lsq_single_is_the_batch_with_one_trial():
+    from seres_hil.localize import eim_lsq_batch
+
+    rng = np.random.default_rng(4)
+    src = rng.uniform(-30, 30, (20, 2))
+    tri = [triangle_ellipses(s, asp=rng.uniform(0.8, 1.5, 3)) for s in src]
+    H, K, A, B = (np.array([t[i] for t in tri]) * (1.0 if i < 2 else rng.uniform(0.9, 1.1, (20, 3)))
+                  for i in range(4))
+    r = eim_lsq_batch(H, K, A, B)
+    for t in range(20):
+        s = eim_lsq_ellipses(H[t], K[t], A[t], B[t])
+        assert np.allclose(s.estimate_deg, r.estimate_deg[t], atol=1e-9)
+        assert s.info["rms_deg"] == pytest.approx(float(r.rms_deg[t]), abs=1e-9)
+
+
+def test_lsq_detector_geometry_recovers_the_source_where_flat_offsets_do_not():
+    """Ellipses drawn in the detector's own frame (what a pan/tilt detector's iso-brightness curves are):
+    the detector-frame residuals recover the source exactly, the paper's flat offsets do not."""
+    from calibration.geometry import detector_offsets
+
+    p = plan_poses_deg(EIM_TRIANGLE_CELLS)
+    flat_err = []
+    for src in [(5.0, -3.0), (-20.0, 30.0), (25.0, -40.0), (-35.0, -20.0), (10.0, 40.0)]:
+        dy, dp = detector_offsets(p[:, 0], p[:, 1], src[0], src[1])
+        asp = np.array([1.25, 1.1, 1.3])
+        b = np.hypot(dy / asp, dp)
+        a = asp * b
+        r = eim_lsq_ellipses(p[:, 0], p[:, 1], a, b)  # geometry="detector" is the default
+        assert r.status == "ok" and r.info["geometry"] == "detector"
+        assert np.hypot(*(r.estimate_deg - src)) < 1e-4 and r.info["rms_deg"] < 1e-5
+        f = eim_lsq_ellipses(p[:, 0], p[:, 1], a, b, geometry="flat")
+        flat_err.append(np.hypot(*(f.estimate_deg - src)))
+    assert max(flat_err) > 1.0
+
+
+def test_lsq_options_checked():
+    with pytest.raises(ValueError, match="geometry"):
+        eim_lsq_ellipses([0, 10, 20], [0, 5, 0], [5, 5, 5], [5, 5, 5], geometry="round")
+    with pytest.raises(ValueError, match="oor_mode"):
+        eim_lsq_ellipses([0, 10, 20], [0, 5, 0], [5, 5, 5], [5, 5, 5], oor_mode="inside")
+
+
+@pytest.mark.parametrize("bad", [np.nan, -3.0, np.inf])
+@pytest.mark.parametrize("name", ["eim", "eim-lsq"])
+def test_bad_readings_refused(name, bad):
+    model = LobeModel(ay=60.0, ap=50.0)
+    poses = plan_poses_deg(EIM_TRIANGLE_CELLS)
+    counts = model.brightness(2.0 - poses[:, 0], 3.0 - poses[:, 1])
+    counts[1] = bad
+    with pytest.raises(ValueError, match="reading 1 is"):
+        METHODS[name](poses, counts, model)

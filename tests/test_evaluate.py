@@ -33,7 +33,7 @@ def test_ideal_eim_is_within_2_degrees_in_range():
     assert res["methods"]["eim-lsq"]["median_deg"] <= 2.0
 
 
-def test_bench_pattern_eim_erratic_bayes_close_elfes_unconverged():
+def test_bench_pattern_eim_erratic_bayes_and_elfes_close():
     res = evaluate("bench", trials=400, seed=2, methods=["eim", "bayes-ring", "bayes-forward", "elfes"])
     sim, est, m = res["_sim"], res["_est"], res["methods"]
     # EIM is erratic on the bench: "usually greater than ±10°", with trials tens of degrees off
@@ -46,9 +46,10 @@ def test_bench_pattern_eim_erratic_bayes_close_elfes_unconverged():
     for name in ("bayes-ring", "bayes-forward"):
         within2 = (est[name]["err_cells"][inside] <= 2).mean()
         assert within2 >= 0.7, (name, within2)
-    # Elfes has not converged after 4 samples: it is far worse than Bayes inside the same region
+    # Elfes, its reading probability the single-reading posterior (issue 13; scaled to a maximum of 1 it
+    # tied the peak in every trial and looked "unconverged"), lands about as often as Bayes
     elfes_within2 = (est["elfes"]["err_cells"][inside] <= 2).mean()
-    assert elfes_within2 < 0.5
+    assert elfes_within2 >= 0.6
 
 
 @pytest.fixture(scope="module")

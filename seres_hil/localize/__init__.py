@@ -8,11 +8,14 @@ where ``model`` is SensorModel-like (duck-typed; see docs/HELPERS.md) and the re
 ``estimate_deg`` ((yaw, pitch) degrees, or None for an EIM result whose status is "insufficient") and
 ``status``. Methods:
 
-    "eim"            Elliptical Intersection Method, as in the paper (`eim.eim`)
-    "eim-lsq"        least-squares point that best satisfies all sampling ellipses (`eim.eim_lsq`)
+    "eim"            Elliptical Intersection Method, as in the paper (`eim.eim`; the ellipse
+                     intersections in `ellipse`, the paper's Newton reference in `newton`)
+    "eim-lsq"        least-squares point that best satisfies all sampling ellipses (`eim_lsq.eim_lsq`)
     "bayes-ring"     Bayes grid filter with the paper's ring/peak/valley likelihood (`bayes.bayes_ring`)
     "bayes-forward"  Bayes grid filter with the forward brightness-model likelihood (`bayes.bayes_forward`)
-    "elfes"          Elfes' update P + R - P R on the ring map scaled to [0, 1] (`elfes.elfes`)
+    "elfes"          Elfes' update P + R - P R, R the single-reading posterior (`elfes.elfes`)
+
+Every localizer refuses NaN, infinite or negative readings (`validate.check_readings`).
 
 The functions ``eim``, ``bayes`` and ``elfes`` share their names with their modules, so they are
 not re-exported here (``seres_hil.localize.eim`` stays the module): import them from the modules,
@@ -46,21 +49,21 @@ from seres_hil.localize.bayes import (
     ring_likelihood,
 )
 from seres_hil.localize.eim import (
+    EIM_OPTIONS,
     EXTREME_OOR_AXES,
     PAPER_OOR_AXES,
     cluster_intersections,
     eim_batch,
     eim_ellipses,
-    eim_lsq,
-    eim_lsq_ellipses,
     ellipses_from_readings,
-    intersect_ellipses,
-    resultant_coefficients,
 )
 from seres_hil.localize.eim import eim as _eim
+from seres_hil.localize.eim_lsq import eim_lsq, eim_lsq_batch, eim_lsq_ellipses
+from seres_hil.localize.ellipse import intersect_ellipses, intersect_pairs, resultant_coefficients
+from seres_hil.localize.validate import check_readings
 from seres_hil.localize.elfes import elfes as _elfes
 from seres_hil.localize.elfes import elfes_batch, elfes_update, peak_ties, reading_probability
-from seres_hil.localize.result import EIMBatchResult, EIMResult, GridBatchResult, GridResult
+from seres_hil.localize.result import EIMBatchResult, EIMLsqBatchResult, EIMResult, GridBatchResult, GridResult
 
 PAPER_PLAN_CELLS: tuple[tuple[int, int], ...] = ((12, 12), (5, 12), (14, 6), (14, 14))
 EIM_TRIANGLE_CELLS: tuple[tuple[int, int], ...] = ((5, 12), (14, 6), (14, 14))
@@ -101,13 +104,18 @@ __all__ = [
     "plan_poses_deg",
     "EIMResult",
     "EIMBatchResult",
+    "EIMLsqBatchResult",
+    "EIM_OPTIONS",
+    "check_readings",
     "GridResult",
     "GridBatchResult",
     "eim_ellipses",
     "eim_batch",
     "eim_lsq",
     "eim_lsq_ellipses",
+    "eim_lsq_batch",
     "intersect_ellipses",
+    "intersect_pairs",
     "resultant_coefficients",
     "cluster_intersections",
     "ellipses_from_readings",

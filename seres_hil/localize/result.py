@@ -8,7 +8,7 @@ import numpy as np
 
 from seres_hil.grid import Grid
 
-__all__ = ["EIMResult", "EIMBatchResult", "GridResult", "GridBatchResult"]
+__all__ = ["EIMResult", "EIMBatchResult", "EIMLsqBatchResult", "GridResult", "GridBatchResult"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,27 @@ class EIMBatchResult:
     intersections: np.ndarray
     valid: np.ndarray
     kept: np.ndarray
+
+
+@dataclass(frozen=True)
+class EIMLsqBatchResult:
+    """Least-squares EIM over T independent sample sets (`eim_lsq.eim_lsq_batch`).
+
+    Attributes:
+        estimate_deg: (T, 2) degrees; NaN where not ok.
+        ok: (T,) bool (enough usable readings).
+        cost: (T,) half the sum of squared residuals, deg^2.
+        residuals_deg: (T, N) signed distance of the estimate to each ellipse, degrees.
+        rms_deg: (T,) their rms, degrees.
+        iterations: (T,) Levenberg-Marquardt iterations over all starts.
+    """
+
+    estimate_deg: np.ndarray
+    ok: np.ndarray
+    cost: np.ndarray
+    residuals_deg: np.ndarray
+    rms_deg: np.ndarray
+    iterations: np.ndarray
 
 
 @dataclass(frozen=True)
