@@ -295,6 +295,47 @@ def test_abort_mid_sweep_stops_parks_and_acks(client):
     assert (st.yaw_cdeg, st.pitch_cdeg, st.busy) == (0, 0, 0)
 
 
+def test_abort_drops_the_point_and_a_duplicate_abort_while_parking_gets_no_second_ack(client):
+    """SPEC §4.3: no SAMPLE after an ABORT; the park serves the link, so a duplicate ABORT is ignored."""
+    set_config(client, m.ConfigKey.SERVO_SPEED, 20000)
+    seq = client.send(m.Sweep(m.Axis.PITCH, 0, 4000, 5000, 500, 0, 1, 1500, 0))
+    assert isinstance(frames_until(client, m.Sample, 5.0)[-1].msg, m.Sample)
+    aseq = client.next_seq()
+    t0 = time.monotonic()
+    client.write(pc.encode(m.Abort(), aseq))
+    done = frames_until(client, m.Done, 2.0)
+    took = time.monotonic() - t0
+    assert [type(f.msg) for f in done] == [m.Done] and done[-1].msg == m.Done(3, 1, m.SweepStatus.ABORTED)
+    assert took < 0.3, took  # taken in within 10 ms (+ wire and pty time), not after the 1.5 s settle
+    client.write(pc.encode(m.Abort(), aseq))  # during the 225 ms park from 45°
+    sseq = client.send(m.StatusRequest())
+    got = []
+    deadline = time.monotonic() + 0.8
+    while time.monotonic() < deadline:
+        item = client.receive(0.05)
+        if isinstance(item, pc.Frame):
+            got.append(item)
+    assert [(f.seq, type(f.msg)) for f in got] == [(sseq, m.Status), (aseq, m.Ack)], got
+    assert got[0].msg.busy == 1 and seq != aseq
+
+
+def test_sweep_resent_after_done_is_ignored(client):
+    sweep = pc.encode(m.Sweep(m.Axis.YAW, 0, 0, 200, 100, 0, 1, 5, 0), 40000)
+    client.write(sweep)
+    assert frames_until(client, m.Done, 3.0)[-1].msg == m.Done(3, 3, m.SweepStatus.COMPLETE)
+    assert isinstance(client.request(m.Ping(3)).msg, m.Pong)  # another request executed in between
+    client.write(sweep)  # a late duplicate: not run again (the firmware used to run it)
+    assert client.receive(0.5) is None
+
+
+def test_host_hello_shows_the_firmware_capabilities(sim, capsys):
+    from seres_hil.cli import main as host_main
+
+    assert host_main(["hello", "--port", sim.port, "--baud", "38400", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["request_types"].split() == [f"0x{t:02X}" for t in (*range(1, 11), *range(0x10, 0x15))]
+
+
 # --- link robustness ------------------------------------------------------------------------------------------
 def _garbage_then_ping(client, prefix: bytes) -> pc.Frame:
     seq = client.next_seq()

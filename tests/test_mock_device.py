@@ -690,3 +690,24 @@ def test_cli_response_table_is_used(tmp_path, capsys):
     finally:
         dev.stop()
 
+
+
+def test_host_hello_shows_the_optional_request_types(capsys, monkeypatch):
+    from seres_hil import link as L
+    from seres_hil.cli import main as host_main
+
+    assert host_main(["hello", "--port", "mock://?preset=ideal&time_scale=0", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["request_types"] == " ".join(f"0x{t:02X}" for t in range(1, 11))
+    assert shown["schema_hash"] == f"0x{SCHEMA_HASH:08X}"  # HELLO as before
+    # a module without CAPABILITIES_REQ answers UNKNOWN_TYPE: the v1 core only
+    real = L.Module.request
+
+    def old_module(self, msg, *a, **kw):
+        if isinstance(msg, CapabilitiesRequest):
+            raise L.DeviceError("refused: UNKNOWN_TYPE", ErrorCode.UNKNOWN_TYPE, 0)
+        return real(self, msg, *a, **kw)
+
+    monkeypatch.setattr(L.Module, "request", old_module)
+    with L.Module("mock://?preset=ideal&time_scale=0") as mod:
+        assert mod.capabilities() == tuple(range(1, 10))
