@@ -62,7 +62,8 @@ def cmd_hello(args: argparse.Namespace) -> int:
     with _open(args) as mod:
         ident = mod.identity
         assert ident is not None
-        d = ident.to_dict() | {"port": mod.port}
+        types = mod.capabilities()  # optional request types too (SPEC §9); HELLO itself is unchanged
+        d = ident.to_dict() | {"request_types": " ".join(f"0x{t:02X}" for t in types), "port": mod.port}
         _emit(args, d, lambda: "\n".join(f"{k:17s} {v}" for k, v in d.items()))
     return EXIT_OK
 

@@ -694,6 +694,17 @@ class Module:
         var = max(r.sum_sq / r.count - mean * mean, 0.0)
         return Reading(r.face, r.count, mean, math.sqrt(var), r.min, r.max, r.uptime_ms, None, y, pt)
 
+    def capabilities(self) -> tuple[int, ...]:
+        """The request types the module implements (SPEC §9, the optional CAPABILITIES_REQ). A module
+        without it answers UNKNOWN_TYPE: it has the v1 core (0x01-0x09) and nothing else."""
+        try:
+            r = self.request(m.CapabilitiesRequest(), reply=(m.Capabilities,))
+        except DeviceError as e:
+            if e.code == m.ErrorCode.UNKNOWN_TYPE:
+                return m.CORE_REQUEST_TYPES
+            raise
+        return r.types()  # type: ignore[attr-defined]
+
     def status(self) -> dict:
         """STATUS in host units: pose (degrees), busy, uptime and the module's link counters."""
         r = self.request(m.StatusRequest(), reply=(m.Status,))
