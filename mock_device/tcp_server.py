@@ -13,6 +13,7 @@ from __future__ import annotations
 import select
 import socket
 import threading
+import time
 
 from .device import MockModule
 
@@ -20,10 +21,19 @@ from .device import MockModule
 class TcpServer:
     """A TCP transport for one module, listening on ``host:port`` (port 0 picks a free one)."""
 
-    def __init__(self, device: MockModule, port: int = 0, host: str = "127.0.0.1", write_timeout_s: float = 0.5) -> None:
+    def __init__(self, device: MockModule, port: int = 0, host: str = "127.0.0.1", write_timeout_s: float = 0.5,
+                 outages: tuple[float, float] | None = None) -> None:
+        """``outages=(every_s, for_s)``: a silent link for ``for_s`` real seconds in every ``every_s`` (the
+        first one ``every_s - for_s`` after ``start()``): bytes both ways are lost, the connection stays up,
+        as with a cable that loses contact. For testing hosts; the module itself notices nothing."""
         self.device = device
         self.host = host
         self.write_timeout_s = write_timeout_s
+        if outages is not None and not 0 < outages[1] < outages[0]:
+            raise ValueError(f"outages {outages}: need 0 < for_s < every_s")
+        self.outages = outages
+        self._t0 = time.monotonic()
+        self.bytes_silenced = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -49,6 +59,7 @@ class TcpServer:
         """Listen, attach the module (starting it if needed), accept clients. Returns the URL."""
         self._sock.listen(4)
         self._sock.settimeout(0.2)
+        self._t0 = time.monotonic()
         self.device.attach(self)
         self.device.start()
         self.device.wait_ready()  # the boot HELLO goes nowhere: no client yet
@@ -73,6 +84,9 @@ class TcpServer:
             if conn is None:
                 self.bytes_dropped += len(data)
                 return
+            if self.silent():
+                self.bytes_silenced += len(data)
+                return
             try:
                 conn.sendall(data)
                 return
@@ -83,6 +97,13 @@ class TcpServer:
     def disconnect(self) -> None:
         """Fault: drop the current client."""
         self._drop_client()
+
+    def silent(self) -> bool:
+        """True during one of the ``outages``."""
+        if self.outages is None:
+            return False
+        every, length = self.outages
+        return (time.monotonic() - self._t0) % every >= every - length
 
     # ---- internals --------------------------------------------------------------------------------------
     def _drop_client(self) -> None:
@@ -144,6 +165,9 @@ class TcpServer:
                 break
             if not data:
                 break
+            if self.silent():
+                self.bytes_silenced += len(data)
+                continue
             self.device.feed(data)
         with self._lock:
             if self._conn is conn:

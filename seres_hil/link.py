@@ -461,15 +461,16 @@ class Module:
         """The link is silent: probe with HELLO at growing intervals until the module answers (then restore
         what a reset lost) or ``reconnect_s`` passes (DeviceTimeout)."""
         self.counters.outages += 1
-        self._notice(f"{self.port}: no reply ({reason.split(': ', 1)[-1]}); waiting up to "
-                     f"{self.reconnect_s:g} s for the module to answer")
+        what = reason.split(": ", 1)[-1]
+        self._notice(f"{self.port}: {what}; waiting up to {self.reconnect_s:g} s for the module to answer")
         deadline = time.monotonic() + self.reconnect_s
         wait = self.timeout
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise DeviceTimeout(f"{self.port}: no reply for {self.reconnect_s:g} s after {reason.split(': ', 1)[-1]}"
-                                    " (is the module powered and connected?)")
+                raise DeviceTimeout(f"{self.port}: the link stayed silent ({what}, then nothing for "
+                                    f"{self.reconnect_s:g} s more; is the module powered and connected? "
+                                    "--reconnect-s waits longer)")
             try:
                 self._hello_once(attempts=1)  # the boot count tells whether the module reset meanwhile
                 break
