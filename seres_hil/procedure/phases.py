@@ -8,6 +8,7 @@ Angles in degrees, brightness in ADC counts.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -158,15 +159,25 @@ def sweep_phase(axis: str) -> Callable[[Context, dict], None]:
             done = {r["index"] for r in recs if r["record"] == "point"}
         setup = RunSetup(distance_cm=o.distance_cm, operator=ctx.record["operator"], seed=seed_from_port(o.port),
                          notes=f"procedure {ctx.record['id']}")
-        with RecordWriter(path, append=resuming) as w:
-            runner = SweepRunner(ctx.module, plan, setup, [w.write, SweepProgress(plan.n_points - len(done))],
-                                 done_indices=set(done))
-            status = runner.run(write_start=not resuming)  # Ctrl-C: stop record "interrupted", then raises
+        # every record is flushed (a killed process loses none); one fsync per sweep, not per point, keeps
+        # the procedure fast: only an OS crash mid-sweep could lose points, and resume re-takes them
+        try:
+            with RecordWriter(path, append=resuming, fsync=False) as w:
+                runner = SweepRunner(ctx.module, plan, setup, [w.write, SweepProgress(plan.n_points - len(done))],
+                                     done_indices=set(done))
+                status = runner.run(write_start=not resuming)  # Ctrl-C: stop record "interrupted", then raises
+        finally:
+            _fsync(path)
         ctx.add_file(path, f"sweep-{axis}")
         if status != "complete":
             raise PhaseError(f"{path}: {axis} sweep ended {status}" + (f" ({runner.error})" if runner.error else ""))
         st["outputs"] = {"file": str(path), "points": len(runner.done_indices), "resumed_at": len(done) or None}
     return run
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as fh:
+        os.fsync(fh.fileno())
 
 
 def _sweeps(ctx: Context) -> dict:
@@ -204,15 +215,16 @@ def fit(ctx: Context, st: dict) -> None:
                      "fit_s": round(res.stats["fit_s"], 3)}
 
 
-def _heldout_ratio(yaw: Any, pitch: Any) -> float:
-    """2-fold cross-validation of the 1D fit: fit on every other point, score on the rest (worse fold)."""
+def _heldout_ratio(yaw: Any, pitch: Any, families: list[str] | None = None) -> float:
+    """2-fold cross-validation of the 1D fit: fit on every other point, score on the rest (worse fold).
+    ``families``: the curve families to fit (the full fit's choices; default all)."""
     from calibration import PointSet, calibrate, evaluate
 
     ratios = []
     for fold in (0, 1):
         my = np.arange(len(yaw)) % 2 == fold
         mp = np.arange(len(pitch)) % 2 == fold
-        r = calibrate(yaw.subset(my), pitch.subset(mp))
+        r = calibrate(yaw.subset(my), pitch.subset(mp), families=families)
         ratios.append(evaluate(r.model_1d, PointSet.concat([yaw.subset(~my), pitch.subset(~mp)]))["ratio"])
     return float(max(ratios))
 
@@ -250,7 +262,9 @@ def model_checks(ctx: Context, st: dict) -> None:
         raise PhaseError(f"{mpath}: no model; the fit phase must run first")
     model = load_model(mpath)
     lim, ph = ctx.limits, st["name"]
-    ctx.add(lim.measure("heldout_rms_over_sigma", _heldout_ratio(sw["yaw"].points, sw["pitch"].points), phase=ph))
+    chosen = sorted({model.yaw.family, model.pitch.family})  # cross-validate the model the fit chose
+    ctx.add(lim.measure("heldout_rms_over_sigma", _heldout_ratio(sw["yaw"].points, sw["pitch"].points, chosen),
+                        phase=ph, note=f"2-fold, {'/'.join(chosen)}"))
     cv = None
     if "raster" in sw:
         cv = ctx.add(lim.measure("raster_cv_rms_counts", model.meta.get("stats", {}).get("raster_cv_rms_counts"),
