@@ -8,7 +8,10 @@
    mock's ``source=``; the operator's ``--truth`` says the same), EIM trials with both out-of-range
    substitutes (50°/50° and 45°/36°), B-b with half the ring σ of B-c;
 3. ``seres-hil trials table`` prints both tables; ``seres-hil evaluate`` gives the Monte Carlo rows of
-   the bench preset over the whole workspace (the other rows of docs/RESULTS.md: the commands there).
+   the bench preset over the whole workspace (the other rows of docs/RESULTS.md: the commands there);
+4. the paper's own root finding as a reference: every EIM trial's logged ellipses intersected again with
+   the paper-literal Newton-Raphson (``solver="newton"``, `seres_hil.localize.newton`) beside the closed
+   form the tool uses, to show that the replication does not depend on the solver (``newton_reference.txt``).
 Everything lands in ``--out`` (default ``replicate-out/``).
 """
 
@@ -20,6 +23,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# Run as a script, this file's directory comes first on sys.path, and bench/calibration.py would shadow the
+# ``calibration`` package that seres_hil.localize imports (newton_reference): drop that entry.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "bench"]
 
 TRIAL_DONE = (0, 1)  # `trial` exits 1 when every method's verdict is FAIL: a result, logged like any other
 EIM_TRIALS = [("I-a", (17, 17)), ("I-b", (0, 0)), ("I-c", (-50, -50)), ("I-d", (-30, 25))]
@@ -39,6 +45,31 @@ def run(*args: str, ok: tuple[int, ...] = (0,)) -> str:
     if r.returncode not in ok:
         raise SystemExit(f"seres-hil {' '.join(args)} failed (exit {r.returncode}):\n{r.stdout}{r.stderr}")
     return r.stdout
+
+
+def newton_reference(log: Path) -> str:
+    """EIM of every logged EIM trial again, closed form against the paper's Newton: a small table."""
+    import json
+
+    import numpy as np
+
+    from seres_hil.localize import eim_ellipses
+
+    lines = ["Trial               closed form           paper's Newton        |difference|"]
+    for text in log.read_text().splitlines():
+        r = json.loads(text)
+        det = r.get("details", {}).get("eim") if r.get("record") == "trial" else None
+        if not det:
+            continue
+        e = np.array(det["ellipses"], float)
+        res = [eim_ellipses(*e.T, out_of_range=det["out_of_range"], solver=s) for s in ("closed", "newton")]
+
+        def fmt(x):
+            return "insufficient" if x.estimate_deg is None else f"({x.estimate_deg[0]:6.2f}, {x.estimate_deg[1]:6.2f})"
+        diff = ("—" if None in (res[0].estimate_deg, res[1].estimate_deg)
+                else f"{np.hypot(*(res[0].estimate_deg - res[1].estimate_deg)):.1e}°")
+        lines.append(f"{r.get('name', ''):19s} {fmt(res[0]):21s} {fmt(res[1]):21s} {diff}")
+    return "\n".join(lines)
 
 
 def main() -> int:
@@ -76,6 +107,9 @@ def main() -> int:
     tables = run("trials", "table", str(log))
     (out / "tables.txt").write_text(tables)
     print(tables)
+    ref = newton_reference(log)
+    (out / "newton_reference.txt").write_text(ref + "\n")
+    print(ref)
     mc = run("evaluate", "--preset", a.preset, "--trials", "1000", "--seed", str(a.seed), "--model", str(model),
              "--plot", str(out / "errors.png"))
     (out / "montecarlo.txt").write_text(mc)

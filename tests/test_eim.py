@@ -508,3 +508,69 @@ def test_bad_readings_refused(name, bad):
     counts[1] = bad
     with pytest.raises(ValueError, match="reading 1 is"):
         METHODS[name](poses, counts, model)
+
+
+# ---------------------------------------------------------------- evaluate: EIM over all trials, options
+@pytest.fixture(scope="module")
+def bench_model():
+    from seres_hil.evaluate import calibrate_on_mock
+
+    return calibrate_on_mock("bench", None, 1000, False)
+
+
+def test_evaluate_scores_eim_over_all_trials_too(bench_model):
+    """A beacon within ~6° of a triangle pose is almost always insufficient: scored over its successes only,
+    EIM looks fine there; over all trials (insufficient = miss) it is a miss."""
+    from mock_device.physics import from_preset
+    from seres_hil.evaluate import localize_all, score, servo_error_deg, simulate
+
+    grid = Grid()
+    rng = np.random.default_rng(3)
+    poses = plan_poses_deg(PAPER_PLAN_CELLS, grid)
+    r = rng.uniform(0, 5.5, 300)
+    t = rng.uniform(0, 2 * np.pi, 300)
+    src = poses[3] + np.stack([r * np.cos(t), r * np.sin(t)], axis=1)  # around (14, 14), a triangle pose
+    sim = simulate(from_preset("bench"), poses, src, 8, rng, *servo_error_deg("bench"))
+    st = score(sim, localize_all(sim, bench_model, ["eim", "eim-lsq"], grid), grid)
+    e = st["eim"]
+    assert e["insufficient"] > 0.9
+    assert e["median_deg_all"] is None and e["p90_cells_all"] is None  # most trials are misses
+    assert e["within_1_cell_all"] == pytest.approx(e["within_1_cell"] * (1 - e["insufficient"]))
+    assert e["within_2_cells_all"] <= 0.1
+    lsq = st["eim-lsq"]  # never insufficient here: the two scores agree
+    assert lsq["insufficient"] == 0 and lsq["median_deg_all"] == pytest.approx(lsq["median_deg"])
+    assert lsq["p90_cells_all"] == pytest.approx(lsq["p90_cells"])
+
+
+def test_evaluate_passes_every_eim_option_through(bench_model):
+    from seres_hil.evaluate import evaluate
+
+    base = evaluate("bench", trials=150, seed=4, methods=["eim", "eim-lsq"], model=bench_model)
+    opts = {"eim": {"rounds": None, "min_intersections": 4},
+            "eim-lsq": {"geometry": "flat", "oor_axes": PAPER_OOR_AXES}}
+    res = evaluate("bench", trials=150, seed=4, methods=["eim", "eim-lsq"], model=bench_model, options=opts)
+    for name in ("eim", "eim-lsq"):
+        assert not np.allclose(np.nan_to_num(base["_est"][name]["estimate"]),
+                               np.nan_to_num(res["_est"][name]["estimate"])), name
+    assert res["methods"]["eim"]["insufficient"] >= base["methods"]["eim"]["insufficient"]
+    with pytest.raises(ValueError, match="solver"):
+        evaluate("bench", trials=20, methods=["eim"], model=bench_model, options={"eim": {"solver": "bisect"}})
+
+
+def test_evaluate_option_flags(capsys):
+    from seres_hil.evaluate import main, parse_options
+
+    assert parse_options("eim", ["rounds=none", "solver=newton", "oor_axes=45,36", "deflate=true",
+                                 "n-starts=4"]) == {"rounds": None, "solver": "newton", "oor_axes": (45.0, 36.0),
+                                                    "deflate": True, "n_starts": 4}
+    assert parse_options("eim-lsq", ["geometry=flat", "bounds_deg=-50,50,-50,50", "max_iter=20"]) == {
+        "geometry": "flat", "bounds_deg": (-50.0, 50.0, -50.0, 50.0), "max_iter": 20}
+    for method, bad, msg in [("eim", "rounds=x", "int|none"), ("eim", "colour=red", "KEY one of"),
+                             ("eim", "solver=bisect", "closed|companion|newton"), ("eim", "rounds", "KEY=VALUE"),
+                             ("eim-lsq", "x0=1", "YAW,PITCH"), ("eim-lsq", "n_best=0", "at least 1"),
+                             ("eim", "oor_axes=-1,5", "A,B")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_options(method, [bad])
+    assert main(["--trials", "10", "--methods", "eim", "--eim-option", "rounds=x", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "--eim-option rounds='x'" in err and len(err.strip().splitlines()) == 1

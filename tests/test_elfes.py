@@ -141,3 +141,15 @@ def test_batch_matches_single_and_registry():
         assert np.allclose(bb.belief[t], s.belief)
         assert np.array_equal(bb.peak_cells[t], s.peak_cells)
         assert bb.credible_cells[t] == s.credible_cells
+
+
+def test_evaluate_reports_elfes_ties():
+    """Over the workspace the old update tied the peak in every trial (median 146 cells, (0,0) won 70 %)."""
+    from seres_hil.evaluate import evaluate, format_table
+
+    res = evaluate("bench", trials=200, seed=5, methods=["elfes"])
+    e = res["methods"]["elfes"]
+    assert e["peak_ties_median"] == 1 and e["tied_fraction"] < 0.05
+    corner = (res["_est"]["elfes"]["cell"] == 0).all(axis=1)
+    assert corner.mean() < 0.3  # what is left there: beacons no reading saw (the valley maps peak far away)
+    assert "peak ties: median 1 cells" in format_table({k: v for k, v in res.items() if not k.startswith("_")})
