@@ -65,7 +65,8 @@ def region_area_deg2(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> np.nda
 
 
 def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_readings: int = 12,
-                 stop_deg: float = 4.2, on_step: Callable[[int, dict], None] | None = None) -> AdaptiveRun:
+                 stop_deg: float = 4.2, on_step: Callable[[int, dict], None] | None = None,
+                 detail: bool = False) -> AdaptiveRun:
     """Run T sequential trials with one policy (see the module docstring).
 
     Args:
@@ -76,6 +77,9 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         stop_deg: stop when the 90 % region's area is at most stop_deg² (deg²).
         on_step: called as ``on_step(trial, record)`` after every reading with the step's record
             (pose, reported pose, counts, expected gain, posterior summary).
+        detail: also put two arrays (not JSON) in each record, for a live view: ``gains_nats`` (C,), the
+            expected gain of every candidate when this pose was chosen, and ``cells`` (n_yaw, n_pitch), the
+            posterior P(cell, beacon in view) after the reading.
     """
     T, R = int(trials), int(max_readings)
     grid, n = policy.grid, policy.samples
@@ -94,6 +98,7 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
             break
         choice = np.empty(idx.size, dtype=int)
         gain = np.empty(idx.size)
+        gmap: list[np.ndarray] = [first_gains] * idx.size  # every candidate's gain at this choice
         for j, t in enumerate(idx):
             if r == 0:
                 choice[j], gain[j] = first_idx, first_gains[first_idx]
@@ -102,10 +107,10 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
                 key = int(round(counts[t, 0] * n))
                 if key not in second:
                     second[key] = _second_choice(policy, first_idx, key / n)
-                choice[j], gain[j] = second[key]
+                choice[j], gain[j], gmap[j] = second[key]
                 continue
             c, g = policy.choose(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])))
-            choice[j], gain[j] = c, g[c]
+            choice[j], gain[j], gmap[j] = c, g[c], g
         cmd = policy.candidates[choice]
         rep, cnt = read(idx, cmd)
         rep = np.asarray(rep, float).reshape(-1, 2)
@@ -125,9 +130,12 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         done |= pn >= NOT_FOUND_P_NONE
         if on_step is not None:
             for j, t in enumerate(idx):
-                on_step(int(t), {"reading": r + 1, "cmd": cmd[j].tolist(), "pose": rep[j].tolist(),
-                                 "counts": float(cnt[j]), "expected_gain_nats": float(gain[j]),
-                                 "posterior": summarize(cells[j], float(pn[j]), grid)})
+                rec = {"reading": r + 1, "cmd": cmd[j].tolist(), "pose": rep[j].tolist(),
+                       "counts": float(cnt[j]), "expected_gain_nats": float(gain[j]),
+                       "posterior": summarize(cells[j], float(pn[j]), grid)}
+                if detail:
+                    rec["gains_nats"], rec["cells"] = gmap[j], cells[j]
+                on_step(int(t), rec)
         active[idx[done]] = False
     results = [summarize(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])), grid) for t in range(T)]
     for t, res in enumerate(results):
@@ -144,9 +152,10 @@ def single_mode(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> bool:
     return ndimage.label(mask, structure=np.ones((3, 3), bool))[1] == 1
 
 
-def _second_choice(policy: ActivePolicy, first_idx: int, reading: float) -> tuple[int, float]:
-    """(candidate, gain) of the second pose after ``reading`` (counts) at the first pose."""
+def _second_choice(policy: ActivePolicy, first_idx: int, reading: float) -> tuple[int, float, np.ndarray]:
+    """(candidate, its gain, every candidate's gain (C,)) of the second pose after ``reading`` (counts) at
+    the first pose."""
     b = Belief(policy.grid)
     b.update(policy.model, policy.candidates[first_idx], np.asarray(reading), policy.samples)
     c, g = policy.choose(np.exp(b.log_cells), float(np.exp(b.log_none)))
-    return c, float(g[c])
+    return c, float(g[c]), g

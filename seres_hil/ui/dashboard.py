@@ -22,6 +22,7 @@ import viser
 
 from ..link import available_ports
 from . import geometry as geo
+from .locate_panel import ADAPTIVE_MAP, LocatePanel
 from .session import PLANS, LiveTrial, Session, parse_truth
 
 GRID_METHODS = ("bayes-ring", "bayes-forward", "elfes")
@@ -153,6 +154,8 @@ class Dashboard:
         self._draw_pose()
         self._draw_trial(self.session.trial)
         self._draw_truth()
+        if getattr(self, "locate", None) is not None:
+            self.locate.redraw()
 
     def _draw_pose_unlocked(self) -> None:
         sc, v = self.server.scene, self.view
@@ -287,6 +290,8 @@ class Dashboard:
         self.show_colors(colors, f"raster: {len(recs)} cells, brightest {top:.0f} counts")
 
     def _show_map(self, belief: np.ndarray | None, label: str, normalized: bool = True) -> None:
+        if self.map_method == ADAPTIVE_MAP:  # the Locate tab's belief instead of a trial method's
+            return self.locate.show_belief()
         if belief is None:
             colors = np.tile(np.array(EMPTY_TILE, np.uint8), (self.grid.n_cells, 1))
         else:
@@ -359,6 +364,8 @@ class Dashboard:
             self._gui_calibration(model_path)
         with tabs.add_tab("Trial", viser.Icon.TARGET):
             self._gui_trial()
+        with tabs.add_tab("Locate", viser.Icon.CURRENT_LOCATION):
+            self.locate = LocatePanel(self)
         with tabs.add_tab("View", viser.Icon.EYE):
             self._gui_view()
         self.tabs = tabs
@@ -511,9 +518,11 @@ class Dashboard:
     def _gui_view(self) -> None:
         gui = self.server.gui
         proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
-        heat = gui.add_dropdown("Heat map", (*GRID_METHODS, RASTER_MAP), initial_value=self.map_method,
-                                hint="Bayes maps are scaled to their maximum; the Elfes map shows P(cell) as is; "
-                                "the raster map shows the mean counts of the last raster sweep at each cell")
+        heat = self.heat_dd = gui.add_dropdown("Heat map", (*GRID_METHODS, RASTER_MAP, ADAPTIVE_MAP),
+                                               initial_value=self.map_method,
+                                               hint="Bayes maps are scaled to their maximum; the Elfes map shows "
+                                               "P(cell) as is; the raster map shows the mean counts of the last raster "
+                                               "sweep at each cell; adaptive shows the Locate tab's belief")
         scale = gui.add_dropdown("Heat-map scale", ("log (3 decades)", "linear"), initial_value="log (3 decades)")
         layers = {name: gui.add_checkbox(label, True) for name, label in (
             ("/workspace/degree", "Degree grid (10°)"), ("/workspace/cells", "Cell grid (4.2°)"),
