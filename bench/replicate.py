@@ -66,7 +66,7 @@ def newton_reference(log: Path) -> str:
 
         def fmt(x):
             return "insufficient" if x.estimate_deg is None else f"({x.estimate_deg[0]:6.2f}, {x.estimate_deg[1]:6.2f})"
-        diff = ("—" if None in (res[0].estimate_deg, res[1].estimate_deg)
+        diff = ("—" if any(x.estimate_deg is None for x in res)
                 else f"{np.hypot(*(res[0].estimate_deg - res[1].estimate_deg)):.1e}°")
         lines.append(f"{r.get('name', ''):19s} {fmt(res[0]):21s} {fmt(res[1]):21s} {diff}")
     return "\n".join(lines)

@@ -27,11 +27,16 @@ pan/tilt mount and sees the beacon in its own rotated frame (`calibration.geomet
 a yaw difference at pitch phi is worth about cos(phi) of it, so the true iso-brightness curve of a
 reading, drawn in (yaw, pitch), is not an axis-parallel ellipse away from the equator. The closed-form
 intersection needs the axis-parallel ellipse (the resultant is a quartic only for conics), so EIM
-keeps the paper's flat offsets. The cost, measured on exact readings of the ideal lobe over the ±50°
-workspace (`bench/localize.py`, key ``eim_flat_geometry_*``): the flat intersections miss the true
-point by a median of about 1-2° and up to about 8° near the workspace's top and bottom, where the
-triangle's poses at pitch -25° and +8° see beacons at large pitch. `eim_lsq` evaluates each ellipse in
-the detector frame (``geometry="detector"``, its default) and has no such error.
+keeps the paper's flat offsets. The cost, measured on exact readings of an ideal lobe (a / b = 45 / 36) as
+the detector sees them, beacons anywhere in the ±50° workspace that all three triangle poses see
+(``python bench/localize.py``, keys ``eim_flat_geometry_*``; clustering iterated, which is exact on flat
+ellipses): the flat intersections miss the beacon by a median of 1.1°, p90 10.4°, at worst 15° (where the
+ellipses cut at shallow angles, a few degrees of offset error move the intersection far). `eim_lsq`
+evaluates each ellipse in the detector frame (``geometry="detector"``, its default) and recovers those
+beacons exactly (p90 3e-14°; with ``geometry="flat"`` median 0.34°, p90 1.3°). On the bench mock's
+Monte Carlo (2000 trials, seed 1, paper's plan) the change is small beside the model's own errors:
+eim-lsq median 12.9° -> 12.8° for beacons within ±25°, p90 62.2° -> 60.9° over ±50°; on the ideal
+preset within ±15° its median halves, 0.26° -> 0.12°.
 """
 
 from __future__ import annotations
