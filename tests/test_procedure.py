@@ -178,3 +178,41 @@ def test_runs_show_names_a_missing_run(tmp_path: Path, capsys):
     Catalog(tmp_path).close()
     assert runs_main(["show", "nonesuch", "--data-dir", str(tmp_path)]) == 2
     assert "no run 'nonesuch'" in capsys.readouterr().err
+
+
+# -------------------------------------------------------------------------------------------- the browser
+@pytest.mark.browser
+def test_dashboard_procedure_and_runs_tabs(tmp_path: Path):
+    """The Procedure tab runs the phases with badges as they come; the Runs tab lists, opens and exports it."""
+    from test_ui import _open, _start_ui, _stop  # the helpers of test_ui
+    from test_ui import CHROMIUM, CHROMIUM_FLAGS
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"Debian chromium is not installed at {CHROMIUM}")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    proc, url = _start_ui(tmp_path)
+    try:
+        with sync_api.sync_playwright() as p:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+            page = _open(b, url)
+            page.get_by_text("Procedure", exact=True).first.click()
+            page.get_by_role("button", name="Run procedure").click()
+            page.locator("#seres-measurements .seres-badge").first.wait_for(timeout=60000)  # badges as they come
+            page.get_by_text("Outcome").first.wait_for(timeout=120000)
+            badges = page.locator("#seres-measurements .seres-badge").all_inner_texts()
+            assert len(badges) >= 19 and set(badges) <= {"PASS", "INFO"}
+            page.get_by_text("Runs", exact=True).first.click()
+            page.get_by_role("button", name="Refresh").click()
+            page.locator("#seres-runs[data-rows='1']").wait_for(timeout=10000)
+            rid = page.locator("#seres-runs .seres-run td").first.inner_text()
+            page.locator("xpath=//*[normalize-space(text())='Run id']/following::input[1]").fill(rid)
+            page.get_by_role("button", name="Export CSV (into the data directory)").click()
+            page.get_by_text("Wrote 5 CSV files").first.wait_for(timeout=20000)
+            b.close()
+    finally:
+        _stop(proc)
+    out = tmp_path / "data" / "exports" / rid
+    assert sorted(f.name.split(rid + "-")[1] for f in out.glob("*.csv")) == [
+        "measurements.csv", "sweep-pitch.csv", "sweep-raster.csv", "sweep-yaw.csv", "trials.csv"]
+    rec = json.loads(next((tmp_path / "data" / "records").glob("*procedure*.json")).read_text())
+    assert rec["outcome"] == "PASS" and rec["id"] == rid

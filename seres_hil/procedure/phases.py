@@ -169,6 +169,8 @@ def sweep_phase(axis: str) -> Callable[[Context, dict], None]:
         finally:
             _fsync(path)
         ctx.add_file(path, f"sweep-{axis}")
+        if status == "aborted":  # the dashboard's Abort: the run pauses, and resume continues this file
+            raise Declined(f"the {axis} sweep was aborted")
         if status != "complete":
             raise PhaseError(f"{path}: {axis} sweep ended {status}" + (f" ({runner.error})" if runner.error else ""))
         st["outputs"] = {"file": str(path), "points": len(runner.done_indices), "resumed_at": len(done) or None}

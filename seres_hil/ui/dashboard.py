@@ -368,6 +368,12 @@ class Dashboard:
             self.locate = LocatePanel(self)
         with tabs.add_tab("View", viser.Icon.EYE):
             self._gui_view()
+        from .procedure_panel import ProcedurePanel, RunsPanel  # the procedure and the run catalog
+
+        with tabs.add_tab("Procedure", viser.Icon.LIST_CHECK):
+            self.procedure = ProcedurePanel(self)
+        with tabs.add_tab("Runs", viser.Icon.DATABASE):
+            self.runs_panel = RunsPanel(self)
         self.tabs = tabs
 
     # -- connection ------------------------------------------------------------------------------------
