@@ -19,9 +19,11 @@ quadrature on reading bins:
 * **Mixture.** For the cells that hold the belief, the weights are summed per (candidate, bin) in one
   ``bincount``; the reading's distribution is the kernel matrix ``K[y, m] = P(Y in bin y | mu in bin m)``
   times those weights, and ``H(Y | s)`` is a precomputed entropy per bin.
-* **Pruning.** Only the most probable cells enter, up to ``prune_mass`` of the belief left out and at
-  most ``max_cells`` cells (their weights renormalized); after a few readings almost all the mass is
-  in a few cells.
+* **Pruning.** Only the most probable cells enter, up to ``prune_mass`` of the belief left out. When
+  they are more than ``max_cells`` (400), a systematic resample stands for them: 400 equal shares of
+  their mass, placed along their cumulative distribution (deterministic for a given belief). That
+  happens only while the belief is broad, when the candidates' gains differ by far more than the
+  resampling error; after a few readings almost all the mass is in a few cells.
 * **Not modelled** in the gain: the position blur (cell size, servo slop) the update adds to the
   variance, and the ADC rails (the readings of the ``bench`` detector stay far from both).
 
@@ -84,7 +86,7 @@ class ActivePolicy:
     candidates: np.ndarray = field(default_factory=candidate_poses)
     grid: Grid = field(default_factory=fine_grid)
     prune_mass: float = 1e-3
-    max_cells: int = 1500
+    max_cells: int = 400
 
     def __post_init__(self) -> None:
         self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)
@@ -101,8 +103,9 @@ class ActivePolicy:
         sd = np.sqrt(reading_variance(self.model, centres, self.samples))
         cdf = ndtr((self.edges[None, :] - centres[:, None]) / sd[:, None])  # (M, M+1)
         cdf[:, 0], cdf[:, -1] = 0.0, 1.0
-        self.kernel = np.ascontiguousarray(np.diff(cdf, axis=1).T)  # K[y, m]
-        self.bin_entropy = _entropy(self.kernel, axis=0)  # H(Y | mu in bin m), nats
+        kernel = np.diff(cdf, axis=1).T  # K[y, m]
+        self.bin_entropy = _entropy(kernel, axis=0)  # H(Y | mu in bin m), nats
+        self.kernel = np.ascontiguousarray(kernel, dtype=np.float32)  # float32: half the matmul's traffic
 
     @functools.cached_property
     def first_choice(self) -> tuple[int, np.ndarray]:
@@ -136,8 +139,7 @@ def expected_gain(policy: ActivePolicy, belief: ArrayLike, p_none: float) -> np.
     """Mutual information (nats) between the cell and the next reading, for every candidate (C,)."""
     b = np.asarray(belief, dtype=float).ravel()
     C, M = len(policy.candidates), policy.n_bins
-    keep = _significant(b, policy.prune_mass, policy.max_cells)
-    w = b[keep]
+    keep, w = _significant(b, policy.prune_mass, policy.max_cells)
     total = w.sum() + p_none
     w = w / total
     pn = p_none / total
@@ -147,26 +149,34 @@ def expected_gain(policy: ActivePolicy, belief: ArrayLike, p_none: float) -> np.
     W = W.reshape(C, M)
     W[:, policy.bin_none] += pn
     used = np.flatnonzero(W.any(axis=0))
+    Wu = W[:, used]
     Ku = policy.kernel[:, used]
-    rows = np.flatnonzero(Ku.max(axis=1) > 1e-14)
-    P = Ku[rows] @ W[:, used].T  # (G', C) reading distribution per candidate
-    return _entropy(P, axis=0) - W[:, used] @ policy.bin_entropy[used]
+    rows = np.flatnonzero(Ku.max(axis=1) > 1e-9)
+    P = Ku[rows] @ np.ascontiguousarray(Wu.T, dtype=np.float32)  # (G', C) reading distribution per candidate
+    return _entropy(P, axis=0).astype(float) - Wu @ policy.bin_entropy[used]
 
 
-def _significant(b: np.ndarray, prune_mass: float, max_cells: int) -> np.ndarray:
-    """Indices of the most probable cells holding all but ``prune_mass`` of b (at most max_cells)."""
-    n = len(b)
-    k = min(max_cells, n)
-    top = np.argpartition(-b, k - 1)[:k] if k < n else np.arange(n)
-    top = top[np.argsort(-b[top], kind="stable")]
-    cum = np.cumsum(b[top])
-    need = int(np.searchsorted(cum, (1.0 - prune_mass) * b.sum())) + 1
-    return top[:min(need, k)]
+def _significant(b: np.ndarray, prune_mass: float, max_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """(cells, weights) that stand for the belief b in the gain: the most probable cells holding all but
+    ``prune_mass`` of it; if they are more than ``max_cells``, a systematic resample of them into
+    ``max_cells`` equal shares (a cell holding k shares keeps weight k / max_cells of their mass), which
+    is deterministic for a given belief."""
+    live = np.flatnonzero(b > b.max() * 1e-12)  # sort only what can matter
+    order = live[np.argsort(-b[live], kind="stable")]
+    cum = np.cumsum(b[order])
+    need = min(int(np.searchsorted(cum, (1.0 - prune_mass) * cum[-1])) + 1, len(order))
+    top = order[:need]
+    if need <= max_cells:
+        return top, b[top]
+    c = cum[:need]
+    picks = np.searchsorted(c, (np.arange(max_cells) + 0.5) * (c[-1] / max_cells))
+    cells, k = np.unique(np.minimum(picks, need - 1), return_counts=True)
+    return top[cells], k * (c[-1] / max_cells)
 
 
 def _entropy(p: np.ndarray, axis: int) -> np.ndarray:
     """Discrete entropy (nats) along an axis of non-negative probabilities."""
-    q = np.where(p > 1e-300, p, 1.0)
+    q = np.where(p > np.finfo(p.dtype).tiny, p, 1.0)
     return -(p * np.log(q)).sum(axis=axis)
 
 

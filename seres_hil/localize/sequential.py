@@ -15,8 +15,9 @@ Summary (`summarize`), of the direction posterior given a beacon in view:
       most probable fine cell;
     * ``credible90``: the smallest set of fine cells holding 90 % of the mass, its area (deg² in the
       yaw/pitch chart) and the convex hull of its main part's cell corners;
-    * ``status``: ``not-found`` when P(none) > 0.5, ``ambiguous`` when the 90 % region falls into two
-      or more parts each holding at least `MODE_MASS` of the mass, else ``localized``.
+    * ``status``: ``not-found`` when P(none) > 0.5; ``ambiguous`` when the 90 % region falls into two
+      or more parts each holding at least `MODE_MASS` of the mass (more than one mode), or is wider
+      than `AMBIGUOUS_AREA_DEG2` (a ring or a smear names no place yet); else ``localized``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ __all__ = ["P_NONE_PRIOR", "MODE_MASS", "WORKSPACE_DEG", "Belief", "summarize", 
 P_NONE_PRIOR = 0.1
 #: Half width of the workspace, degrees: the prior puts the beacon inside it.
 WORKSPACE_DEG = 50.0
+#: A 90 % region wider than this (deg², about six paper cells) names no place: ``ambiguous``.
+AMBIGUOUS_AREA_DEG2 = 100.0
 #: A part of the 90 % region counts as a mode when it holds at least this much of the mass.
 MODE_MASS = 0.05
 _EIGHT = np.ones((3, 3), dtype=bool)
@@ -142,7 +145,7 @@ def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None =
     ties = int((pmap >= pmap.max() * (1 - 1e-9)).sum())
     if p_none > 0.5:
         status = "not-found"
-    elif modes >= 2:
+    elif modes >= 2 or n * grid.cell_deg ** 2 > AMBIGUOUS_AREA_DEG2:
         status = "ambiguous"
     else:
         status = "localized"
