@@ -8,7 +8,10 @@
 * ``reindex_1k_s``: ``seres-hil runs reindex`` of 10³ records (copies of the procedure's real record, new
   ids), as a subprocess. Target ≤ 5 s.
 
-``ui_runs_tab_1k_s`` is not measured: the dashboard has no Runs tab yet. Each figure is the median of
+* ``ui_runs_tab_1k_s``: from clicking the dashboard's Runs tab to 10³ rows shown, in headless chromium
+  (None without chromium/playwright). Target ≤ 2 s.
+
+Each figure is the median of
 ``--repeats`` runs (default 3; the procedure once unless asked); every run is listed.
 """
 
@@ -55,6 +58,39 @@ def clone_records(rec: dict, ddir: Path, n: int, write_files: bool) -> None:
     with Catalog(ddir) as cat, cat.db:
         for r in recs:
             cat._insert(r, ddir / "records" / f"{r['id']}.json")
+
+
+def ui_runs_tab(ddir: Path) -> float | None:
+    """Seconds from clicking the dashboard's Runs tab to its table showing 10³ rows (headless chromium),
+    or None when chromium or playwright is missing. The table is filled from the catalog when the page is
+    built and on every Refresh, so this is the page's part; the query is in ``runs_list_10k_inproc_s``."""
+    chromium = "/usr/bin/chromium"
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return None
+    if not Path(chromium).exists():
+        return None
+    flags = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+    proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "ui", "--port", PORT, "--http-port", "0", "--json",
+                             "--data-dir", str(ddir)], cwd=ddir, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+    try:
+        url = json.loads(proc.stdout.readline())["url"]  # type: ignore[union-attr]
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=flags)
+            page = b.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url)
+            page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
+            t0 = time.perf_counter()
+            page.get_by_text("Runs", exact=True).first.click()
+            page.locator("#seres-runs[data-rows='1000'] tr:nth-child(1000)").wait_for(state="visible", timeout=30000)
+            t_tab = time.perf_counter() - t0
+            b.close()
+        return t_tab
+    finally:
+        proc.terminate()
+        proc.wait(10)
 
 
 def main() -> int:
@@ -111,7 +147,13 @@ def main() -> int:
         res[f"{k}_target"] = target
         res[f"{k}_met"] = med <= target
         res[f"{k}_runs"] = [round(v, 3) for v in runs[k]]
-    res["ui_runs_tab_1k_s"] = None  # no dashboard Runs tab yet
+    with tempfile.TemporaryDirectory() as d:
+        ui_dir = Path(d)
+        clone_records(rec, ui_dir, 1_000, write_files=False)
+        t = ui_runs_tab(ui_dir)
+    res["ui_runs_tab_1k_s"] = None if t is None else round(t, 3)
+    res["ui_runs_tab_1k_s_target"] = 2.0
+    res["ui_runs_tab_1k_s_met"] = None if t is None else t <= 2.0
     print(json.dumps(res) if a.json else "\n".join(f"{k:28s} {v}" for k, v in res.items()))
     return 0
 
