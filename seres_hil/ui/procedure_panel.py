@@ -16,6 +16,7 @@ from __future__ import annotations
 import html
 import io
 import os
+import re
 import socket
 import threading
 from pathlib import Path
@@ -25,6 +26,15 @@ import viser
 
 BADGE = {"PASS": "#2e7d32", "MARGINAL": "#b26a00", "FAIL": "#c62828", "INFO": "#616161"}
 MAX_ROWS = 1000
+SAFE_ID = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def _inside(path: Path, root: Path) -> bool:
+    try:
+        path.resolve().relative_to(root.resolve())
+        return True
+    except ValueError:
+        return False
 
 
 def badge(outcome: str | None) -> str:
@@ -214,12 +224,20 @@ class RunsPanel:
         return self.count_md.content
 
     def _record(self, ref: str) -> dict:
+        """The record of run ``ref``; refused unless its id is a plain name and its files lie in the data
+        directory (the page names runs, never paths)."""
         from ..records import read_record
 
         if not ref.strip():
             raise ValueError("enter a run id first")
         with self._catalog() as cat:
-            return read_record(cat.find(ref.strip())["path"])
+            rec = read_record(cat.find(ref.strip())["path"])
+        if not SAFE_ID.fullmatch(str(rec.get("id", ""))):
+            raise ValueError(f"run id {rec.get('id')!r} is not a plain name")
+        model = (rec.get("model") or {}).get("path")
+        if model and not _inside(Path(model), Path(self.session.data_dir)):
+            rec["model"] = None  # a model outside the data directory is not opened from the page
+        return rec
 
     def open(self, ref: str) -> str:
         from ..runs import format_record
