@@ -216,3 +216,26 @@ def test_dashboard_procedure_and_runs_tabs(tmp_path: Path):
         "measurements.csv", "sweep-pitch.csv", "sweep-raster.csv", "sweep-yaw.csv", "trials.csv"]
     rec = json.loads(next((tmp_path / "data" / "records").glob("*procedure*.json")).read_text())
     assert rec["outcome"] == "PASS" and rec["id"] == rid
+
+
+def test_progress_is_plain_lines_off_a_terminal():
+    import io
+
+    from seres_hil.progress import PlainBar, SweepProgress, bar
+
+    buf = io.StringIO()
+    b = bar(10, "job", buf, every_s=0.0)
+    assert isinstance(b, PlainBar)  # a StringIO is no terminal: no tqdm bar, no carriage returns
+    for _ in range(10):
+        b.update()
+    b.close()
+    lines = buf.getvalue().splitlines()
+    assert "\r" not in buf.getvalue() and lines[-1].startswith("job: 10/10 it (100%)") and "ETA" in lines[0]
+    buf = io.StringIO()
+    sp = SweepProgress(3, buf, every_s=60.0)
+    sp({"record": "start", "axis": "yaw"})
+    for i in range(3):
+        sp({"record": "point", "index": i})
+    sp({"record": "stop", "status": "complete", "points": 3, "n_points": 3})
+    assert buf.getvalue().splitlines() == [buf.getvalue().splitlines()[0], "complete: 3/3 points"]
+    assert buf.getvalue().startswith("yaw sweep: 3/3 pt (100%)")
