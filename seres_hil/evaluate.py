@@ -58,6 +58,7 @@ class Simulation:
     poses_cmd: np.ndarray  # (R, 2) commanded
     poses_rep: np.ndarray  # (T, R, 2) reported
     counts: np.ndarray  # (T, R) mean counts
+    samples: int = 1  # ADC samples averaged into each reading
 
 
 def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int, rng: np.random.Generator,
@@ -73,7 +74,7 @@ def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int,
     sig = physics.noise_sigma(mean - physics.ambient_counts)
     x = mean[..., None] + sig[..., None] * rng.standard_normal((T, R, samples))
     counts = np.clip(np.rint(x), 0, ADC_MAX).mean(axis=-1)
-    return Simulation(sources, poses, rep, counts)
+    return Simulation(sources, poses, rep, counts, samples)
 
 
 def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
@@ -103,7 +104,9 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
             cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
         else:
             fn = elfes_batch if name == "elfes" else bayes_batch
-            kw = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
+            kw: dict[str, Any] = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
+            if name == "bayes-forward":
+                kw["samples"] = sim.samples  # the likelihood of a mean of n samples
             res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
             cell = res.peak_cell
             est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
@@ -157,32 +160,49 @@ def _all_trials(err_deg: np.ndarray, err_cells: np.ndarray) -> dict[str, float |
 
 
 def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, title: str) -> None:
-    """Error against the beacon's position: one panel per method, colour = error in degrees."""
+    """Error against the beacon's position: one square panel per method on a grid (at most three per row),
+    colour = error of the estimate in degrees; every marker is in the legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     names = list(est)
-    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.8), squeeze=False)
-    for ax, name in zip(axes[0], names):
+    cols = min(3, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols + 1.4, 4.2 * rows + 1.0), squeeze=False,
+                             layout="constrained")
+    sc = None
+    for ax in axes.ravel()[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.ravel(), names):
         e = est[name]
         ok = e["ok"]
-        sc = ax.scatter(sim.sources[ok, 0], sim.sources[ok, 1], c=np.clip(e["err_deg"][ok], 0, 40), s=8,
-                        cmap="viridis", vmin=0, vmax=40)
+        sc = ax.scatter(sim.sources[ok, 0], sim.sources[ok, 1], c=np.clip(e["err_deg"][ok], 0, 20), s=7,
+                        cmap="viridis", vmin=0, vmax=20)
         if (~ok).any():
-            ax.scatter(sim.sources[~ok, 0], sim.sources[~ok, 1], marker="x", c="red", s=10, label="insufficient")
-            ax.legend(loc="lower right", fontsize=7)
-        ax.plot(*sim.poses_cmd.T, "w^", mec="k", ms=8)
-        ax.set_title(name)
+            ax.scatter(sim.sources[~ok, 0], sim.sources[~ok, 1], marker="x", c="red", s=10, lw=0.8)
+        poses = e.get("poses_shown", sim.poses_cmd)
+        ax.plot(*np.asarray(poses).T, "w^", mec="k", ms=8)
+        plan = e.get("plan_label", "paper plan")
+        ax.set_title(f"{name} ({plan})", fontsize=10)
         ax.set_xlim(-52, 52)
         ax.set_ylim(-52, 52)
+        ax.set_xticks(range(-50, 51, 25))
+        ax.set_yticks(range(-50, 51, 25))
         ax.set_xlabel("beacon yaw (deg)")
+        ax.set_ylabel("beacon pitch (deg)")
         ax.set_aspect("equal")
-    axes[0][0].set_ylabel("beacon pitch (deg)")
-    fig.colorbar(sc, ax=axes[0].tolist(), label="error (deg, clipped at 40)", shrink=0.8)
+    handles = [Line2D([], [], ls="", marker="o", mfc="tab:green", mec="none", ms=5, label="beacon (colour: error, deg)"),
+               Line2D([], [], ls="", marker="x", c="red", ms=6, label="no estimate (insufficient / not-found)"),
+               Line2D([], [], ls="", marker="^", mfc="w", mec="k", ms=8,
+                      label="sample poses (adaptive: the first one; the rest are chosen per trial)")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    if sc is not None:
+        fig.colorbar(sc, ax=axes, label="error (deg, clipped at 20)", shrink=0.85)
     fig.suptitle(title)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -201,13 +221,19 @@ def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster
 def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: list[str] | None = None,
              plan: str = "paper", samples: int = 8, model: Any = None, response_table: str | None = None,
              raster: bool = False, source_range: float = 50.0, options: dict[str, dict] | None = None,
-             plot_path: str | None = None, progress: Callable[[str], None] | None = None) -> dict:
-    """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``)."""
+             plot_path: str | None = None, progress: Callable[[str], None] | None = None,
+             adaptive: bool = False, max_readings: int = 12, stop_deg: float = 4.2, beacons: int = 1) -> dict:
+    """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``).
+
+    ``adaptive`` adds the sequential localizer (``locate``) on the same beacons; ``beacons=0`` simulates
+    a scene with no beacon in view (every method should then name no cell)."""
     from mock_device.physics import from_preset
 
-    methods = methods or list(METHOD_NAMES)
+    methods = list(METHOD_NAMES) if methods is None else methods
     grid = Grid()
     physics = from_preset(preset, response_table=response_table)  # first: a bad table is named at once
+    if beacons == 0:
+        physics = from_preset(preset, source=None, response_table=response_table)
     say = progress or (lambda _text: None)
     if model is None:
         say(f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''})")
@@ -218,11 +244,33 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
     poses = np.array(load_plan(plan, grid), float)
     sim = simulate(physics, poses, sources, samples, rng, *servo_error_deg(preset))
     est = localize_all(sim, model, methods, grid, options, progress)
-    stats = score(sim, est, grid)
-    if plot_path:
-        plot(sim, est, plot_path, f"{preset}: {trials} trials, plan {plan}, {samples} samples per pose")
-    return {"preset": preset, "trials": trials, "seed": seed, "plan": plan, "samples": samples,
+    stats = score(sim, est, grid) if beacons else score_no_beacon(est)
+    for name in stats:
+        stats[name]["plan"] = plan
+        stats[name]["readings_mean"] = stats[name]["readings_p90"] = float(len(poses))
+    if adaptive:
+        from .evaluate_adaptive import run_adaptive_trials, score_adaptive
+
+        say(f"adaptive: {trials} sequential trials, at most {max_readings} readings each")
+        res = run_adaptive_trials(model, physics, sources if beacons else None, trials, samples, rng,
+                                  *servo_error_deg(preset), max_readings=max_readings, stop_deg=stop_deg)
+        stats["adaptive"] = {**score_adaptive(res, sources if beacons else None, grid), "plan": "adaptive",
+                             "max_readings": max_readings, "stop_deg": stop_deg}
+        res["poses_shown"] = res["poses"][:1, 0]
+        res["plan_label"] = f"adaptive, <= {max_readings} readings"
+        est["adaptive"] = res
+        say("adaptive: done")
+    if plot_path and beacons:
+        plot(sim, est, plot_path, f"{preset}: {trials} beacons uniform over ±{source_range:g}°, {samples} samples per reading")
+    return {"preset": preset, "trials": trials, "seed": seed, "plan": plan, "samples": samples, "beacons": beacons,
             "source_range_deg": source_range, "methods": stats, "_sim": sim, "_est": est}
+
+
+def score_no_beacon(est: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+    """With no beacon in view: the fraction of trials in which each fixed-plan method names no cell (a
+    grid method always names one: its not_found_rate is 0)."""
+    return {name: {"trials": int(len(e["ok"])), "not_found_rate": float(1.0 - np.mean(e["ok"]))}
+            for name, e in est.items()}
 
 
 def main(argv: list[str]) -> int:
@@ -238,7 +286,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--trials", type=int, default=500, help="number of trials (default 500)")
     ap.add_argument("--seed", type=seed_arg, default=0, help="random seed (default 0)")
     ap.add_argument("--methods", default="all", help="comma list of methods, or all")
-    ap.add_argument("--plan", default="paper", help="paper or a JSON plan file")
+    ap.add_argument("--plan", default="paper",
+                    help="paper, a JSON plan file, or adaptive: the sequential localizer of `seres-hil locate` "
+                    "(with the paper plan's bayes-forward beside it, unless --methods names others)")
+    ap.add_argument("--max-readings", type=int, default=12, help="adaptive: most readings per trial (default 12)")
+    ap.add_argument("--stop-deg", type=float, default=4.2, help="adaptive: stop at a 90%% region of D² deg² (default 4.2)")
+    ap.add_argument("--beacons", type=int, default=1, choices=(0, 1),
+                    help="beacons in view: 1 (default) or 0 (nothing to find: every method should say so)")
     ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
     ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
     ap.add_argument("--oor", type=semi_axes, default=None, metavar="A,B",
@@ -274,9 +328,21 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
         from calibration import load_model
 
         model = load_model(a.model)
-    res = evaluate(a.preset, a.trials, a.seed, expand_methods(a.methods), a.plan, a.samples, model,
+    if not 1 <= a.max_readings <= 100:
+        raise ValueError(f"--max-readings {a.max_readings} is outside 1..100")
+    names = [m.strip() for m in a.methods.split(",")]
+    adaptive = a.plan == "adaptive" or "adaptive" in names
+    fixed = [m for m in names if m != "adaptive"]
+    if a.plan == "adaptive" and a.methods == "all":
+        fixed = ["bayes-forward"]  # the paper plan's best fixed method, for comparison
+    methods = expand_methods(",".join(fixed)) if fixed else []
+    plan = "paper" if a.plan == "adaptive" else a.plan
+    res = evaluate(a.preset, a.trials, a.seed, methods, plan, a.samples, model,
                    a.response_table, a.raster, a.source_range, options=options, plot_path=a.plot,
-                   progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True))
+                   progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True),
+                   adaptive=adaptive, max_readings=a.max_readings, stop_deg=a.stop_deg, beacons=a.beacons)
+    if a.plan == "adaptive":
+        res["plan"] = "adaptive"
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if a.json:
         print(json.dumps(res))
@@ -339,7 +405,13 @@ def format_table(res: dict) -> str:
     for n, s in res["methods"].items():
         def f(v, fmt):
             return format(v, fmt) if v is not None else "—"
+        if "median_deg" not in s:  # no beacon: what each method said
+            lines.append(f"{n:14s} not-found in {s['not_found_rate']:.0%} of {s['trials']} trials with no beacon in view")
+            continue
         note = ""
+        if n == "adaptive":
+            note = (f"  readings mean {s['readings_mean']:.1f} (p90 {s['readings_p90']:.0f}), p90 {f(s['p90_cells'], '.0f')} "
+                    f"cells, 90% region covers the truth in {s['credible90_coverage']:.0%}")
         if "median_deg_all" in s:  # EIM over all trials, an insufficient one a miss
             note = (f"  all trials: median {f(s['median_deg_all'], '.1f')}°, p90 {f(s['p90_cells_all'], '.0f')} cells, "
                     f"≤1 cell {s['within_1_cell_all']:.2f}, ≤2 cells {s['within_2_cells_all']:.2f}")

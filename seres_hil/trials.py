@@ -132,7 +132,10 @@ def apply_methods(readings: TrialReadings, model: Any, methods: list[str], grid:
             idx = eim_subset(readings.commanded, grid)
             out[name] = fn(poses[idx], counts[idx], model, grid=grid, **options.get(name, {}))
         else:
-            out[name] = fn(poses, counts, model, grid=grid, **options.get(name, {}))
+            opts = dict(options.get(name, {}))
+            if name == "bayes-forward":
+                opts.setdefault("samples", min(len(s) for s in readings.samples))  # a mean of n samples
+            out[name] = fn(poses, counts, model, grid=grid, **opts)
     return out
 
 

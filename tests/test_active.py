@@ -166,3 +166,24 @@ def test_trial_plan_adaptive_logs_a_trial_the_tables_read(model_file, tmp_path, 
     assert cli_main(["trials", "table", str(log), "--json"]) == 0
     t2 = json.loads(capsys.readouterr().out)["table2"]
     assert t2 and t2[0]["method"] == "adaptive" and t2[0]["peak_cell"] == [16, 16]
+
+
+# ---------------------------------------------------------------- evaluate
+def test_evaluate_adaptive_and_no_beacon(model_file, tmp_path, capsys):
+    png = tmp_path / "errors.png"
+    rc = cli_main(["evaluate", "--plan", "adaptive", "--trials", "40", "--model", str(model_file), "--max-readings",
+                   "8", "--plot", str(png), "--json", "-q"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    ad = res["methods"]["adaptive"]
+    for key in ("p90_cells", "readings_mean", "readings_p90", "credible90_coverage", "median_deg", "p90_deg"):
+        assert key in ad
+    assert ad["p90_cells"] <= 1 and ad["readings_p90"] <= 8
+    assert res["methods"]["bayes-forward"]["plan"] == "paper"  # the paper plan beside it
+    assert png.stat().st_size > 10_000
+    rc = cli_main(["evaluate", "--plan", "adaptive", "--beacons", "0", "--trials", "20", "--model", str(model_file),
+                   "--json", "-q"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["methods"]["adaptive"]["not_found_rate"] == 1.0
+    assert res["methods"]["bayes-forward"]["not_found_rate"] == 0.0  # a fixed grid method always names a cell
