@@ -24,15 +24,15 @@ class TcpServer:
     def __init__(self, device: MockModule, port: int = 0, host: str = "127.0.0.1", write_timeout_s: float = 0.5,
                  outages: tuple[float, float] | None = None) -> None:
         """``outages=(every_s, for_s)``: a silent link for ``for_s`` real seconds in every ``every_s`` (the
-        first one ``every_s - for_s`` after ``start()``): bytes both ways are lost, the connection stays up,
-        as with a cable that loses contact. For testing hosts; the module itself notices nothing."""
+        first one ``every_s - for_s`` after the first client connected): bytes both ways are lost, the
+        connection stays up, as with a cable that loses contact. For testing hosts; the module notices nothing."""
         self.device = device
         self.host = host
         self.write_timeout_s = write_timeout_s
         if outages is not None and not 0 < outages[1] < outages[0]:
             raise ValueError(f"outages {outages}: need 0 < for_s < every_s")
         self.outages = outages
-        self._t0 = time.monotonic()
+        self._t0: float | None = None  # when the first client connected (the outages' clock)
         self.bytes_silenced = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -59,7 +59,6 @@ class TcpServer:
         """Listen, attach the module (starting it if needed), accept clients. Returns the URL."""
         self._sock.listen(4)
         self._sock.settimeout(0.2)
-        self._t0 = time.monotonic()
         self.device.attach(self)
         self.device.start()
         self.device.wait_ready()  # the boot HELLO goes nowhere: no client yet
@@ -100,7 +99,7 @@ class TcpServer:
 
     def silent(self) -> bool:
         """True during one of the ``outages``."""
-        if self.outages is None:
+        if self.outages is None or self._t0 is None:
             return False
         every, length = self.outages
         return (time.monotonic() - self._t0) % every >= every - length
@@ -139,6 +138,8 @@ class TcpServer:
             self._drop_client()  # one that has closed its end, but whose reader has not noticed yet
             with self._lock:
                 self._conn = conn
+                if self._t0 is None:
+                    self._t0 = time.monotonic()
             self.clients += 1
             threading.Thread(target=self._read_loop, args=(conn,), name="mock-tcp-client", daemon=True).start()
 

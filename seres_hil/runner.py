@@ -170,9 +170,8 @@ class SweepRunner:
             status, error = "error", str(e)
         except Exception as e:  # noqa: BLE001 - whatever ends the run, the file gets its stop record
             status, error = "error", f"{type(e).__name__}: {e}"
-        if status != "complete":
-            self._park()
-        if settle_restore is not None:
+        parked = self._park() if status != "complete" else True
+        if settle_restore is not None and parked:  # (a link that cannot park cannot take a setting either)
             try:
                 self.module.config_set(ConfigKey.SETTLE_MS, settle_restore)
             except Exception:  # noqa: BLE001 - the stop record matters more than the setting
@@ -189,12 +188,13 @@ class SweepRunner:
             raise KeyboardInterrupt
         return status
 
-    def _park(self) -> None:
-        """Stop the module and park the servos; a link that is gone cannot be parked (the stop record says why)."""
+    def _park(self) -> bool:
+        """Stop the module and park the servos; False if the link is gone (the stop record says why)."""
         try:
             self.module.abort()
+            return True
         except Exception:  # noqa: BLE001
-            pass
+            return False
 
     def _apply_point_settle(self) -> int | None:
         """MOVE + READ points settle for the module's SETTLE_MS: set it to the plan's; return the old value."""

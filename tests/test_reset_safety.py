@@ -4,7 +4,8 @@ Under drop, flip and dup a MOVE + READ run equals the fault-free run of the same
 mock's ADC stream allows that). After a module reset the servos come back from another side, so bit
 identity cannot hold: there every sample is checked against the mock's physics at its reported pose
 (|z| <= 6 with the mock's noise σ). The physics is the mock's own (test code, not the host), built from
-the same preset, beacon and distance as the URL. All at the library's default timeout and retries.
+the same preset, beacon and distance as the URL (``pose_check``). All at the library's default timeout and
+retries.
 """
 
 from __future__ import annotations
@@ -14,21 +15,12 @@ import random
 import numpy as np
 import pytest
 
-from mock_device.physics import from_preset
 from protocol.messages import ConfigKey
 from seres_hil.link import Module
 from seres_hil.plans import SweepPlan
 from seres_hil.runner import RunSetup, SweepRunner
 
-PHYS = from_preset("bench", (0.0, 0.0), 30.0)  # the mock's physics for preset=bench, source 0,0, 30 cm
-FACE_YAW_STEP_DEG = 90.0
-
-
-def z_scores(yaw: float, pitch: float, samples, face: int = 0) -> np.ndarray:
-    """How many σ each sample lies from what the mock's physics gives at (yaw, pitch)."""
-    expected = float(PHYS.expected_counts_at(yaw + FACE_YAW_STEP_DEG * face, pitch))
-    sigma = float(PHYS.noise_sigma(expected - PHYS.ambient_counts))
-    return (np.asarray(samples, dtype=float) - expected) / max(sigma, 0.5)
+from pose_check import worst_z, z_scores
 
 
 def run_raster(url: str, plan: SweepPlan) -> tuple[list[dict], dict]:
@@ -41,11 +33,6 @@ def run_raster(url: str, plan: SweepPlan) -> tuple[list[dict], dict]:
     pts = [r for r in recs if r["record"] == "point"]
     assert [p["index"] for p in pts] == list(range(plan.n_points))
     return pts, counters
-
-
-def worst_z(pts: list[dict]) -> tuple[float, dict]:
-    zs = [(float(np.max(np.abs(z_scores(p["yaw"], p["pitch"], p["samples"], p["face"])))), p) for p in pts]
-    return max(zs, key=lambda t: t[0])
 
 
 def test_issue_repro_reset_on_a_read_keeps_every_sample_at_its_pose():
