@@ -160,9 +160,6 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
                 pass
 
     restore = _install_signal_handlers(lambda: stopping.append(1))  # before the port is announced
-    if args.seed is None:  # drawn at random: say which, so the run can be repeated (stdout carries the port)
-        print(f"{prog}: random seed {device.seed} (pass --seed {device.seed} to repeat this run)",
-              file=sys.stderr, flush=True)
     server: PtyServer | TcpServer | None = None
     try:
         if args.tcp is not None:
@@ -180,6 +177,9 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
         print(f"{prog}: error: {what}{e.strerror if isinstance(e, OSError) and e.strerror else e}",
               file=sys.stderr)
         return 2
+    if args.seed is None:  # drawn at random: say which, so the run can be repeated (stdout carries the port)
+        print(f"{prog}: random seed {device.seed} (pass --seed {device.seed} to repeat this run)",
+              file=sys.stderr, flush=True)
     try:
         while not stopping:
             time.sleep(0.1)
