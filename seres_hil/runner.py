@@ -213,16 +213,19 @@ class SweepRunner:
         return ident.yaw_limits, ident.pitch_limits
 
     def _run_line(self, seg: LineSegment, todo: list[PlannedPoint]) -> None:
-        """One on-board SWEEP over the points of ``seg`` not yet recorded (a suffix: points come in order).
+        """On-board SWEEPs over the points of ``seg`` not yet recorded: one per run of consecutive points
+        (usually a suffix; a resumed file may miss a point in the middle).
 
         Pausing mid-line stops the on-board sweep (the module parks); resuming re-issues it from the next
         point, so the data continue at the same pose.
         """
         while todo:
             first = todo[0]
-            offset = seg.points.index(first)
+            offset = last = seg.points.index(first)
+            while last + 1 < len(seg.points) and seg.points[last + 1].index not in self.done_indices:
+                last += 1
             start = seg.start + offset * seg.step
-            stop = seg.start + (len(seg.points) - 1) * seg.step
+            stop = seg.start + last * seg.step
             by_index = {p.index: p for p in todo}
             stream = self.module.sweep(seg.axis, start, stop, seg.step, other=seg.other, samples=self.plan.samples,
                                        face=self.plan.face, settle_ms=self.plan.settle_ms, first_index=first.index)
