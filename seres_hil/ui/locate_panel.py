@@ -417,7 +417,7 @@ class LocatePanel:
         with self.server.atomic():
             if live.gains is not None and len(live.candidates):
                 pts = geo.project(live.candidates[:, 0], live.candidates[:, 1], v, 0.02).astype(np.float32)
-                sc.add_point_cloud("/locate/gain", pts, gain_colors(live.gains), point_size=0.04,
+                sc.add_point_cloud("/locate/gain", pts, gain_colors(live.gains), point_size=0.018,
                                    point_shape="circle", point_shading="flat", visible=self.show_gain.value)
             poly = np.asarray(live.steps[-1]["posterior"]["credible90"]["polygon"], float)
             segs = _outline(poly, v, 0.035)
@@ -439,7 +439,7 @@ class LocatePanel:
                                    np.array([ESTIMATE_COLOR], np.uint8), point_size=0.045, point_shape="diamond",
                                    point_shading="flat", visible=self.show_poses.value)
                 sc.add_label("/locate/estimate_label", f"adaptive: {res['status']}", position=tuple(p),
-                             anchor="top-left", visible=self.show_poses.value)
+                             anchor="top-right", visible=self.show_poses.value)
             else:
                 sc.remove_by_name("/locate/estimate")
                 sc.remove_by_name("/locate/estimate_label")
