@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
@@ -51,8 +52,28 @@ def ensure_venv(extra: str | None) -> None:
     pyproject = ROOT / "pyproject.toml"
     if not stamp.exists() or stamp.stat().st_mtime < pyproject.stat().st_mtime:
         spec = f".[{extra}]" if extra else "."
-        sh(str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-e", spec, cwd=ROOT)
+        print(f"installing seres-hil{' and its test tools' if extra else ''} into .venv "
+              "(numpy, scipy, viser, ...; once, then only when pyproject.toml changes)", flush=True)
+        t0 = time.monotonic()
+        if not install_with_uv(spec):
+            sh(str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--progress-bar", "off",
+               "-e", spec, cwd=ROOT)
+        print(f"installed in {time.monotonic() - t0:.0f} s", flush=True)
         stamp.touch()
+
+
+def install_with_uv(spec: str) -> bool:
+    """Install with uv (parallel downloads: several times faster than pip on a fresh machine) when it can
+    be had from the package index; False to fall back to pip."""
+    uv = VENV / "bin" / "uv"
+    try:
+        if not uv.exists():
+            sh(str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--progress-bar", "off", "uv")
+        sh(str(uv), "pip", "install", "--quiet", "--python", str(PY), "-e", spec, cwd=ROOT)
+        return True
+    except (subprocess.CalledProcessError, OSError) as e:
+        print(f"uv unavailable ({e}); installing with pip", flush=True)
+        return False
 
 
 def ensure_debian_packages() -> None:
