@@ -169,4 +169,5 @@ def test_show_compare_and_export(two_runs, tmp_path: Path, capsys):
 def test_record_path_and_resume_by_id(two_runs):
     d, (r1, _) = two_runs
     assert record_path(d, r1["id"]).is_file()
-    assert procedure_main(["resume", r1["id"], "--data-dir", str(d), "--yes"]) == 0  # complete: nothing to do
+    rc = procedure_main(["resume", r1["id"], "--data-dir", str(d), "--yes"])  # complete: nothing to run again
+    assert rc == (1 if r1["outcome"] == "FAIL" else 0)  # the exit code is still the outcome's
