@@ -6,11 +6,11 @@ receives with ``feed`` from its own thread (TCP, ``mock://``), or is *polled*: i
 and ``wake()``, and the firmware thread reads it itself whenever it waits (the pty, which saves a thread
 hand-off per request). One firmware thread runs the main loop of a real module:
 
-* bytes are split into delimited runs, passed through fault injection and decoded as they arrive (counted
-  when the main loop takes them, in order, as the firmware counts) while the module is idle or sweeping (as the firmware's main loop takes them from its UART ring); while it
-  executes MOVE, READ or an idle ABORT's park the bytes stay in a receive buffer of ``RX_BUFFER_BYTES`` − 1
-  usable bytes together with the frames not yet executed, and bytes beyond it are lost (``overruns``), as in
-  the firmware's 256-byte ring (SPEC §5, "Receive buffer");
+* bytes are split into delimited runs, passed through fault injection and decoded as they arrive while the
+  module is idle or sweeping (as the firmware's main loop takes them from its UART ring), and counted when
+  the main loop reaches them, in order. While it executes MOVE, READ or an idle ABORT's park the bytes stay
+  in a receive buffer of ``RX_BUFFER_BYTES`` − 1 usable bytes together with the frames not yet executed, and
+  bytes beyond it are lost (``overruns``), as in the firmware's 256-byte ring (SPEC §5, "Receive buffer");
 * requests are executed one at a time. MOVE and READ block the main loop for their (virtual) duration, so
   requests sent meanwhile are answered afterwards, in order;
 * a SWEEP streams SAMPLE frames and a DONE. While it runs the module is *busy*: between and during points it
