@@ -25,7 +25,8 @@ import time
 from typing import Callable
 
 from .faults import FAULT_NAMES
-from .options import MockOptions, OptionError, parse_faults, parse_float, parse_int, parse_preset, parse_source
+from .options import (MockOptions, OptionError, parse_faults, parse_float, parse_int, parse_path_option,
+                      parse_preset, parse_sources)
 from .physics import PRESETS
 
 PROG = "mock_device"
@@ -46,7 +47,10 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         description="Emulated CONRO SeReS module speaking protocol v1 on a pty, a TCP port or mock://.",
     )
     p.add_argument("--preset", default="bench", help=f"physics and servo preset: {', '.join(PRESETS)} (default bench)")
-    p.add_argument("--source", default="0,0", metavar="YAW,PITCH", help="beacon direction, degrees (default 0,0)")
+    p.add_argument("--source", default="0,0", metavar="YAW,PITCH", help="beacon direction, degrees (default 0,0); "
+                   "Y1,P1;Y2,P2 for two beacons (their light adds); none for no beacon")
+    p.add_argument("--path", metavar="KIND:ARGS", help="move the beacon on the virtual clock: circle:R,PERIOD[,CY,CP] | "
+                   "line:Y0,P0,Y1,P1,DURATION | walk:DEG_PER_S | jump:Y0,P0,Y1,P1,AT (degrees, seconds)")
     p.add_argument("--distance", default="30", metavar="CM", help="beacon distance, cm (default 30)")
     p.add_argument("--response-table", metavar="FILE.csv",
                    help="measured response: columns yaw_offset_deg,pitch_offset_deg,brightness_fraction")
@@ -69,7 +73,9 @@ def options_from_args(args: argparse.Namespace) -> MockOptions:
     """Checked options from parsed arguments; ``OptionError`` names the flag at fault."""
     opts = MockOptions(
         preset=parse_preset(args.preset, "--preset"),
-        source=parse_source(args.source, "--source"),
+        source=(srcs := parse_sources(args.source, "--source"))[0],
+        extra_sources=srcs[1],
+        path=None if args.path is None else parse_path_option(args.path, "--path"),
         distance_cm=parse_float(args.distance, "--distance", 0.0, exclusive=True),
         seed=None if args.seed is None else parse_int(args.seed, "--seed", 0),
         time_scale=parse_float(args.time_scale, "--time-scale", 0.0),

@@ -87,6 +87,7 @@ from protocol.messages import (
 
 from .clock import Clock
 from .faults import FaultInjector, FaultSpec
+from .paths import parse_path
 from .physics import LightPhysics, from_preset
 from .servo import SERVO_PRESETS, SETTLE_RANGE_MS, SPEED_RANGE_CDEG_S, ServoParams, Servos
 from .wire import Wire
@@ -183,13 +184,16 @@ class MockModule:
         faults: FaultSpec | str | None = None,
         physics: LightPhysics | None = None,
         servo: ServoParams | None = None,
+        extra_sources: tuple[tuple[float, float], ...] = (),
+        path: str | None = None,
     ) -> None:
         """Build a module from a preset (``ideal`` | ``bench``); ``physics``/``servo`` override the preset.
 
         ``source`` is the beacon (yaw, pitch) in degrees, ``distance_cm`` its distance. ``seed`` makes noise,
         servo slop and faults reproducible (a random seed is drawn and reported when None). ``time_scale``:
         real seconds per virtual second (0 = instant). ``baud``: emulated output wire rate, real time
-        (0 = none). ``module_id``: 0..65535, reported in HELLO.
+        (0 = none). ``module_id``: 0..65535, reported in HELLO. ``extra_sources``: more beacons (light adds).
+        ``path``: a moving beacon on the virtual clock, e.g. ``circle:20,30`` (``mock_device.paths``).
         """
         if servo is None and preset not in SERVO_PRESETS:
             raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(SERVO_PRESETS)}")
@@ -197,8 +201,9 @@ class MockModule:
             raise ValueError(f"module id must be 0..65535, got {module_id}")
         self.preset = preset
         self.module_id = int(module_id)
-        self._physics = physics or from_preset(preset, source, distance_cm, response_table)
+        self._physics = physics or from_preset(preset, source, distance_cm, response_table, extra_sources)
         self.seed = int(np.random.SeedSequence().entropy % 2**32) if seed is None else int(seed)
+        self._path = None if path is None else parse_path(path, self.seed)
         adc_ss, servo_ss, fault_ss = np.random.SeedSequence(self.seed).spawn(3)
         self._adc_rng = np.random.default_rng(adc_ss)
         self.clock = Clock(time_scale)
@@ -355,15 +360,22 @@ class MockModule:
         return self._physics
 
     def set_source(self, yaw_deg: float, pitch_deg: float) -> None:
-        """Move the beacon to (yaw, pitch), degrees. Takes effect for the next ADC conversion."""
+        """Move the beacon to (yaw, pitch), degrees (it stops following its path, if any). Takes effect for
+        the next ADC conversion."""
+        self._path = None
         self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg),
                                             beacon_present=True)
 
     def truth(self) -> dict:
         """The simulated truth: beacon direction and distance, true detector pose, expected brightness."""
-        ph = self._physics
-        ty, tp = self.servos.true_pose(self.clock.now())
-        return {
+        now = self.clock.now()
+        ph = self._follow_path(now)
+        ty, tp = self.servos.true_pose(now)
+        return {  # the beacon(s) at virtual time time_s (uptime_ms on the module's own clock)
+            "time_s": now,
+            "uptime_ms": self._uptime_ms() if self.boot_count else 0,
+            "sources_deg": [[ph.source_yaw, ph.source_pitch], *map(list, ph.extra_sources)] if ph.beacon_present else [],
+            "path": self._path.describe() if self._path is not None else None,
             "source_yaw_deg": ph.source_yaw,
             "source_pitch_deg": ph.source_pitch,
             "distance_cm": ph.distance_cm,
@@ -372,9 +384,16 @@ class MockModule:
             "expected_counts": float(ph.expected_counts_at(ty, tp)),
         }
 
+    def _follow_path(self, now: float) -> LightPhysics:
+        """Put the beacon where its path has it at virtual time ``now`` (s); returns the physics."""
+        if self._path is not None:
+            y, p = self._path.position(now)
+            self._physics = dataclasses.replace(self._physics, source_yaw=y, source_pitch=p)
+        return self._physics
+
     def describe(self) -> dict:
         """Everything about the mock, JSON-ready: physics, beacon, servos, settings, counters, faults."""
-        ph = self._physics
+        ph = self._follow_path(self.clock.now())
         return {
             "module_id": self.module_id,
             "preset": self.preset,
@@ -738,6 +757,7 @@ class MockModule:
     def _sample(self, face: int, n: int, busy: bool) -> list[int]:
         """``n`` samples from a dock face, each the rounded mean of ``averaging`` conversions (counts)."""
         k = self.averaging
+        self._follow_path(self.clock.now())
         yaw, pitch = self.servos.true_pose(self.clock.now())
         raw = self._physics.sample_counts_at(yaw + FACE_YAW_STEP_DEG * face, pitch, n * k, self._adc_rng)
         values = (raw.reshape(n, k).sum(axis=1) + k // 2) // k

@@ -31,6 +31,8 @@ class MockOptions:
     module_id: int = 1
     response_table: str | None = None
     faults: FaultSpec = field(default_factory=FaultSpec)
+    extra_sources: tuple[tuple[float, float], ...] = ()  # more beacons (source=Y1,P1;Y2,P2)
+    path: str | None = None  # a moving beacon (mock_device.paths), e.g. circle:20,30
 
     def build(self) -> MockModule:
         """A new, not yet started module. Raises ``OptionError`` if the response table cannot be read."""
@@ -39,6 +41,7 @@ class MockOptions:
                 self.preset, source=self.source, distance_cm=self.distance_cm,
                 response_table=self.response_table, seed=self.seed, time_scale=self.time_scale,
                 baud=self.baud, module_id=self.module_id, faults=self.faults,
+                extra_sources=self.extra_sources, path=self.path,
             )  # fmt: skip
         except ValueError as e:
             raise OptionError(str(e)) from None  # physics names the table file and what is wrong with it
@@ -64,6 +67,26 @@ def parse_source(text: str, name: str = "source") -> tuple[float, float] | None:
     if not (math.isfinite(yaw) and math.isfinite(pitch)):
         raise OptionError(f"{name}: angles must be finite, got {text!r}")
     return yaw, pitch
+
+
+def parse_sources(text: str, name: str = "source") -> tuple[tuple[float, float] | None, tuple[tuple[float, float], ...]]:
+    """``"Y1,P1;Y2,P2;..."`` degrees -> (first beacon, the others); ``"none"`` -> (None, ())."""
+    parts = text.split(";")
+    if len(parts) > 1 and any(p.strip().lower() == "none" for p in parts):
+        raise OptionError(f"{name}: none cannot be combined with beacons, got {text!r}")
+    got = [parse_source(p, name) for p in parts]
+    return got[0], tuple(g for g in got[1:] if g is not None)
+
+
+def parse_path_option(text: str, name: str = "path") -> str:
+    """Check a moving-beacon path (``mock_device.paths``); returns it unchanged."""
+    from .paths import parse_path
+
+    try:
+        parse_path(text, 0, name)
+    except ValueError as e:
+        raise OptionError(str(e)) from None
+    return text
 
 
 def parse_float(text: str, name: str, minimum: float, exclusive: bool = False) -> float:
@@ -103,7 +126,9 @@ def options_from_query(params: Mapping[str, str]) -> MockOptions:
         if key == "preset":
             kw["preset"] = parse_preset(value)
         elif key == "source":
-            kw["source"] = parse_source(value)
+            kw["source"], kw["extra_sources"] = parse_sources(value)
+        elif key == "path":
+            kw["path"] = parse_path_option(value)
         elif key == "distance":
             kw["distance_cm"] = parse_float(value, "distance", 0.0, exclusive=True)
         elif key == "seed":
@@ -121,7 +146,7 @@ def options_from_query(params: Mapping[str, str]) -> MockOptions:
         elif key in FAULT_NAMES:
             fault_items[key] = value
         else:
-            known = ["preset", "source", "distance", "seed", "time_scale", "baud", "module_id",
+            known = ["preset", "source", "path", "distance", "seed", "time_scale", "baud", "module_id",
                      "response_table", "faults", "instance", *FAULT_NAMES]  # fmt: skip
             raise OptionError(f"unknown option {key!r}; known options: {', '.join(known)}")
     if fault_items:

@@ -71,6 +71,7 @@ class LightPhysics:
     anomalies: tuple[Anomaly, ...] = ()
     table: "ResponseTable | None" = field(default=None, compare=False)
     beacon_present: bool = True  # False (``source=none``): no beacon anywhere, the detector sees ambient light only
+    extra_sources: tuple[tuple[float, float], ...] = ()  # more beacons (yaw, pitch) deg, as bright: light adds
 
     # -- response ---------------------------------------------------------------------------------------
     def scale(self) -> float:
@@ -106,7 +107,10 @@ class LightPhysics:
     def expected_counts_at(self, pose_yaw: np.ndarray | float, pose_pitch: np.ndarray | float) -> np.ndarray:
         """Noise-free mean ADC reading (float counts) with the detector at a pose (degrees)."""
         dy, dp = self.offsets_at(pose_yaw, pose_pitch)
-        return self.ambient_counts + ADC_MAX * self.fraction(dy, dp)
+        f = self.fraction(dy, dp)
+        for sy, sp in self.extra_sources if self.beacon_present else ():  # the light of every beacon adds
+            f = f + self.fraction(*detector_frame_offsets(pose_yaw, pose_pitch, sy, sp))
+        return self.ambient_counts + ADC_MAX * np.clip(f, 0.0, 1.0)
 
     def noise_sigma(self, signal_counts: np.ndarray | float) -> np.ndarray:
         """ADC noise std-dev (counts) at a given mean signal (counts above ambient)."""
@@ -240,10 +244,12 @@ def from_preset(
     source: tuple[float, float] | None = (0.0, 0.0),
     distance_cm: float = 30.0,
     response_table: str | Path | None = None,
+    extra_sources: tuple[tuple[float, float], ...] = (),
 ) -> LightPhysics:
     """Build the physics of a preset (``ideal`` | ``bench``), optionally with a measured response table.
 
-    ``source=None`` builds a scene with no beacon at all (``mock://?source=none``).
+    ``source=None`` builds a scene with no beacon at all (``mock://?source=none``). ``extra_sources``: more
+    beacons as bright as the first (``mock://?source=Y1,P1;Y2,P2``); their light adds at the detector.
 
     With a table, the table replaces the response shape and the preset keeps its noise and ambient light.
     """
@@ -256,4 +262,6 @@ def from_preset(
         kw.update(shape="table", table=ResponseTable(response_table), anomalies=())
     if source is None:
         return LightPhysics(distance_cm=distance_cm, beacon_present=False, **kw)
-    return LightPhysics(source_yaw=float(source[0]), source_pitch=float(source[1]), distance_cm=distance_cm, **kw)
+    extra = tuple((float(y), float(p)) for y, p in extra_sources)
+    return LightPhysics(source_yaw=float(source[0]), source_pitch=float(source[1]), distance_cm=distance_cm,
+                        extra_sources=extra, **kw)
