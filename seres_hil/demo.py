@@ -89,7 +89,7 @@ def calibration_summary(session: Any) -> dict:
 def adaptive_summary(live: Any) -> dict:
     """The adaptive trial (a ``LiveLocate``) for the demo's output: the result and one line per step."""
     res = {k: v for k, v in live.result.items() if k != "steps"}
-    res["credible90"] = {k: v for k, v in res["credible90"].items()}
+    res["note"] = live.note
     res["steps"] = [{"reading": st["reading"], "pose": [round(float(v), 2) for v in st["pose"]],
                      "counts": round(float(st["counts"]), 2), "expected_gain_nats": round(st["expected_gain_nats"], 3),
                      "status": st["posterior"]["status"], "area_deg2": st["posterior"]["credible90"]["area_deg2"],
@@ -130,6 +130,8 @@ def _text(out: dict) -> str:
     paper = ", ".join(f"{m} {v}" for m, v in out["verdicts"]["paper"].items())
     lines.append(f"verdicts: paper's plan ({len(out['plan'])} readings): {paper}; adaptive "
                  f"({ad['readings_used']} readings): {out['verdicts']['adaptive']}")
+    if ad.get("note"):
+        lines.append(f"note: {ad['note']}")
     lines.append(f"took {out['timing_s']['total']:.2f} s")
     return "\n".join(lines)
 

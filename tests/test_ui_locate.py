@@ -138,6 +138,23 @@ def test_run_adaptive_detail_gives_the_gains_that_chose_each_pose(located):
     json.dumps(plain)
 
 
+def test_locate_without_a_raster_model_says_so(located):
+    from seres_hil.ui.locate_panel import NO_RASTER_NOTE, result_text
+
+    assert located[1].live.note == "" and "⚠" not in result_text(located[1].live)  # a raster model: no caveat
+    s, url, close = _mock_session((-40.0, 35.0), f"test-locate-nr-{os.getpid()}")
+    loc = Locator(s)
+    try:
+        s.run_sync(lambda: s.connect(url))
+        s.run_sync(lambda: s.calibrate(["yaw", "pitch"], 2.0, 4))
+        assert s.model.raster is None
+        s.run_sync(lambda: loc.start(8, 12, 4.2, ""))
+        assert loc.live.note == NO_RASTER_NOTE and "without a raster sweep" in result_text(loc.live)
+        assert "Verdict: none (no truth entered in the Trial tab)" in result_text(loc.live)
+    finally:
+        close()
+
+
 def test_locate_refusals_name_the_problem():
     s = Session()
     loc = Locator(s)
@@ -251,8 +268,7 @@ def test_locate_in_the_page_shows_steps_result_and_verdict(browser, model_file, 
                                timeout=10000)  # the trials table (Trial tab) lists the run
         time.sleep(1.0)
         page.screenshot(path=str(ARTIFACTS / "ui-locate.png"))
-        box = page.locator("xpath=//*[normalize-space(text())='Expected-gain map (candidate poses)']"
-                           "/following::input[@type='checkbox'][1]")
+        box = page.get_by_label("Expected-gain map (candidate poses)", exact=True)
         checked = box.is_checked()
         toggle.click()
         time.sleep(0.5)

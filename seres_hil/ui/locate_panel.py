@@ -36,6 +36,8 @@ __all__ = ["ADAPTIVE_MAP", "LiveLocate", "Locator", "LocatePanel", "explain_step
 ADAPTIVE_MAP = "adaptive (Locate)"  # the heat-map choice that shows the Locate belief
 PRIOR_NOTE = "nothing measured yet"
 STEP_KEYS_OMITTED = ("gains_nats", "cells")  # arrays of a live step, not kept in records
+NO_RASTER_NOTE = ("the model was fitted without a raster sweep, so it knows nothing of the response off the two "
+                  "axes (side lobes): Locate can then be confidently wrong. Sweep yaw + pitch + raster first.")
 
 
 @dataclass
@@ -53,6 +55,7 @@ class LiveLocate:
     cells: np.ndarray | None = None  # (n_yaw, n_pitch) fine posterior after the latest reading
     grid: Any = None  # the fine belief grid
     result: dict | None = None  # locate's result dict (+ error_deg, error_cells, verdict with a truth)
+    note: str = ""  # a caveat about the model, shown with the result
     started: float = field(default_factory=time.time)
 
     @property
@@ -167,6 +170,8 @@ class Locator:
         if mod is None or model is None:
             raise ValueError("not connected or no model")
         self.live = live
+        if getattr(model, "raster", None) is None:
+            live.note = NO_RASTER_NOTE
         s.operator_prompt("Place the beacon for this Locate run, measure its direction (yaw, pitch) and enter it "
                           "as the truth in the Trial tab; then press Continue.", {"beacon": "trial"})
         ident = mod.identity
@@ -275,6 +280,8 @@ def result_text(live: LiveLocate | None) -> str:
             body += f"<br>Verdict against the truth ({t[0]:g}°, {t[1]:g}°){err} → <b>{r['verdict']}</b>"
         else:
             body += "<br>Verdict: none (no truth entered in the Trial tab)"
+    if live is not None and live.note:
+        body += f"<br><span style='color:#b60'>⚠ {html.escape(live.note)}</span>"
     return f'<div id="seres-locate-result" style="font-size:0.85em">{body}</div>'
 
 
