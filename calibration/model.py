@@ -341,4 +341,8 @@ def load_model(path: str | Path) -> SensorModel:
         if not text.strip():
             raise CalibrationFileError(path, "corrupt calibration file: empty") from None
         raise CalibrationFileError(path, f"corrupt calibration file: invalid JSON at line {e.lineno} column {e.colno} ({e.msg})") from None
+    if isinstance(doc, dict) and doc.get("kind") == "seres-hil-calibration-set":  # several distances
+        from .model_set import SensorModelSet
+
+        return SensorModelSet.from_dict(doc, source=path)  # type: ignore[return-value]
     return SensorModel.from_dict(doc, source=path)

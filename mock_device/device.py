@@ -32,6 +32,7 @@ and milliseconds on the wire, brightness in 10-bit ADC counts.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import threading
 import time
@@ -365,6 +366,13 @@ class MockModule:
         self._path = None
         self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg),
                                             beacon_present=True)
+
+    def set_distance(self, distance_cm: float) -> None:
+        """Move the beacon to ``distance_cm`` (cm, > 0) along its direction: the operator's hand between the
+        distances of a guided sweep. Takes effect for the next ADC conversion."""
+        if not (distance_cm > 0 and math.isfinite(distance_cm)):
+            raise ValueError(f"distance must be a positive number of cm, got {distance_cm}")
+        self._physics = dataclasses.replace(self._physics, distance_cm=float(distance_cm))
 
     def truth(self) -> dict:
         """The simulated truth: beacon direction and distance, true detector pose, expected brightness."""

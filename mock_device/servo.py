@@ -8,9 +8,15 @@ Each axis is a hobby servo driving the detector through a gear train with play:
   ``backlash_deg``: it only moves when the input pushes it, so after a move it lags the command by up to
   half the backlash, on the side it came from.
 * ``slop_deg`` adds a random positioning error (normal, std-dev in degrees) drawn once per move.
-* The firmware *reports* the true position measured with a resolution of ``quantum_deg``.
+* The firmware *reports* the pose it commands: a hobby servo has no position feedback, so the reference
+  firmware knows only the pulse it sends, which has a resolution of ``quantum_deg`` (``reports =
+  "commanded"``, the default). ``reports = "shaft"`` models a servo with an encoder instead: the true
+  position measured with that resolution.
 
-The true pose drives the light physics; the reported pose goes on the wire. Neither equals the command.
+The true (shaft) pose drives the light physics and never goes on the wire; the reported pose does. After
+a move on the ``bench`` preset the shaft lags the reported pose by up to half the 0.6° backlash, on the
+side it came from, plus the slop: the host's pose uncertainty, which `calibration` estimates from sweeps
+taken in both directions.
 Time is virtual seconds (see ``clock.py``). Angles are degrees unless a name says ``cdeg``.
 """
 
@@ -35,6 +41,11 @@ class ServoParams:
     backlash_deg: float = 0.0  # total play of the gear train
     quantum_deg: float = 0.01  # resolution of the reported position (0.01° = one wire unit)
     slop_deg: float = 0.0  # std-dev of the random positioning error of each move
+    reports: str = "commanded"  # what the firmware reports: "commanded" (the pulse) or "shaft" (an encoder)
+
+    def __post_init__(self) -> None:
+        if self.reports not in ("commanded", "shaft"):
+            raise ValueError(f"servo reports must be 'commanded' or 'shaft', got {self.reports!r}")
 
     def describe(self) -> dict:
         return asdict(self)
@@ -142,9 +153,15 @@ class Servos:
         """True (yaw, pitch) of the detector at virtual time ``t``, degrees. Drives the light physics."""
         return self.yaw.true_at(t), self.pitch.true_at(t)
 
+    def commanded_pose(self, t: float) -> tuple[float, float]:
+        """The (yaw, pitch) the firmware drives the servos to at time ``t`` (the pulse, mid-slew too), degrees."""
+        return self.yaw.input_at(t), self.pitch.input_at(t)
+
     def reported_cdeg(self, t: float) -> tuple[int, int]:
-        """The pose the firmware measures at time ``t``, quantized, in centidegrees (what goes on the wire)."""
-        return tuple(self._quantize_cdeg(v) for v in self.true_pose(t))  # type: ignore[return-value]
+        """The pose the firmware reports at time ``t``, quantized, in centidegrees (what goes on the wire):
+        the commanded pose (``reports="commanded"``), or the shaft's (``"shaft"``)."""
+        pose = self.commanded_pose(t) if self.params.reports == "commanded" else self.true_pose(t)
+        return tuple(self._quantize_cdeg(v) for v in pose)  # type: ignore[return-value]
 
     def _quantize_cdeg(self, deg: float) -> int:
         q = max(self.params.quantum_deg, 0.01)

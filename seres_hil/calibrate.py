@@ -183,6 +183,10 @@ def _calibrate(a: argparse.Namespace) -> dict:
     sweeps = [read_sweep(p) for p in a.sweeps]
     holdouts = [read_sweep(p) for p in a.holdout]
     warnings = [w for s in sweeps + holdouts for w in s.warnings]
+    if len({s.start.get("distance_cm") for s in sweeps}) > 1:  # several distances: a model set
+        from .calibrate_set import calibrate_distances
+
+        return calibrate_distances(a, sweeps, holdouts, warnings)
     warnings += _check_consistent(sweeps + holdouts)
     g = _group(sweeps)
     missing = [ax for ax in ("yaw", "pitch") if not g[ax]]
@@ -213,6 +217,12 @@ def _calibrate(a: argparse.Namespace) -> dict:
         first_cause = "; ".join(f"{s.path}: {s.incomplete}" for s in sweeps if s.incomplete)
         raise CalibrationError((f"{first_cause}; then the fit: " if first_cause else "")
                                + f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
+    from .calibrate_set import pose_sigma_from_sweeps  # the pose uncertainty, from --both-directions sweeps
+
+    pose = pose_sigma_from_sweeps(sweeps, res.model)
+    if pose is not None:
+        res.model.pose_sigma_deg = pose["pose_sigma_deg"]
+        res.stats["pose"] = pose
     hold = None
     if holdouts:
         hp = PointSet.concat([s.points for s in holdouts])

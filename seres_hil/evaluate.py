@@ -7,7 +7,7 @@
    For each, simulate the plan's readings with the mock's own light physics, vectorized over all trials at
    once: the servo lands within its slop of the commanded pose, the detector sees the beacon at that true
    pose, the ADC adds noise and quantization, and the localizer sees the mean of ``--samples`` samples and
-   the reported (quantized) pose. The beacon directions are drawn here, so the truth is known without
+   the reported pose: the commanded one, quantized (a hobby servo has no position feedback). The beacon directions are drawn here, so the truth is known without
    asking a mock: evaluation uses the mock's physics functions, never a module's ``truth()``.
 3. **Localize.** Every method runs batched over all trials (``eim_batch``, ``eim_lsq_batch``, ``bayes_batch``,
    ``elfes_batch``). Every option of ``eim`` and ``eim-lsq`` passes through (``--eim-option KEY=VALUE``,
@@ -68,7 +68,7 @@ def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int,
 
     T, R = len(sources), len(poses)
     true = poses[None, :, :] + slop_deg * rng.standard_normal((T, R, 2))
-    rep = np.round(true / quant_deg) * quant_deg
+    rep = np.broadcast_to(np.round(poses / quant_deg) * quant_deg, true.shape).copy()  # the firmware reports the pulse
     dy, dp = detector_frame_offsets(true[..., 0], true[..., 1], sources[:, 0:1], sources[:, 1:2])
     mean = physics.ambient_counts + ADC_MAX * physics.fraction(dy, dp)
     sig = physics.noise_sigma(mean - physics.ambient_counts)

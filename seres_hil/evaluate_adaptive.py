@@ -44,7 +44,7 @@ def simulated_reader(physics: Any, sources: np.ndarray | None, samples: int, rng
 
     def read(idx: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         true = poses + slop_deg * rng.standard_normal(poses.shape)
-        rep = np.round(true / quant_deg) * quant_deg
+        rep = np.round(poses / quant_deg) * quant_deg  # the firmware reports the pulse, not the shaft
         if sources is None:
             frac = np.zeros(len(idx))
         else:

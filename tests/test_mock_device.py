@@ -420,14 +420,11 @@ def test_bench_reported_pose_differs_from_commanded(serve, connect):
     from_below = c.request(Move(500, 500), 1)
     c.request(Move(1500, 1500), 2)
     from_above = c.request(Move(500, 500), 3)
-    for m in (from_below, from_above):
-        assert m.yaw_cdeg % 10 == 0 and m.pitch_cdeg % 10 == 0  # 0.1° resolution
-        assert (m.yaw_cdeg, m.pitch_cdeg) != (500, 500)
-    # backlash 0.6°: approaching from above ends ~0.6° higher than from below (slop 0.1° aside)
-    assert 30 <= from_above.yaw_cdeg - from_below.yaw_cdeg <= 90
+    for m in (from_below, from_above):  # the firmware reports the pulse it sends (no position feedback)
+        assert (m.yaw_cdeg, m.pitch_cdeg) == (500, 500)
+    # the shaft does not: backlash 0.6°, approaching from above it ends ~0.3° high (slop 0.1° aside)
     truth = dev.truth()
-    assert abs(truth["true_yaw_deg"] * 100 - from_above.yaw_cdeg) <= 5  # reported = true, quantized
-    assert abs(truth["true_yaw_deg"] - 5.0) > 0.1
+    assert 0.1 < truth["true_yaw_deg"] - 5.0 < 0.6
 
 
 def test_ideal_servo_reports_the_command(ideal):
