@@ -14,6 +14,9 @@ the result is one JSON object (``--json``):
     p_none          posterior probability that no beacon is in view
     readings_used   readings taken
     credible90      {area_deg2, polygon: [[yaw, pitch], ...], parts, cells}
+    range_cm, range_interval_cm, range_posterior
+                    with a model set (several calibration distances): the beacon's range, median and
+                    90 % interval (cm), and the range posterior [[cm, P], ...] (`seres_hil.localize.ranged`)
 
 ``seres-hil trial --plan adaptive`` runs the same loop and logs it as a trial (method ``adaptive``), so
 ``trials table`` keeps working.
@@ -52,7 +55,12 @@ def adaptive_policy(model: Any, samples: int, yaw_limits: tuple[float, float] = 
     key = (id(model), int(samples), lim)
     if key not in _POLICIES:
         _POLICIES.clear()
-        _POLICIES[key] = ActivePolicy(model, int(samples), candidate_poses(lim[:2], lim[2:]))
+        if hasattr(model, "shapes"):  # a SensorModelSet: direction x range (localize/ranged.py)
+            from .localize.ranged import RangedPolicy
+
+            _POLICIES[key] = RangedPolicy(model, int(samples), candidate_poses(lim[:2], lim[2:]))
+        else:
+            _POLICIES[key] = ActivePolicy(model, int(samples), candidate_poses(lim[:2], lim[2:]))
     return _POLICIES[key]
 
 
@@ -196,7 +204,9 @@ def run_locate_cli(a: argparse.Namespace) -> int:
                             for s in steps],
                "methods": {"adaptive": {k: res.get(k) for k in ("status", "estimate_deg", "peak_cell",
                                                                  "p_peak", "credible90", "readings_used",
-                                                                 "error_deg", "error_cells", "verdict")}}}
+                                                                 "error_deg", "error_cells", "verdict",
+                                                                 *(("range_cm", "range_interval_cm")
+                                                                   if "range_cm" in res else ()))}}}
         writer.write(rec)
         writer.close()
     if a.json:
@@ -216,6 +226,9 @@ def format_result(res: dict) -> str:
         head = (f"{res['status']}: beacon at ({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(res['peak_cell'])} "
                 f"(P = {res['p_peak']:.2f}), 90% region {c['area_deg2']:.1f} deg² in {c['parts']} part(s), "
                 f"{res['readings_used']} readings")
+    if res.get("range_cm") is not None and res["status"] != "not-found":
+        lo, hi = res["range_interval_cm"]
+        head += f"\nrange {res['range_cm']:.1f} cm (90% interval {lo:.1f}..{hi:.1f} cm)"
     if res.get("verdict"):
         t = res["truth_deg"]
         err = "" if res.get("error_deg") is None else f": {res['error_deg']:.1f}°, {res['error_cells']} cell(s) off"

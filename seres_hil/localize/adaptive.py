@@ -83,7 +83,7 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
     """
     T, R = int(trials), int(max_readings)
     grid, n = policy.grid, policy.samples
-    bel = Belief(grid, T)
+    bel = _new_belief(policy, T)
     poses = np.full((T, R, 2), np.nan)
     reported = np.full((T, R, 2), np.nan)
     counts = np.full((T, R), np.nan)
@@ -115,13 +115,13 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         rep, cnt = read(idx, cmd)
         rep = np.asarray(rep, float).reshape(-1, 2)
         cnt = np.asarray(cnt, float).ravel()
-        sub = Belief(grid, idx.size)
+        sub = _new_belief(policy, idx.size)
         sub.log_cells, sub.log_none = bel.log_cells[idx], bel.log_none[idx]
         sub.update(policy.model, rep, cnt, n)
         bel.log_cells[idx], bel.log_none[idx] = sub.log_cells, sub.log_none
         poses[idx, r], reported[idx, r], counts[idx, r], gains[idx, r] = cmd, rep, cnt, gain
         used[idx] += 1
-        cells = np.exp(sub.log_cells)
+        cells = sub.cells  # the direction (marginal, for a belief with a range axis)
         area = region_area_deg2(cells, grid)
         pn = np.exp(sub.log_none)
         done = (area <= stop_deg ** 2) & (pn < FOUND_P_NONE)
@@ -133,14 +133,26 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
                 rec = {"reading": r + 1, "cmd": cmd[j].tolist(), "pose": rep[j].tolist(),
                        "counts": float(cnt[j]), "expected_gain_nats": float(gain[j]),
                        "posterior": summarize(cells[j], float(pn[j]), grid)}
+                if hasattr(policy, "extra_summary"):  # e.g. the range estimate (localize/ranged.py)
+                    rec["posterior"].update(policy.extra_summary(sub, j))
                 if detail:
                     rec["gains_nats"], rec["cells"] = gmap[j], cells[j]
                 on_step(int(t), rec)
         active[idx[done]] = False
-    results = [summarize(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])), grid) for t in range(T)]
+    final = bel.cells
+    results = [summarize(final[t], float(np.exp(bel.log_none[t])), grid) for t in range(T)]
+    if hasattr(policy, "extra_summary"):
+        for t, res in enumerate(results):
+            res.update(policy.extra_summary(bel, t))
     for t, res in enumerate(results):
         res["readings_used"] = int(used[t])
     return AdaptiveRun(poses, reported, counts, gains, used, bel, results)
+
+
+def _new_belief(policy: ActivePolicy, trials: int | None) -> Belief:
+    """The policy's own belief if it has one (``new_belief``: e.g. direction x range), else a `Belief`."""
+    make = getattr(policy, "new_belief", None)
+    return make(trials) if make is not None else Belief(policy.grid, trials)
 
 
 def single_mode(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> bool:
@@ -155,7 +167,7 @@ def single_mode(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> bool:
 def _second_choice(policy: ActivePolicy, first_idx: int, reading: float) -> tuple[int, float, np.ndarray]:
     """(candidate, its gain, every candidate's gain (C,)) of the second pose after ``reading`` (counts) at
     the first pose."""
-    b = Belief(policy.grid)
+    b = _new_belief(policy, None)
     b.update(policy.model, policy.candidates[first_idx], np.asarray(reading), policy.samples)
     c, g = policy.choose(np.exp(b.log_cells), float(np.exp(b.log_none)))
     return c, float(g[c]), g
