@@ -11,13 +11,19 @@ This is the observation model of the sequential (active) localizer, from a calib
   variance of ``mu`` over where the beacon may be relative to the detector: uniform over the cell
   (``cell_deg^2 / 12`` per axis) and the servo's pose uncertainty (``pose_sigma_deg``), propagated
   through the brightness gradient.
-* **Shape.** Gaussian in the mean, censored at the ADC rails: a mean of 0 (every sample at the ADC
-  floor) has probability ``P(mean <= 0.5/n)``, a mean at ``adc_max`` ``P(mean >= adc_max - 0.5/n)``.
-  Mixed with a small uniform outlier probability, so one bad reading cannot zero a cell.
+* **Shape.** A Student-t with `TAIL_DF` = 6 degrees of freedom and that spread, censored at the ADC
+  rails: a mean of 0 (every sample at the ADC floor) has probability ``P(mean <= 0.5/n)``, a mean at
+  ``adc_max`` ``P(mean >= adc_max - 0.5/n)``; mixed with a small uniform outlier probability, so one
+  bad reading cannot zero a cell.
 
-The Gaussian is good enough for n >= 4 (the policy's default is 8): the sum of n clipped, rounded
-samples is close to normal by the central-limit theorem, and near the rails, where it is not, the
-censoring takes the mass the Gaussian would put beyond them.
+Why this is good enough: the noise of a mean of n >= 4 samples (the default is 8) is close to normal by
+the central-limit theorem, and near the rails, where it is not, the censoring takes the mass beyond
+them. The model error is not normal: it concentrates where the raster map interpolates the steep
+oblique anomalies. With a Gaussian, about 3 in 1000 simulated trials over the ``bench`` workspace ended
+confident and 3 or more cells off, carried away by one such reading, and the 90 % regions covered the
+truth in 84-90 % of trials; the t's heavier tails let a later reading overrule it (none in 600, and
+92 % coverage; ``bench/active.py`` measures it). The policy's gain (`seres_hil.localize.active`) keeps
+the Gaussian: it only ranks candidate poses.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.special import log_ndtr
+from scipy.special import gammaln, log_ndtr, stdtr
 
 from calibration.geometry import detector_offsets
 from seres_hil.localize.validate import check_readings
@@ -40,6 +46,8 @@ __all__ = ["DEFAULT_POSE_SIGMA_DEG", "OUTLIER", "pose_sigma_of", "reading_varian
 DEFAULT_POSE_SIGMA_DEG = 0.2
 #: Probability that a reading has nothing to do with the beacon (uniform over the ADC range).
 OUTLIER = 1e-3
+#: Degrees of freedom of the Student-t the update uses in place of the Gaussian (see the module docstring).
+TAIL_DF = 6.0
 
 
 def pose_sigma_of(model: Any) -> float:
@@ -92,19 +100,28 @@ def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_
 
 
 def log_likelihood(counts: ArrayLike, mu: ArrayLike, var: ArrayLike, n: int, adc_max: float,
-                   outlier: float = OUTLIER) -> np.ndarray:
+                   outlier: float = OUTLIER, df: float | None = None) -> np.ndarray:
     """log P(reading | mu, var) for a mean of ``n`` samples (density per count; censored at the rails).
 
     ``counts`` broadcasts against ``mu`` and ``var`` (e.g. (T, 1, 1) readings against (T, ny, np)).
+    ``df``: Student-t degrees of freedom instead of the Gaussian (default `TAIL_DF`; ``inf`` for the
+    Gaussian itself).
     """
     c = np.asarray(counts, dtype=float)
     mu = np.asarray(mu, dtype=float)
     sd = np.sqrt(np.maximum(np.asarray(var, dtype=float), 1e-12))
     half = 0.5 / max(int(n), 1)
     z = (c - mu) / sd
-    logl = np.where(c <= 0.0, log_ndtr((half - mu) / sd),
-                    np.where(c >= adc_max, log_ndtr((mu - adc_max + half) / sd),
-                             -0.5 * z * z - np.log(sd) - 0.5 * math.log(2.0 * math.pi)))
+    nu = TAIL_DF if df is None else float(df)
+    if math.isinf(nu):
+        lo, hi = log_ndtr((half - mu) / sd), log_ndtr((mu - adc_max + half) / sd)
+        body = -0.5 * z * z - np.log(sd) - 0.5 * math.log(2.0 * math.pi)
+    else:
+        lo = np.log(np.maximum(stdtr(nu, (half - mu) / sd), 1e-300))
+        hi = np.log(np.maximum(stdtr(nu, (mu - adc_max + half) / sd), 1e-300))
+        const = gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi)
+        body = const - np.log(sd) - 0.5 * (nu + 1) * np.log1p(z * z / nu)
+    logl = np.where(c <= 0.0, lo, np.where(c >= adc_max, hi, body))
     if outlier:
         logl = np.logaddexp(logl + math.log1p(-outlier), math.log(outlier / (adc_max + 1.0)))
     return logl
