@@ -145,6 +145,7 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
     "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
     "locate": ("seres_hil.locate", "locate_main", "find the beacon with readings chosen by expected information gain"),
+    "track": ("seres_hil.track", "track_main", "follow a moving beacon, one reading at a time (see `seres-hil track --help`)"),
     "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
     "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
     "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),

@@ -44,7 +44,7 @@ from scipy.special import ndtr
 from seres_hil.grid import Grid
 from seres_hil.localize.reading import expected_counts, far_field_counts, reading_variance
 
-__all__ = ["candidate_poses", "ActivePolicy", "expected_gain", "fine_grid"]
+__all__ = ["candidate_poses", "ActivePolicy", "expected_gain", "gain_of_bins", "fine_grid"]
 
 #: Fine belief grid of the sequential localizer: 1.4° cells, three per paper cell along each axis,
 #: aligned with the paper's 24 x 24 grid (fine cell 3 i + 1 is the centre of paper cell i) and
@@ -138,12 +138,22 @@ class ActivePolicy:
 def expected_gain(policy: ActivePolicy, belief: ArrayLike, p_none: float) -> np.ndarray:
     """Mutual information (nats) between the cell and the next reading, for every candidate (C,)."""
     b = np.asarray(belief, dtype=float).ravel()
-    C, M = len(policy.candidates), policy.n_bins
     keep, w = _significant(b, policy.prune_mass, policy.max_cells)
+    return gain_of_bins(policy, policy.bin_of[:, keep], w, p_none)
+
+
+def gain_of_bins(policy: ActivePolicy, bins: np.ndarray, w: np.ndarray, p_none: float) -> np.ndarray:
+    """Mutual information (nats) per candidate (C,) between the hypothesis and the next reading, for
+    hypotheses given by their expected reading's bin per candidate ``bins`` (C, K) (indices into the
+    policy's reading bins, e.g. ``policy.bin_of[:, cells]``) with weights ``w`` (K,), plus "no beacon"
+    with weight ``p_none``. `expected_gain` is this with the belief's cells; the two-beacon localizer
+    (`seres_hil.localize.multi`) passes pairs of cells too."""
+    C, M = len(policy.candidates), policy.n_bins
+    w = np.asarray(w, dtype=float)
     total = w.sum() + p_none
     w = w / total
     pn = p_none / total
-    idx = policy.bin_of[:, keep].astype(np.intp)
+    idx = np.asarray(bins).astype(np.intp)
     idx += (np.arange(C) * M)[:, None]
     W = np.bincount(idx.ravel(), weights=np.broadcast_to(w, idx.shape).ravel(), minlength=C * M)
     W = W.reshape(C, M)

@@ -1,0 +1,227 @@
+"""``seres-hil track``: follow a moving beacon, one reading at a time, and stream the track.
+
+Every reading is a record (one JSON line with ``--json``, and in ``--log``): the module time, the
+commanded and reported pose, the counts, the estimate and its 90 % region, the velocity estimate, and
+whether the track was just declared lost. Ctrl-C or ``--duration S`` (module time: the READ replies'
+time stamps, so a run at ``time_scale=0`` is deterministic) ends the run with a summary record:
+
+    readings, duration_s, interval_s_mean, lock_reading (the first reading after which the 90 % region
+    stays within 2 paper cells), lost_events, rms_deg, truth
+
+On an in-process ``mock://`` port the summary scores the track against the mock's truth, read through
+the mock's own Python API after each reading (``MockModule.truth()``; simulation only, labelled so):
+``rms_deg`` over the readings after the lock. On any other port ``rms_deg`` is null: nothing on a real
+module knows where the beacon is. The filter and policies are `seres_hil.localize.track`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import uuid
+from pathlib import Path
+from typing import Any, Callable
+from urllib.parse import parse_qs, urlparse
+
+import numpy as np
+
+from .argtypes import add_baud, baud_of
+from .datafile import RecordWriter
+from .errors import guarded
+from .link import Module
+
+__all__ = ["track_on_module", "track_main", "in_process_mock"]
+
+SIM_LABEL = "mock's truth via its Python API (simulation only; a real port has none)"
+
+
+def in_process_mock(url: str) -> tuple[Any, str, Callable[[], None]] | None:
+    """For a ``mock://`` URL, the in-process module behind it: (module, URL to open, cleanup). A
+    ``mock://?preset=...`` URL is built here and registered as an instance (as the demo does) so that its
+    truth can be read through the module's own API; ``mock://?instance=NAME`` is looked up. None for any
+    other port."""
+    if not url.startswith("mock://"):
+        return None
+    from mock_device.options import options_from_query
+    from mock_device.registry import get_instance, register_instance, unregister_instance
+
+    q = {k: v[-1] for k, v in parse_qs(urlparse(url).query, keep_blank_values=True).items()}
+    if "instance" in q:
+        return get_instance(q["instance"]), url, lambda: None
+    dev = options_from_query(q).build().start()
+    name = f"track-{uuid.uuid4().hex[:8]}"
+    opened = register_instance(name, dev)
+
+    def cleanup() -> None:
+        unregister_instance(name)
+        dev.stop()
+
+    return dev, opened, cleanup
+
+
+def track_on_module(module: Module, model: Any, *, samples: int = 8, policy: str = "info",
+                    duration_s: float | None = 60.0, max_readings: int | None = None, seed: int = 0,
+                    truth: Callable[[], dict] | None = None, on_record: Callable[[dict], None] | None = None,
+                    should_stop: Callable[[], bool] | None = None, config: Any = None) -> dict:
+    """Track the beacon on a module. Returns the summary record with ``records`` (every reading).
+
+    ``truth``: the in-process mock's ``truth`` method, for the simulation-only score (None on a real port).
+    """
+    from .locate import adaptive_policy
+    from .localize.track import Tracker, run_track
+
+    ident = module.identity
+    pol = adaptive_policy(model, samples, ident.yaw_limits if ident else (-50.0, 50.0),
+                          ident.pitch_limits if ident else (-50.0, 50.0))
+    tracker = Tracker(model, samples, pol.grid, config)
+    truths: list[list[float]] = []
+
+    def read(pose: np.ndarray) -> tuple[np.ndarray, float, float]:
+        got = module.move(float(pose[0]), float(pose[1]))
+        r = module.read(samples)
+        if truth is not None:
+            t = truth()
+            truths.append([t["source_yaw_deg"], t["source_pitch_deg"]])
+        return np.array([got.yaw, got.pitch]), float(r.mean), float(r.device_time_ms)
+
+    recs = run_track(tracker, pol, read, kind=policy, duration_s=duration_s, max_readings=max_readings,
+                     rng=np.random.default_rng(seed), on_record=on_record, should_stop=should_stop)
+    return summarize_track(recs, truths if truth is not None else None, tracker.lost_events, policy)
+
+
+def summarize_track(recs: list[dict], truths: list[list[float]] | None, lost_events: int, policy: str,
+                    interrupted: bool = False) -> dict:
+    """The summary record of a run (see the module docstring)."""
+    from .localize.track import locked_from, track_rms
+
+    dur = (recs[-1]["t_ms"] - recs[0]["t_ms"]) / 1000.0 if recs else 0.0
+    out: dict[str, Any] = {
+        "record": "summary", "policy": policy, "readings": len(recs), "duration_s": round(dur, 3),
+        "interval_s_mean": round(dur / (len(recs) - 1), 4) if len(recs) > 1 else None,
+        "lost_events": int(lost_events), "interrupted": interrupted,
+        "final": ({k: recs[-1][k] for k in ("status", "estimate_deg", "credible90", "velocity_deg_s")}
+                  if recs else None),
+    }
+    k = locked_from(recs)
+    out["lock_reading"] = None if k is None else k + 1
+    if truths is not None and len(truths) == len(recs):
+        sc = track_rms(recs, np.asarray(truths, float)) if recs else {"rms_deg": None}
+        out.update(rms_deg=sc["rms_deg"], max_deg=sc.get("max_deg"), scored_readings=sc.get("scored_readings", 0),
+                   truth=SIM_LABEL)
+    else:
+        out.update(rms_deg=None, truth=None)
+    out["records"] = recs
+    return out
+
+
+# --- CLI ------------------------------------------------------------------------------------------------
+def track_parser(prog: str = "seres-hil track") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog=prog, allow_abbrev=False,
+        description="Track a moving beacon: one reading at a time, each a record (time, pose, counts, estimate, "
+        "90%% region, velocity); Ctrl-C or --duration (module time) ends with a summary record.",
+        epilog="Example: seres-hil track --model model.json --port 'mock://?preset=bench&path=circle:20,30&seed=2&"
+        "time_scale=0' --duration 60 --json. On an in-process mock:// port the summary scores the track "
+        "against the mock's truth (simulation only). Exit codes: 0 done (or stopped with Ctrl-C), 2 usage, "
+        "port, file or device error.")
+    ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
+    ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
+    add_baud(ap)
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="stop after S seconds of module time (default: until Ctrl-C)")
+    ap.add_argument("--policy", default="info", choices=("info", "random"),
+                    help="where to look next: info (expected information gain over the predicted belief, default) "
+                    "or random (the paper's weighted random sampling)")
+    ap.add_argument("--samples", type=int, default=8, help="ADC samples per reading, 1..28 (default 8)")
+    ap.add_argument("--speed", type=float, default=10.0, metavar="DEG_S",
+                    help="motion model: the beacon's expected angular speed, deg/s (default 10)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random policy (default 0)")
+    ap.add_argument("--log", help="write every record and the summary to this JSON Lines file")
+    ap.add_argument("--json", action="store_true", help="one JSON object per line on stdout")
+    return ap
+
+
+def track_main(argv: list[str]) -> int:
+    a = track_parser().parse_args(argv)
+    return guarded("seres-hil track", lambda: run_track_cli(a))
+
+
+def run_track_cli(a: argparse.Namespace) -> int:
+    from calibration import load_model
+
+    from .localize.track import TrackConfig
+
+    if not a.port:
+        raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
+    if not 1 <= a.samples <= 28:
+        raise ValueError(f"--samples {a.samples} is outside 1..28")
+    if a.duration is not None and not (a.duration > 0 and math.isfinite(a.duration)):
+        raise ValueError(f"--duration {a.duration} must be a positive number of seconds")
+    if not (a.speed >= 0 and math.isfinite(a.speed)):
+        raise ValueError(f"--speed {a.speed} must be a finite number of deg/s >= 0")
+    model = load_model(a.model)
+    log = Path(a.log) if a.log else None
+    if log is not None and (log.is_dir() or not log.parent.is_dir()):
+        raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))
+    mock = in_process_mock(a.port)
+    port = mock[1] if mock else a.port
+    truth = mock[0].truth if mock else None
+    writer = RecordWriter(log) if log is not None else None
+    recs: list[dict] = []
+    if writer is not None:
+        writer.write({"record": "start", "kind": "track", "schema": 1, "model": str(a.model), "port": a.port,
+                      "policy": a.policy, "samples": a.samples, "speed_deg_s": a.speed})
+
+    def on_record(rec: dict) -> None:
+        recs.append(rec)
+        if writer is not None:
+            writer.write(rec)
+        if a.json:
+            print(json.dumps(rec), flush=True)
+        else:
+            e = rec["estimate_deg"]
+            where = f"({e[0]:+6.1f}°, {e[1]:+6.1f}°)" if e else "no beacon"
+            v = rec["velocity_deg_s"]
+            print(f"t {rec['t_s']:7.2f} s  pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°)  "
+                  f"{rec['counts']:7.2f} counts -> {rec['status']} {where}, 90% {rec['credible90']['area_deg2']:.0f} deg²"
+                  + (f", v ({v[0]:+.1f}, {v[1]:+.1f}) deg/s" if v else "") + ("  LOST, reacquiring" if rec["lost"] else ""),
+                  flush=True)
+
+    truths: list[list[float]] = []
+    lost = [0]
+
+    def read_truth() -> dict:
+        t = truth()  # type: ignore[misc]
+        truths.append([t["source_yaw_deg"], t["source_pitch_deg"]])
+        return t
+
+    interrupted = False
+    try:
+        with Module(port, baudrate=baud_of(a)) as mod:
+            try:
+                res = track_on_module(mod, model, samples=a.samples, policy=a.policy, duration_s=a.duration,
+                                      seed=a.seed, truth=read_truth if truth else None, on_record=on_record,
+                                      config=TrackConfig(speed_deg_s=a.speed))
+                lost[0] = res["lost_events"]
+            except KeyboardInterrupt:
+                interrupted = True
+                lost[0] = sum(1 for r in recs if r["lost"])
+    finally:
+        if mock:
+            mock[2]()
+    n = len(recs)
+    summary = summarize_track(recs, truths[:n] if truth else None, lost[0], a.policy, interrupted)
+    summary.pop("records")
+    if writer is not None:
+        writer.write(summary)
+        writer.close()
+    if a.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        rms = "" if summary["rms_deg"] is None else f", RMS {summary['rms_deg']:.2f}° after lock (simulation only)"
+        print(f"{'stopped' if interrupted else 'done'}: {n} readings in {summary['duration_s']:.1f} s of module time, "
+              f"lock at reading {summary['lock_reading']}, {summary['lost_events']} lost{rms}", flush=True)
+    return 0
