@@ -48,6 +48,8 @@ SET_SCHEMA_VERSION = 1
 REFERENCE_CM = 30.0
 #: Floor of the amplitude fit's relative error (1 %): four points fit a quadratic almost exactly.
 MIN_AMP_REL_SD = 0.01
+#: Step of the regular table a model's raster residual is read from, degrees (see `SensorModelSet.shapes`).
+RASTER_TABLE_DEG = 0.5
 
 
 def is_model_set(model: Any) -> bool:
@@ -147,9 +149,37 @@ class SensorModelSet:
         return W, level, self.amplitude(r)
 
     def shapes(self, dyaw_deg: ArrayLike, dpitch_deg: ArrayLike) -> np.ndarray:
-        """(K, ...) every model's normalized lobe (peak 1, far field 0) at detector offsets (degrees)."""
-        return np.stack([(np.asarray(m.brightness(dyaw_deg, dpitch_deg), float) - lv) / pk
-                         for m, lv, pk in zip(self.models, self._levels, self.peaks_counts)])
+        """(K, ...) every model's normalized lobe (peak 1, far field 0) at detector offsets (degrees).
+
+        A model's raster residual is read from a table of it on a regular `RASTER_TABLE_DEG` grid
+        (bilinear; built once per model), not from its scattered-point triangulation: the same map to
+        within its linear pieces' curvature at the triangle edges, and ~100 times faster."""
+        dy, dp = np.broadcast_arrays(np.asarray(dyaw_deg, float), np.asarray(dpitch_deg, float))
+        out = []
+        for k, (m, lv, pk) in enumerate(zip(self.models, self._levels, self.peaks_counts)):
+            b = np.asarray(m.brightness_1d(dy, dp), float)
+            if m.raster is not None:
+                b = np.clip(b + self._raster_table(k)(dy, dp), 0.0, m.adc_max)
+            out.append((b - lv) / pk)
+        return np.stack(out)
+
+    def _raster_table(self, k: int) -> Any:
+        tabs = self.__dict__.setdefault("_tables", {})
+        if k not in tabs:
+            from scipy.interpolate import RegularGridInterpolator
+
+            r = self.models[k].raster
+            y0, y1, p0, p1 = r.extent
+            ys = np.arange(math.floor(y0) - 1, math.ceil(y1) + 1 + 1e-9, RASTER_TABLE_DEG)
+            ps = np.arange(math.floor(p0) - 1, math.ceil(p1) + 1 + 1e-9, RASTER_TABLE_DEG)
+            Y, P = np.meshgrid(ys, ps, indexing="ij")
+            interp = RegularGridInterpolator((ys, ps), r(Y, P), bounds_error=False, fill_value=0.0)
+
+            def table(dy: np.ndarray, dp: np.ndarray, _f: Any = interp) -> np.ndarray:
+                return _f(np.stack([dy.ravel(), dp.ravel()], axis=1)).reshape(dy.shape)
+
+            tabs[k] = table
+        return tabs[k]
 
     def brightness(self, dyaw_deg: ArrayLike, dpitch_deg: ArrayLike, distance_cm: ArrayLike | None = None) -> np.ndarray:
         """Expected counts at detector offsets (degrees) for a beacon at ``distance_cm`` (broadcast against the
