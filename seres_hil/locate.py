@@ -66,7 +66,7 @@ def adaptive_policy(model: Any, samples: int, yaw_limits: tuple[float, float] = 
 
 def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readings: int = 12,
                      stop_deg: float = 4.2, grid: Grid | None = None,
-                     on_step: Callable[[dict], None] | None = None) -> dict:
+                     on_step: Callable[[dict], None] | None = None, max_beacons: int = 1) -> dict:
     """Run the sequential localization on a module. Returns the result dict (see the module docstring)
     with ``steps``: the per-step records (commanded and reported pose, samples, counts, expected gain,
     posterior summary)."""
@@ -93,6 +93,12 @@ def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readin
         if on_step is not None:
             on_step(rec)
 
+    if max_beacons > 1:  # one beacon or two, by evidence (seres_hil.localize.multi); result["beacons"]
+        from .localize.multi import combined_result, run_multi
+
+        mrun = run_multi(policy, lambda pose: tuple(x[0] for x in read(np.zeros(1, int), pose[None, :])),
+                         max_readings=max_readings, stop_deg=stop_deg, on_step=lambda rec: step(0, rec))
+        return {**combined_result(mrun.result), "steps": steps}
     run = run_adaptive(policy, read, 1, max_readings=max_readings, stop_deg=stop_deg, on_step=step)
     out = dict(run.results[0])
     out["steps"] = steps
@@ -129,7 +135,9 @@ def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
     ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
     add_baud(ap)
-    ap.add_argument("--max-readings", type=int, default=12, help="most readings (default 12)")
+    ap.add_argument("--max-readings", type=int, default=None, help="most readings (default 12; 16 with --max-beacons 2)")
+    ap.add_argument("--max-beacons", type=int, default=1, choices=(1, 2),
+                    help="2: decide between one and two beacons by evidence; --json then lists each in 'beacons'")
     ap.add_argument("--stop-deg", type=float, default=4.2,
                     help="stop when the 90%% credible region is one part of at most D² deg² (default 4.2: one cell)")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per reading, 1..28 (default 8)")
@@ -153,6 +161,8 @@ def run_locate_cli(a: argparse.Namespace) -> int:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
     if not 1 <= a.samples <= 28:
         raise ValueError(f"--samples {a.samples} is outside 1..28")
+    if a.max_readings is None:
+        a.max_readings = 16 if getattr(a, "max_beacons", 1) == 2 else 12
     if not 1 <= a.max_readings <= 100:
         raise ValueError(f"--max-readings {a.max_readings} is outside 1..100")
     if not (a.stop_deg > 0 and math.isfinite(a.stop_deg)):
@@ -186,7 +196,7 @@ def run_locate_cli(a: argparse.Namespace) -> int:
 
         try:
             res = locate_on_module(mod, model, samples=a.samples, max_readings=a.max_readings,
-                                   stop_deg=a.stop_deg, on_step=on_step)
+                                   stop_deg=a.stop_deg, on_step=on_step, max_beacons=getattr(a, "max_beacons", 1))
             ident = mod.identity
         except BaseException:
             if writer is not None:
@@ -229,6 +239,10 @@ def format_result(res: dict) -> str:
     if res.get("range_cm") is not None and res["status"] != "not-found":
         lo, hi = res["range_interval_cm"]
         head += f"\nrange {res['range_cm']:.1f} cm (90% interval {lo:.1f}..{hi:.1f} cm)"
+    for i, b in enumerate(res.get("beacons") or [], 1):  # --max-beacons 2
+        e = b["estimate_deg"]
+        head += (f"\nbeacon {i} of {res['beacon_count']} (P = {res['beacon_count_posterior'][res['beacon_count']]:.2f}): "
+                 f"({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(b['peak_cell'])}, 90% region {b['credible90']['area_deg2']:.1f} deg²")
     if res.get("verdict"):
         t = res["truth_deg"]
         err = "" if res.get("error_deg") is None else f": {res['error_deg']:.1f}°, {res['error_cells']} cell(s) off"

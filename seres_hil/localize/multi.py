@@ -35,7 +35,7 @@ from seres_hil.localize.reading import expected_counts, far_field_counts, log_li
 from seres_hil.localize.sequential import Belief, summarize
 from seres_hil.localize.validate import check_readings
 
-__all__ = ["MODEL_PRIOR", "MIN_SEPARATION_DEG", "MultiBelief", "run_multi", "beacon_summaries"]
+__all__ = ["MODEL_PRIOR", "MIN_SEPARATION_DEG", "MultiBelief", "run_multi", "beacon_summaries", "combined_result"]
 
 #: Prior of (no beacon, one beacon, two beacons).
 MODEL_PRIOR = (0.1, 0.6, 0.3)
@@ -209,8 +209,10 @@ def run_multi(policy: ActivePolicy, read: Callable[[np.ndarray], tuple[np.ndarra
             beacons = beacon_summaries(mb, policy.model, n, k) if k else []
             done = all(b["credible90"]["parts"] == 1 and b["credible90"]["area_deg2"] <= stop_deg ** 2 for b in beacons)
         if on_step is not None:
+            one = summarize(mb.fine.cells, float(mb.fine.p_none), mb.fine.grid)  # the one-beacon view
             on_step({"reading": r + 1, "cmd": cmd.tolist(), "pose": list(map(float, rep)), "counts": float(cnt),
-                     "expected_gain_nats": float(g[c]), "beacon_count_posterior": [round(float(x), 6) for x in post]})
+                     "expected_gain_nats": float(g[c]), "posterior": {**one, "p_none": round(float(post[0]), 6)},
+                     "beacon_count_posterior": [round(float(x), 6) for x in post]})
         if done:
             break
     post = mb.model_posterior()
@@ -220,3 +222,17 @@ def run_multi(policy: ActivePolicy, read: Callable[[np.ndarray], tuple[np.ndarra
     result = {"beacon_count": k, "beacon_count_posterior": [round(float(x), 6) for x in post],
               "beacons": [{key: b[key] for key in keys} for b in beacons], "readings_used": len(counts)}
     return MultiRun(np.array(poses), np.array(reported), np.array(counts), mb, result)
+
+
+def combined_result(res: dict) -> dict:
+    """The `run_multi` result in the one-beacon result's shape (``locate``'s fields from the first beacon,
+    status ``localized`` only when every beacon is), plus ``beacon_count``, ``beacon_count_posterior`` and
+    ``beacons``."""
+    bs = res["beacons"]
+    out = {"status": "not-found", "peak_cell": None, "estimate_deg": None, "p_peak": None,
+           "p_none": res["beacon_count_posterior"][0], "credible90": {"area_deg2": 0.0, "polygon": [], "parts": 0, "cells": 0}}
+    if bs:
+        out.update({k: bs[0][k] for k in ("peak_cell", "estimate_deg", "p_peak", "credible90")})
+        out["status"] = "localized" if all(b["status"] == "localized" for b in bs) else "ambiguous"
+    return {**out, "readings_used": res["readings_used"], "beacon_count": res["beacon_count"],
+            "beacon_count_posterior": res["beacon_count_posterior"], "beacons": bs}
