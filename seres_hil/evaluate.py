@@ -17,8 +17,11 @@
    (``median_deg_all``, ``p90_deg_all``, ``median_cells_all``, ``p90_cells_all``, ``within_1_cell_all``,
    ``within_2_cells_all``) are over all trials, an insufficient trial counted as a miss (an infinite error:
    a quantile that falls on a miss is null). Near a triangle pose EIM is insufficient almost always, so the
-   two differ most there. Elfes reports ties: ``peak_ties_median`` (cells tied at the peak) and
-   ``tied_fraction`` (trials whose peak is not unique). Cells: Chebyshev distance of cell indices; grid
+   two differ most there. The grid methods report ties: ``peak_ties_median`` (cells tied at the peak) and
+   ``tied_fraction`` (trials whose peak is not unique); a tied trial names no cell (``insufficient``),
+   since its lowest-index cell would be a guess that biases the errors low-west, and neither does a trial
+   in which no reading rose above the model's out-of-range floor (``not_found``: its map holds only
+   exclusions). Cells: Chebyshev distance of cell indices; grid
    methods are scored at their peak cell (as the paper reports them).
 """
 
@@ -110,10 +113,11 @@ def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
             res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
             cell = res.peak_cell
             est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
-            ok = np.ones(T, bool)
+            ties = peak_ties(res.belief)
+            ok = (ties == 1) & res.seen  # a tied peak, or a map no reading lit, names no cell
         out[name] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
-        if name == "elfes":
-            out[name]["ties"] = peak_ties(res.belief)
+        if name not in EIM_METHODS:
+            out[name]["ties"] = ties
         say(f"{name}: done")
     return out
 
@@ -138,7 +142,7 @@ def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) ->
             "insufficient": float(1.0 - ok.mean()),
             "trials": int(len(ok)),
         }
-        if name in EIM_METHODS:  # over all trials, an insufficient one a miss
+        if name in EIM_METHODS or not ok.all():  # over all trials, an insufficient (or tied) one a miss
             out[name].update(_all_trials(np.where(ok, err_deg, np.inf), np.where(ok, err_cells, np.inf)))
         if "ties" in e:
             out[name]["peak_ties_median"] = float(np.median(e["ties"]))
@@ -291,8 +295,9 @@ def main(argv: list[str]) -> int:
                     "(with the paper plan's bayes-forward beside it, unless --methods names others)")
     ap.add_argument("--max-readings", type=int, default=12, help="adaptive: most readings per trial (default 12)")
     ap.add_argument("--stop-deg", type=float, default=4.2, help="adaptive: stop at a 90%% region of D² deg² (default 4.2)")
-    ap.add_argument("--beacons", type=int, default=1, choices=(0, 1),
-                    help="beacons in view: 1 (default) or 0 (nothing to find: every method should say so)")
+    ap.add_argument("--beacons", type=int, default=1, choices=(0, 1, 2),
+                    help="beacons in view: 1 (default) or 0 (nothing to find: every method should say so); 2: two "
+                    "beacons at least 25 deg apart for the one-or-two localizer (locate --max-beacons 2), beside one")
     ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
     ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
     ap.add_argument("--oor", type=semi_axes, default=None, metavar="A,B",
@@ -302,6 +307,12 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--eim-lsq-option", action="append", default=[], metavar="KEY=VALUE",
                     help="an option of eim-lsq, repeatable: " + ", ".join(OPTION_KINDS["eim-lsq"]))
     ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
+    ap.add_argument("--distance-range", metavar="NEAR,FAR",
+                    help="beacons at any range: each trial's distance uniform over NEAR..FAR cm; runs the range-aware "
+                    "adaptive localizer beside the 30 cm model on the same beacons (seres_hil/evaluate_range.py)")
+    ap.add_argument("--models-at", default="20,30,45,60", metavar="D1,D2,...",
+                    help="with --distance-range: the calibration distances of the model set, cm (default 20,30,45,60; "
+                    "--model SET instead uses a set file)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     a = ap.parse_args(argv)
@@ -319,6 +330,14 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
         raise ValueError(f"{a.plot}: cannot write the plot: its directory does not exist")
     if not 0 < a.source_range <= 50:
         raise ValueError(f"--source-range {a.source_range} must lie in (0, 50] degrees")
+    if a.distance_range:
+        from .evaluate_range import evaluate_range_cli
+
+        return evaluate_range_cli(a)
+    if a.beacons == 2:
+        from .track import evaluate_two_beacons_cli
+
+        return evaluate_two_beacons_cli(a)
     options = {"eim": parse_options("eim", a.eim_option), "eim-lsq": parse_options("eim-lsq", a.eim_lsq_option)}
     if a.oor is not None:
         for o in options.values():

@@ -222,3 +222,48 @@ def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, see
     return {"preset": preset, "trials": trials, "seed": seed, "distance_range_cm": [lo, hi],
             "models_at_cm": model_set.distances_cm.tolist(), "source_range_deg": source_range,
             "max_readings": max_readings, "methods": out}
+
+
+def evaluate_range_cli(a: Any) -> int:
+    """``seres-hil evaluate --distance-range NEAR,FAR [--models-at ...]`` once the arguments are parsed."""
+    import json
+    import sys
+
+    from .calibrate_set import distances_arg
+
+    try:
+        lo, hi = (float(v) for v in a.distance_range.split(","))
+    except ValueError:
+        raise ValueError(f"--distance-range {a.distance_range!r}: expected NEAR,FAR in cm, e.g. 20,60") from None
+    if not 0 < lo < hi or not np.isfinite(hi):
+        raise ValueError(f"--distance-range {a.distance_range!r}: need 0 < NEAR < FAR cm")
+    say = None if a.quiet else (lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True))
+    model = None
+    if a.model:
+        from calibration import load_model
+        from calibration.model_set import is_model_set
+
+        model = load_model(a.model)
+        if not is_model_set(model):
+            raise ValueError(f"--model {a.model}: --distance-range needs a model set (calibrated at several distances)")
+    else:
+        from .calibrate_set import calibrate_set_on_mock
+
+        dists = distances_arg(a.models_at)
+        if len(dists) < 2:
+            raise ValueError(f"--models-at {a.models_at!r}: a model set needs at least two distances")
+        model = calibrate_set_on_mock(a.preset, dists, a.seed + 1000, raster=a.raster, progress=say)
+    methods = ("adaptive-range", "adaptive-30cm", "bayes-range", "eim-evidence")
+    res = evaluate_range(model, a.preset, a.trials, a.seed, (lo, hi), a.samples, a.source_range, a.max_readings,
+                         a.stop_deg, methods, progress=say)
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(f"{res['preset']}: {res['trials']} beacons over ±{res['source_range_deg']:g}° and {lo:g}-{hi:g} cm, "
+              f"models at {', '.join(f'{d:g}' for d in res['models_at_cm'])} cm")
+        for name, s in res["methods"].items():
+            rr = "" if "range_median_rel_err" not in s else (
+                f", range rel. err median {s['range_median_rel_err']}, p90 {s['range_p90_rel_err']}")
+            print(f"{name:15s} median {s['median_deg']}°, p90 {s['p90_cells']} cells, <=1 cell "
+                  f"{s['within_1_cell']:.2f}{rr}")
+    return 0

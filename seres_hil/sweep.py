@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", help="JSON Lines file to write (required unless --resume FILE)")
     ap.add_argument("--beacon", type=pose, default=(0.0, 0.0), help="beacon reference direction YAW,PITCH, deg")
     ap.add_argument("--distance", type=positive_float, default=30.0, help="beacon distance, cm (default 30)")
+    ap.add_argument("--distances", metavar="D1,D2,...",
+                    help="guided plan: the sweep once per distance (cm), one file each (FILE-<d>cm.jsonl, or {d} in "
+                    "--out); prompts to move the beacon between them (a mock:// port moves it itself)")
     ap.add_argument("--start", type=float, default=-50.0, help="1D sweep start, deg (default −50)")
     ap.add_argument("--stop", type=float, default=50.0, help="1D sweep stop, deg (default +50)")
     ap.add_argument("--step", type=float, default=1.0, help="1D sweep step, deg (default 1)")
@@ -76,6 +79,10 @@ def plan_from_args(a: argparse.Namespace) -> SweepPlan:
 
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
+    if a.distances:  # several distances, guided (seres_hil/calibrate_set.py)
+        from .calibrate_set import guided_sweeps
+
+        return guarded("seres-hil sweep", lambda: guided_sweeps(a, _run))
     return guarded("seres-hil sweep", lambda: _run(a))
 
 
