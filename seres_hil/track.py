@@ -225,3 +225,126 @@ def run_track_cli(a: argparse.Namespace) -> int:
         print(f"{'stopped' if interrupted else 'done'}: {n} readings in {summary['duration_s']:.1f} s of module time, "
               f"lock at reading {summary['lock_reading']}, {summary['lost_events']} lost{rms}", flush=True)
     return 0
+
+
+# --- simulation (evaluate --beacons 2, bench/track.py) -------------------------------------------------
+def simulated_module(physics: Any, path: Any, samples: int, rng: np.random.Generator, slop_deg: float,
+                     quant_deg: float, *, speed_deg_s: float = 200.0, settle_s: float = 0.03,
+                     extra_wait_s: float = 0.0, t0_s: float = 0.0) -> tuple[Callable, Callable[[], tuple[float, float]]]:
+    """A ``read(pose) -> (reported pose, mean counts, module ms)`` callback for `run_track` from the mock's
+    physics and a beacon path (`mock_device.paths`), with the mock's timing: the slew of the longer axis
+    at ``speed_deg_s``, the settle time, 0.2 ms per ADC conversion, plus ``extra_wait_s`` (a slower
+    sampling rate). Returns (read, truth) where ``truth()`` is the beacon at the last reading (degrees)."""
+    import dataclasses
+
+    from mock_device.physics import ADC_MAX
+
+    state = {"t": float(t0_s), "pose": np.zeros(2), "truth": path.position(t0_s)}
+
+    def read(pose: np.ndarray) -> tuple[np.ndarray, float, float]:
+        pose = np.asarray(pose, float)
+        state["t"] += float(np.abs(pose - state["pose"]).max()) / speed_deg_s + settle_s + extra_wait_s
+        state["pose"] = pose
+        t = state["t"]
+        y, p = path.position(t)
+        state["truth"] = (y, p)
+        true = pose + slop_deg * rng.standard_normal(2)
+        ph = dataclasses.replace(physics, source_yaw=y, source_pitch=p)
+        mean = float(ph.expected_counts_at(true[0], true[1]))
+        sig = float(ph.noise_sigma(mean - ph.ambient_counts))
+        x = np.clip(np.rint(mean + sig * rng.standard_normal(samples)), 0, ADC_MAX).mean()
+        state["t"] += samples * 0.0002
+        return np.round(true / quant_deg) * quant_deg, float(x), t * 1000.0
+
+    return read, lambda: state["truth"]
+
+
+def two_beacon_trials(model: Any, physics: Any, trials: int, rng: np.random.Generator, slop_deg: float,
+                      quant_deg: float, *, beacons: int = 2, samples: int = 8, max_readings: int = 16,
+                      min_apart_deg: float = 25.0, source_range: float = 45.0) -> dict:
+    """Monte Carlo of `localize.multi.run_multi` on simulated readings: ``beacons`` (1 or 2) beacons drawn
+    uniformly in ±``source_range`` (two at least ``min_apart_deg`` apart). Returns the fractions
+    ``found`` (the right count and every beacon's peak cell within 1 cell of a distinct true one),
+    ``count_right``, ``false_second`` (one beacon, two reported), ``readings_mean``, and per trial."""
+    import dataclasses
+
+    from mock_device.physics import ADC_MAX
+
+    from .grid import Grid
+    from .localize.active import ActivePolicy
+    from .localize.multi import run_multi
+
+    policy = ActivePolicy(model, samples)
+    paper = Grid()
+    found, right, second, used = [], [], [], []
+    for _ in range(int(trials)):
+        while True:
+            src = rng.uniform(-source_range, source_range, (beacons, 2))
+            if beacons == 1 or np.hypot(*(src[0] - src[1])) >= min_apart_deg:
+                break
+        ph = dataclasses.replace(physics, source_yaw=float(src[0, 0]), source_pitch=float(src[0, 1]),
+                                 extra_sources=tuple(map(tuple, src[1:].tolist())), beacon_present=True)
+
+        def read(pose: np.ndarray, ph: Any = ph) -> tuple[np.ndarray, float]:
+            true = np.asarray(pose, float) + slop_deg * rng.standard_normal(2)
+            mean = float(ph.expected_counts_at(true[0], true[1]))
+            sig = float(ph.noise_sigma(mean - ph.ambient_counts))
+            return (np.round(true / quant_deg) * quant_deg,
+                    float(np.clip(np.rint(mean + sig * rng.standard_normal(samples)), 0, ADC_MAX).mean()))
+
+        res = run_multi(policy, read, max_readings=max_readings).result
+        tc = np.array([paper.deg_to_cell(*s) for s in src])
+        got = [b["peak_cell"] for b in res["beacons"]]
+        ok = res["beacon_count"] == beacons
+        if ok:
+            if beacons == 1:
+                ok = max(abs(got[0][0] - tc[0][0]), abs(got[0][1] - tc[0][1])) <= 1
+            else:
+                d = lambda a, b: max(abs(a[0] - b[0]), abs(a[1] - b[1]))  # noqa: E731
+                ok = min(max(d(got[0], tc[0]), d(got[1], tc[1])), max(d(got[0], tc[1]), d(got[1], tc[0]))) <= 1
+        found.append(ok)
+        right.append(res["beacon_count"] == beacons)
+        second.append(beacons == 1 and res["beacon_count"] == 2)
+        used.append(res["readings_used"])
+    return {"trials": int(trials), "beacons": beacons, "found": float(np.mean(found)),
+            "count_right": float(np.mean(right)), "false_second": float(np.mean(second)),
+            "readings_mean": float(np.mean(used)), "readings_p90": float(np.percentile(used, 90))}
+
+
+def evaluate_two_beacons_cli(a: argparse.Namespace) -> int:
+    """``seres-hil evaluate --beacons 2``: the one-or-two localizer on ``--trials`` scenes with two beacons
+    and as many with one (simulated readings of the mock's physics). Prints ``two_beacons_found_frac``
+    (the count right and both peak cells within 1 cell), ``one_beacon_false_second_frac`` and the rest."""
+    from mock_device.physics import from_preset
+
+    from .evaluate import calibrate_on_mock, servo_error_deg
+
+    physics = from_preset(a.preset, response_table=a.response_table)
+    if a.model:
+        from calibration import load_model
+
+        model = load_model(a.model)
+    else:
+        if not a.quiet:
+            print(f"evaluate: calibrating on a simulated {a.preset} module", file=sys.stderr, flush=True)
+        model = calibrate_on_mock(a.preset, a.response_table, a.seed + 1000, a.raster)
+    readings = 16 if a.max_readings == 12 else a.max_readings  # 12 is evaluate's default: 16 for two beacons
+    rng = np.random.default_rng(a.seed)
+    slop, quant = servo_error_deg(a.preset)
+    rng_range = min(a.source_range, 45.0)
+    two = two_beacon_trials(model, physics, a.trials, rng, slop, quant, beacons=2, samples=a.samples,
+                            max_readings=readings, source_range=rng_range)
+    one = two_beacon_trials(model, physics, a.trials, rng, slop, quant, beacons=1, samples=a.samples,
+                            max_readings=readings, source_range=rng_range)
+    res = {"preset": a.preset, "trials": a.trials, "seed": a.seed, "beacons": 2, "max_readings": readings,
+           "two_beacons_found_frac": two["found"], "two_beacons_count_right": two["count_right"],
+           "one_beacon_false_second_frac": one["false_second"], "one_beacon_found_frac": one["found"],
+           "two": two, "one": one}
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(f"two beacons (>= 25 deg apart, {readings} readings at most): both within 1 cell in "
+              f"{two['found']:.0%} of {a.trials}, count right in {two['count_right']:.0%}, "
+              f"{two['readings_mean']:.1f} readings on average\n"
+              f"one beacon: a second one reported in {one['false_second']:.0%}, found within 1 cell in {one['found']:.0%}")
+    return 0
