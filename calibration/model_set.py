@@ -119,6 +119,15 @@ class SensorModelSet:
         return getattr(self.reference, name)
 
     @property
+    def fingerprint(self) -> str:
+        """SHA-256 of the set's document: two loads of one file share it (a cache key for the tables)."""
+        if "_fingerprint" not in self.__dict__:
+            import hashlib
+
+            self.__dict__["_fingerprint"] = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+        return self.__dict__["_fingerprint"]
+
+    @property
     def range_cm(self) -> tuple[float, float]:
         """(nearest, farthest) calibration distance, cm."""
         return float(self.distances_cm[0]), float(self.distances_cm[-1])

@@ -52,7 +52,7 @@ def adaptive_policy(model: Any, samples: int, yaw_limits: tuple[float, float] = 
     from .localize.active import ActivePolicy, candidate_poses
 
     lim = (max(yaw_limits[0], -50.0), min(yaw_limits[1], 50.0), max(pitch_limits[0], -50.0), min(pitch_limits[1], 50.0))
-    key = (id(model), int(samples), lim)
+    key = (getattr(model, "fingerprint", None) or id(model), int(samples), lim)  # a set: by content (~10 s to build)
     if key not in _POLICIES:
         _POLICIES.clear()
         if hasattr(model, "shapes"):  # a SensorModelSet: direction x range (localize/ranged.py)
