@@ -88,6 +88,8 @@ from protocol.messages import (
 
 from .clock import Clock
 from .faults import FaultInjector, FaultSpec
+from .onboard import REQUEST_TYPES as ONBOARD_TYPES
+from .onboard import STREAMING_TYPE as LOCATE_TYPE
 from .paths import parse_path
 from .physics import LightPhysics, from_preset
 from .servo import SERVO_PRESETS, SETTLE_RANGE_MS, SPEED_RANGE_CDEG_S, ServoParams, Servos
@@ -107,7 +109,7 @@ TX_BUFFER_BYTES = 256  # UART transmit buffer (see wire.py)
 MAX_ABORTS = 4  # different ABORTs noted during one sweep (SPEC §2.3)
 DROPPED = frozenset({"cobs", "short", "oversize", "crc"})  # decoder errors dropped silently (SPEC §5)
 BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE, CapabilitiesRequest.TYPE})
-CAPABILITIES = Capabilities.of((*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE))  # what this mock implements
+CAPABILITIES = Capabilities.of((*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE, *ONBOARD_TYPES))  # what this mock implements
 OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPORTED here
 
 
@@ -253,6 +255,10 @@ class MockModule:
             ConfigSet.TYPE: self._on_config_set,
             CapabilitiesRequest.TYPE: self._on_capabilities,
         }
+        from .onboard import Onboard  # MODEL_* and LOCATE (SPEC §9.1, §9.2): mock_device/onboard.py
+
+        self.onboard = Onboard(self)
+        self._handlers.update(self.onboard.handlers())
 
     # ---- lifecycle --------------------------------------------------------------------------------------
     def start(self) -> "MockModule":
@@ -697,7 +703,7 @@ class MockModule:
             self.counters.unknown_types += 1
             self._error(ErrorCode.UNKNOWN_TYPE, t, seq)
             return
-        if t == Sweep.TYPE and self._last_sweep == (seq, msg):
+        if t in (Sweep.TYPE, LOCATE_TYPE) and self._last_sweep == (seq, msg):
             return  # a duplicate of the last SWEEP started, running or done: ignored (SPEC §2.3)
         sweep = self._sweep
         if sweep is not None and t == Abort.TYPE and seq in sweep.aborts:

@@ -41,7 +41,7 @@ def encode_body(msg: Message) -> bytes:
         body = cls.struct().pack(*values)
         if cls.TAIL:
             tail = tuple(getattr(msg, cls.TAIL))
-            body += struct.pack(f"<{len(tail)}H", *tail)
+            body += struct.pack(f"<{len(tail)}{cls.TAIL_CODE}", *tail)
     except struct.error as e:
         raise CodecError(f"{cls.__name__}: {e}") from None
     if len(body) > MAX_PAYLOAD:
@@ -63,10 +63,11 @@ def decode_body(cls: type[Message], body: bytes) -> Message:
     st = cls.struct()
     if cls.TAIL:
         extra = len(body) - st.size
-        if extra < 0 or extra % 2:
+        item = struct.calcsize(cls.TAIL_CODE)
+        if extra < 0 or extra % item:
             raise ValueError(f"{cls.__name__}: body length {len(body)} does not fit its layout")
         values = st.unpack_from(body)
-        tail = struct.unpack_from(f"<{extra // 2}H", body, st.size)
+        tail = struct.unpack_from(f"<{extra // item}{cls.TAIL_CODE}", body, st.size)
         kwargs = dict(zip((n for n, _ in cls.LAYOUT), values))
         kwargs[cls.TAIL] = tuple(tail)
         return cls(**kwargs)

@@ -43,6 +43,14 @@ EXAMPLES: list[tuple[str, int, m.Message]] = [
     # optional (SPEC §9)
     ("capabilities_req", 15, m.CapabilitiesRequest()),
     ("capabilities", 15, m.Capabilities.of((1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 0x10, 0x11, 0x12, 0x13, 0x14))),
+    ("model_begin", 16, m.ModelBegin(0x1234, 1767, 0xCAFEF00D, 1)),
+    ("model_chunk", 17, m.ModelChunk(0x1234, 48, tuple(range(0, 240, 5)))),
+    ("model_commit", 18, m.ModelCommit(0x1234)),
+    ("model_info_req", 19, m.ModelInfoRequest()),
+    ("model_info", 19, m.ModelInfo(1, 1, 1767, 0xCAFEF00D, 3)),
+    ("locate", 20, m.Locate(12, 8, 58982)),
+    ("locate_step", 20, m.LocateStep(1, 24, 0, 0, 993, 12, 12, 120, 6100, 1450, 2012345, 301234)),
+    ("locate_result", 20, m.LocateResult(0, 7, 4, 19, 60000, 0, 0xCAFEF00D)),
 ]
 
 

@@ -59,7 +59,8 @@ class SweepStatus(IntEnum):
 class Message:
     TYPE: ClassVar[int]
     LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = ()
-    TAIL: ClassVar[str | None] = None  # name of a trailing uint16 array field
+    TAIL: ClassVar[str | None] = None  # name of a trailing array field (uint16, or TAIL_CODE)
+    TAIL_CODE: ClassVar[str] = "H"  # struct code of the trailing array's items: "H" (core), "B" (MODEL_CHUNK)
 
     @classmethod
     def struct(cls) -> struct.Struct:
@@ -353,6 +354,120 @@ class Capabilities(Message):
         return tuple(t for t in range(64) if bits >> t & 1)
 
 
+# On-board model and localization (SPEC.md §9.1, §9.2; the algorithm is protocol/onboard.py).
+@dataclass(frozen=True)
+class ModelBegin(Message):
+    """0x15: start an upload of a model image of ``size`` bytes whose CRC-32 is ``crc32`` into the module's
+    spare EEPROM slot. ``upload`` tags the chunks and the commit. Reply ACK (0x15) or ERROR."""
+
+    TYPE: ClassVar[int] = 0x15
+    LAYOUT: ClassVar = (("upload", "H"), ("size", "H"), ("crc32", "I"), ("format", "B"))
+    upload: int = 0
+    size: int = 0
+    crc32: int = 0
+    format: int = 1
+
+
+@dataclass(frozen=True)
+class ModelChunk(Message):
+    """0x16: bytes ``data`` (1..48) of the image at ``offset``, written to EEPROM before the reply (ACK 0x16:
+    about 8.5 ms per changed byte)."""
+
+    TYPE: ClassVar[int] = 0x16
+    LAYOUT: ClassVar = (("upload", "H"), ("offset", "H"))
+    TAIL: ClassVar = "data"
+    TAIL_CODE: ClassVar = "B"
+    upload: int = 0
+    offset: int = 0
+    data: tuple[int, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class ModelCommit(Message):
+    """0x17: check the uploaded image's CRC-32 and, if it matches, make it the model in force (ACK 0x17);
+    a mismatch is ERROR BAD_ARGUMENT and the previous model stays."""
+
+    TYPE: ClassVar[int] = 0x17
+    LAYOUT: ClassVar = (("upload", "H"),)
+    upload: int = 0
+
+
+@dataclass(frozen=True)
+class ModelInfoRequest(Message):
+    """0x18: which model is in force?"""
+
+    TYPE: ClassVar[int] = 0x18
+
+
+@dataclass(frozen=True)
+class ModelInfo(Message):
+    """0x98: ``present`` 1 if a model is in force; its format, size (bytes), CRC-32 and generation (commits)."""
+
+    TYPE: ClassVar[int] = 0x98
+    LAYOUT: ClassVar = (("present", "B"), ("format", "B"), ("size", "H"), ("crc32", "I"), ("generation", "H"))
+    present: int = 0
+    format: int = 0
+    size: int = 0
+    crc32: int = 0
+    generation: int = 0
+
+
+@dataclass(frozen=True)
+class Locate(Message):
+    """0x19: localize the beacon on board: at most ``max_readings`` readings of ``samples`` samples, stop when
+    P(peak cell) >= ``threshold_q16`` / 65536. Streams LOCATE_STEP per reading, then LOCATE_RESULT."""
+
+    TYPE: ClassVar[int] = 0x19
+    LAYOUT: ClassVar = (("max_readings", "B"), ("samples", "B"), ("threshold_q16", "H"))
+    max_readings: int = 12
+    samples: int = 8
+    threshold_q16: int = 58982
+
+
+@dataclass(frozen=True)
+class LocateStep(Message):
+    """0x99: one reading of a LOCATE: its number, the candidate chosen and the reported pose, the samples'
+    sum, the belief's peak cell and P(peak), P(none) (Q16), the policy's gain (millinats) and the CPU cycles
+    of the choice and of the update."""
+
+    TYPE: ClassVar[int] = 0x99
+    LAYOUT: ClassVar = (("reading", "B"), ("candidate", "B"), ("yaw_cdeg", "h"), ("pitch_cdeg", "h"),
+                        ("sum", "H"), ("peak_i", "B"), ("peak_j", "B"), ("peak_q16", "H"), ("none_q16", "H"),
+                        ("gain_mnats", "H"), ("policy_cycles", "I"), ("update_cycles", "I"))  # fmt: skip
+    reading: int = 0
+    candidate: int = 0
+    yaw_cdeg: int = 0
+    pitch_cdeg: int = 0
+    sum: int = 0
+    peak_i: int = 0
+    peak_j: int = 0
+    peak_q16: int = 0
+    none_q16: int = 0
+    gain_mnats: int = 0
+    policy_cycles: int = 0
+    update_cycles: int = 0
+
+
+LOCATE_STATUS = {0: "localized", 1: "not-found", 2: "ambiguous", 3: "aborted"}
+
+
+@dataclass(frozen=True)
+class LocateResult(Message):
+    """0x9A (0x1A is no request): the end of a LOCATE: status (`LOCATE_STATUS`), readings used, peak cell,
+    P(peak) and P(none) (Q16), and the CRC-32 of the model it used."""
+
+    TYPE: ClassVar[int] = 0x9A
+    LAYOUT: ClassVar = (("status", "B"), ("readings", "B"), ("peak_i", "B"), ("peak_j", "B"),
+                        ("peak_q16", "H"), ("none_q16", "H"), ("model_crc32", "I"))  # fmt: skip
+    status: int = 0
+    readings: int = 0
+    peak_i: int = 0
+    peak_j: int = 0
+    peak_q16: int = 0
+    none_q16: int = 0
+    model_crc32: int = 0
+
+
 # The v1 core: what the schema hash covers and every module implements.
 MESSAGES: tuple[type[Message], ...] = (
     HelloRequest, Ping, Move, Read, Sweep, Abort, StatusRequest, ConfigGet, ConfigSet,
@@ -360,13 +475,16 @@ MESSAGES: tuple[type[Message], ...] = (
 )  # fmt: skip
 # Optional messages this package can encode and decode (SPEC.md §9). Not in the schema hash: adding one
 # does not change the handshake, and a host learns whether a module has them from CAPABILITIES.
-OPTIONAL_MESSAGES: tuple[type[Message], ...] = (CapabilitiesRequest, Capabilities)
+OPTIONAL_MESSAGES: tuple[type[Message], ...] = (CapabilitiesRequest, Capabilities, ModelBegin, ModelChunk,
+                                                ModelCommit, ModelInfoRequest, ModelInfo, Locate,
+                                                LocateStep, LocateResult)
 BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES + OPTIONAL_MESSAGES}
 CORE_REQUEST_TYPES: tuple[int, ...] = tuple(m.TYPE for m in MESSAGES if m.TYPE < 0x80)
 
 # Requests that may be re-sent after a timeout without changing the outcome (SPEC.md §7).
 IDEMPOTENT: frozenset[type[Message]] = frozenset(
-    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort, CapabilitiesRequest}
+    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort, CapabilitiesRequest,
+     ModelBegin, ModelChunk, ModelCommit, ModelInfoRequest}
 )
 
 

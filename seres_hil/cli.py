@@ -151,6 +151,7 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
     "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
     "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
+    "model": ("seres_hil.model_cmd", "main", "the calibrated model on the module: model upload|info (SPEC §9.1)"),
     "procedure": ("seres_hil.procedure.cli", "main", "the bench session as one procedure with limits and a test record"),
     "runs": ("seres_hil.runs", "main", "browse the run catalog: runs list|show|compare|export|reindex"),
 }

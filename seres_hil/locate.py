@@ -132,7 +132,9 @@ def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
         epilog="Example: seres-hil locate --model model.json --port 'mock://?preset=bench&source=-40,35&"
         "time_scale=0' --json. Exit codes: 0 done, 1 --truth given and the verdict is FAIL, 2 usage, port, "
         "file or device error.")
-    ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
+    ap.add_argument("--model", help="calibration file (seres-hil calibrate -o ...); optional with --onboard, where it checks the module's answer")
+    ap.add_argument("--onboard", action="store_true",
+                    help="the module localizes by itself with its uploaded model (LOCATE, SPEC §9.2; seres_hil/onboard.py)")
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
     add_baud(ap)
     ap.add_argument("--max-readings", type=int, default=None, help="most readings (default 12; 16 with --max-beacons 2)")
@@ -157,6 +159,12 @@ def run_locate_cli(a: argparse.Namespace) -> int:
     """``locate`` (and ``trial --plan adaptive``) once the arguments are parsed."""
     from calibration import load_model
 
+    if getattr(a, "onboard", False):
+        from .onboard import run_onboard_cli
+
+        return run_onboard_cli(a)
+    if not a.model:
+        raise ValueError("--model is required (except with --onboard)")
     if not a.port:
         raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT")
     if not 1 <= a.samples <= 28:

@@ -385,7 +385,7 @@ def test_capabilities_list_the_core_and_are_served_while_busy(serve, connect):
     dev, path = serve(time_scale=0.02)
     c = connect(path)
     caps = c.request(CapabilitiesRequest(), 1)
-    assert caps == Capabilities(0x000007FE, 0) and caps.types() == tuple(range(1, 11))
+    assert caps == Capabilities(0x03E007FE, 0) and caps.types() == (*range(1, 11), *range(0x15, 0x1A))
     c.send(Sweep(start_cdeg=-5000, stop_cdeg=5000, step_cdeg=100, settle_ms=100), 2)
     assert c.request(CapabilitiesRequest(), 3) == caps
     assert status(c, 4).busy == 1
@@ -695,7 +695,7 @@ def test_host_hello_shows_the_optional_request_types(capsys, monkeypatch):
 
     assert host_main(["hello", "--port", "mock://?preset=ideal&time_scale=0", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
-    assert shown["request_types"] == " ".join(f"0x{t:02X}" for t in range(1, 11))
+    assert shown["request_types"] == " ".join(f"0x{t:02X}" for t in (*range(1, 11), *range(0x15, 0x1A)))
     assert shown["schema_hash"] == f"0x{SCHEMA_HASH:08X}"  # HELLO as before
     # a module without CAPABILITIES_REQ answers UNKNOWN_TYPE: the v1 core only
     real = L.Module.request
