@@ -21,7 +21,9 @@ Keys and targets:
     one_beacon_false_second_frac  one beacon, a second one reported                                   <= 0.05
     track_step_ms                 one filter step + one policy choice (median)                        <= 20
 Figures: the error curve against speed x reading interval (speeds 2.5-20°/s, extra waits 0-1 s per
-reading), the info policy against the paper's weighted random sampling, readings to lock.
+reading; the RMS over every reading after the first whose 90 % region is within 2 cells, and the
+fraction of those readings whose region is), the info policy against the paper's weighted random
+sampling.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from seres_hil.evaluate import calibrate_on_mock, servo_error_deg  # noqa: E402
 from seres_hil.grid import Grid  # noqa: E402
 from seres_hil.link import Module  # noqa: E402
 from seres_hil.localize.active import ActivePolicy  # noqa: E402
-from seres_hil.localize.track import TrackConfig, Tracker, choose_pose, run_track, track_rms  # noqa: E402
+from seres_hil.localize.track import TrackConfig, Tracker, choose_pose, run_track  # noqa: E402
 from seres_hil.track import in_process_mock, simulated_module, track_on_module, two_beacon_trials  # noqa: E402
 
 TARGETS = {
@@ -169,22 +171,27 @@ def curve(model, policy, speeds, waits, runs: int, duration: float, seed: int, k
     for kind in kinds:
         for v in speeds:
             for w in waits:
-                sq, n, intervals, unlocked = 0.0, 0, [], 0
+                sq, n, intervals, unlocked, inside = 0.0, 0, [], 0, []
                 for k in range(runs):
                     rng = np.random.default_rng(seed + 97 * k)
                     recs, truths = sim_run(model, policy, circle_at(v, rng), duration=duration, kind=kind, wait=w,
                                            seed=seed + 97 * k, speed_cfg=max(10.0, v))
-                    sc = track_rms(recs, truths)
                     intervals.append((recs[-1]["t_ms"] - recs[0]["t_ms"]) / 1000.0 / (len(recs) - 1))
-                    if sc["rms_deg"] is None:
+                    first = next((i for i, r in enumerate(recs) if r["within_2_cells"]), None)
+                    if first is None:
                         unlocked += 1
                         continue
-                    sq += sc["rms_deg"] ** 2 * sc["scored_readings"]
-                    n += sc["scored_readings"]
+                    est = np.array([r["estimate_deg"] if r["estimate_deg"] else [np.nan] * 2 for r in recs[first + 1:]])
+                    err = np.hypot(*(est - truths[first + 1:]).T)
+                    err = np.where(np.isfinite(err), err, 90.0)  # a reading that names no place: a miss
+                    sq += float((err ** 2).sum())
+                    n += err.size
+                    inside.extend(r["within_2_cells"] for r in recs[first + 1:])
                 dt = float(np.mean(intervals))
                 rows.append({"policy": kind, "speed_deg_s": v, "extra_wait_s": w, "interval_s": round(dt, 4),
                              "speed_x_interval_deg": round(v * dt, 3),
                              "rms_deg": round(math.sqrt(sq / n), 3) if n else None, "unlocked_runs": unlocked,
+                             "within_2_cells_frac": round(float(np.mean(inside)), 3) if inside else None,
                              "runs": runs})
     return rows
 
@@ -208,7 +215,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("speed × reading interval (degrees moved between readings)")
-    ax.set_ylabel("RMS error after lock (degrees)")
+    ax.set_ylabel("RMS error after acquisition (degrees)")
     ax.set_title("Tracking error on the simulated bench module (20° circles, 8 samples)", fontsize=10)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -217,12 +224,12 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def write_docs(rows: list[dict], out: dict) -> None:
-    lines = ["| policy | speed °/s | extra wait s | interval s | speed × interval ° | RMS after lock ° | runs unlocked |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| policy | speed °/s | extra wait s | interval s | speed × interval ° | RMS after acquisition ° | "
+             "region ≤ 2 cells | runs never acquired |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rms = "—" if r["rms_deg"] is None else f"{r['rms_deg']:.2f}"
         lines.append(f"| {r['policy']} | {r['speed_deg_s']:g} | {r['extra_wait_s']:g} | {r['interval_s']:.3f} | "
-                     f"{r['speed_x_interval_deg']:.2f} | {rms} | {r['unlocked_runs']}/{r['runs']} |")
+                     f"{r['speed_x_interval_deg']:.2f} | {rms} | {r['within_2_cells_frac']} | {r['unlocked_runs']}/{r['runs']} |")
     keys = "\n".join(f"| `{k}` | {out.get(k)} | {TARGETS[k][0]} {TARGETS[k][1]} |" for k in TARGETS)
     block = ("<!-- measured:start (bench/track.py --write-docs) -->\n"
              f"Measured with `python bench/track.py --write-docs{' --quick' if out.get('quick') else ''}` "

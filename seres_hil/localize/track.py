@@ -172,10 +172,10 @@ class Tracker:
         return res
 
     def _velocity(self, res: dict) -> None:
-        """Least-squares slope of the confident estimates over the last window (deg/s)."""
+        """Least-squares slope of the localized estimates over the last window (deg/s)."""
         assert self.t_ms is not None
         t = self.t_ms / 1000.0
-        if within_cells(res, LOCK_CELLS):
+        if res["status"] == "localized":  # one mode, at most 100 deg²: its mean is a usable position
             if self._history:  # a jump the motion model cannot explain: the old track says nothing now
                 t1, y1, p1 = self._history[-1]
                 reach = self.config.speed_deg_s * 1.5 * (t - t1) + 2 * PAPER_CELL_DEG
