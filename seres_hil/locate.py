@@ -178,6 +178,10 @@ def run_locate_cli(a: argparse.Namespace) -> int:
     if a.truth is not None and not all(-50.0 <= v <= 50.0 for v in a.truth):
         raise ValueError(f"--truth {a.truth[0]:g},{a.truth[1]:g} is outside the ±50° workspace")
     model = load_model(a.model)
+    if getattr(model, "raster", None) is None:
+        print(f"seres-hil locate: warning: {a.model} has no raster: the model is checked only along the yaw "
+              "and pitch axes, so at oblique angles it may be confidently wrong (sweep --axis raster, then "
+              "calibrate with it)", file=sys.stderr)
     log = Path(a.log) if a.log else None
     if log is not None and (log.is_dir() or not log.parent.is_dir()):
         raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))

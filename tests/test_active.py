@@ -186,4 +186,4 @@ def test_evaluate_adaptive_and_no_beacon(model_file, tmp_path, capsys):
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     assert res["methods"]["adaptive"]["not_found_rate"] == 1.0
-    assert res["methods"]["bayes-forward"]["not_found_rate"] == 0.0  # a fixed grid method always names a cell
+    assert res["methods"]["bayes-forward"]["not_found_rate"] == 1.0  # no reading lit its map: no cell named

@@ -265,3 +265,21 @@ def test_bayes_update_normalizes_and_resets():
     bb = np.full((2, 2, 2), 0.25)
     bayes_update(bb, np.array([[[1.0, 1.0], [2.0, 0.0]], [[0.0, 0.0], [0.0, 0.0]]]), out=bb)
     assert np.allclose(bb.sum(axis=(1, 2)), 1.0) and np.allclose(bb[1], 0.25)
+
+
+def test_a_plan_that_sees_no_light_names_no_cell():
+    """The audit's unseen beacons: four dark readings leave a map of exclusions whose argmax is wherever
+    the probing was thinnest (over the workspace: a low-west bias); the grid methods say not-found."""
+    from seres_hil.localize.elfes import elfes, elfes_batch
+
+    m = LobeModel()
+    dark = np.full(len(PLAN), m.base)
+    for res in (bayes(PLAN, dark, m, likelihood="ring"), bayes(PLAN, dark, m, likelihood="forward"),
+                elfes(PLAN, dark, m)):
+        assert res.status == "not-found" and not res.ok
+    lit = dark.copy()
+    lit[3] = m.brightness(8.4, 8.4)
+    assert bayes(PLAN, lit, m, likelihood="forward").status == "ok"
+    for fn in (bayes_batch, elfes_batch):
+        bb = fn(PLAN, np.stack([dark, lit]), m)
+        assert list(bb.seen) == [False, True]

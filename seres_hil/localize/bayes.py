@@ -61,6 +61,9 @@ __all__ = [
     "likelihood",
     "bayes_update",
     "peak_cell",
+    "peak_ties",
+    "TIE_RTOL",
+    "saw_light",
     "posterior_mean",
     "credible_region",
     "bayes",
@@ -354,6 +357,19 @@ def peak_cell(belief: np.ndarray) -> np.ndarray:
     return np.stack([flat // npt, flat % npt], axis=-1)
 
 
+#: Cells within this relative distance of the maximum count as tied at the peak.
+TIE_RTOL = 1e-12
+
+
+def peak_ties(p: np.ndarray) -> np.ndarray | int:
+    """Number of cells tied at the peak of map(s) p (..., n_yaw, n_pitch): 1 = a unique peak."""
+    b = np.asarray(p, dtype=float)
+    flat = b.reshape(b.shape[:-2] + (-1,))
+    mx = flat.max(axis=-1, keepdims=True)
+    n = (flat >= mx - TIE_RTOL * np.abs(mx)).sum(axis=-1)
+    return int(n) if b.ndim == 2 else n
+
+
 def posterior_mean(belief: np.ndarray, grid: Grid) -> np.ndarray:
     """Mean direction (..., 2) (yaw, pitch) degrees of the map(s) normalized to unit mass."""
     b = np.asarray(belief, dtype=float)
@@ -396,7 +412,18 @@ def _poses_counts(poses_deg, counts):
     return poses, c
 
 
-def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info: dict) -> GridResult:
+def saw_light(counts: ArrayLike, model: Any) -> np.ndarray | bool:
+    """Whether any reading of a plan rose above the model's out-of-range floor: (..., R) -> (...).
+
+    Without one, the map holds only exclusions ("not near these poses") and its peak is wherever the
+    probing was thinnest; the grid methods then name no cell (status ``not-found``)."""
+    c = np.asarray(counts, dtype=float)
+    seen = (c > float(model.floor_counts)).any(axis=-1)
+    return bool(seen) if seen.ndim == 0 else seen
+
+
+def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info: dict,
+                 seen: bool = True) -> GridResult:
     if len(beliefs) == 0:
         beliefs = np.full((1,) + grid.shape, 1.0 / grid.n_cells)
         status = "empty"
@@ -404,6 +431,12 @@ def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info
         status = "ok"
     peaks = peak_cell(beliefs)
     final = beliefs[-1]
+    ties = peak_ties(final)
+    info = {**info, "peak_ties": ties}
+    if status == "ok" and not seen:
+        status = "not-found"  # no reading saw light: the peak is only where probing was thinnest
+    elif status == "ok" and ties > 1:
+        status = "tied"  # no reading singled out a cell: naming the lowest index would be a guess
     mask, n = credible_region(final, mass)
     return GridResult(method, grid, beliefs, peaks, posterior_mean(final, grid), mask, n, mass,
                       status, info)
@@ -451,7 +484,7 @@ def bayes(
         lik = fn(grid, poses[r], c[r], model, **lik_opts)
         bel = bayes_update(bel, lik, out=beliefs[r])
     info = {"likelihood": likelihood, **{k: v for k, v in lik_opts.items() if np.isscalar(v)}}
-    return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info)
+    return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info, saw_light(c, model))
 
 
 def bayes_ring(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
@@ -507,4 +540,4 @@ def bayes_batch(
         bayes_update(bel, lik, out=bel)
         peaks[:, r] = peak_cell(bel)
     _, n = credible_region(bel, credible_mass)
-    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass)
+    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass, saw_light(c, model))

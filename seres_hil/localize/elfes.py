@@ -36,6 +36,9 @@ from numpy.typing import ArrayLike
 
 from seres_hil.grid import Grid
 from seres_hil.localize.bayes import (
+    TIE_RTOL,
+    saw_light,
+    peak_ties,
     _grid_result,
     _poses_counts,
     credible_region,
@@ -49,7 +52,6 @@ from seres_hil.localize.validate import check_readings
 __all__ = ["reading_probability", "elfes_update", "elfes", "elfes_batch", "peak_ties", "TIE_RTOL"]
 
 #: Cells whose value is within this relative distance of the peak are tied with it.
-TIE_RTOL = 1e-12
 
 
 def reading_probability(grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,
@@ -76,15 +78,6 @@ def elfes_update(p: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) ->
     q *= 1.0 - np.asarray(r)
     np.subtract(1.0, q, out=q)
     return q
-
-
-def peak_ties(p: np.ndarray) -> np.ndarray | int:
-    """Number of cells tied at the peak of map(s) p (..., n_yaw, n_pitch): 1 = a unique peak."""
-    b = np.asarray(p, dtype=float)
-    flat = b.reshape(b.shape[:-2] + (-1,))
-    mx = flat.max(axis=-1, keepdims=True)
-    n = (flat >= mx - TIE_RTOL * np.abs(mx)).sum(axis=-1)
-    return int(n) if b.ndim == 2 else n
 
 
 def elfes(
@@ -123,7 +116,7 @@ def elfes(
     info = {"prior": prior if np.isscalar(prior) else "map",
             **{k: v for k, v in ring_opts.items() if np.isscalar(v)},
             "peak_ties": peak_ties(maps[-1]) if len(c) else grid.n_cells}
-    return _grid_result("elfes", grid, maps, credible_mass, info)
+    return _grid_result("elfes", grid, maps, credible_mass, info, saw_light(c, model))
 
 
 def elfes_batch(
@@ -152,4 +145,4 @@ def elfes_batch(
         elfes_update(p, r, out=p)
         peaks[:, i] = peak_cell(p)
     _, n = credible_region(p, credible_mass)
-    return GridBatchResult(grid, p, peaks, posterior_mean(p, grid), n, credible_mass)
+    return GridBatchResult(grid, p, peaks, posterior_mean(p, grid), n, credible_mass, saw_light(c, model))

@@ -99,7 +99,10 @@ class GridResult:
             final (normalized) map.
         credible_cells: number of cells in that set.
         credible_mass: the mass level, e.g. 0.9.
-        status: "ok" (grid methods always produce a map; "empty" if no reading was given).
+        status: "ok"; "not-found" when no reading rose above the model's out-of-range floor (the map
+            holds only exclusions, its peak is where the probing was thinnest); "tied" when the final map's peak is shared by several cells (no reading singled
+            one out, e.g. none saw the beacon: `peak_cell` is then the lowest index, a guess, and
+            `trials`/`evaluate` name no cell); "empty" if no reading was given.
     """
 
     method: str
@@ -142,6 +145,8 @@ class GridBatchResult:
         peak_cells: (T, R, 2) int, argmax cell of every trial after every reading.
         mean_deg: (T, 2) degrees, mean of the final (normalized) maps.
         credible_cells: (T,) int, cells in the smallest `credible_mass` region of the final maps.
+        seen: (T,) bool, some reading of the trial rose above the model's out-of-range floor; a trial
+            without one names no cell (`evaluate` counts it as not found).
     """
 
     grid: Grid
@@ -150,6 +155,7 @@ class GridBatchResult:
     mean_deg: np.ndarray
     credible_cells: np.ndarray
     credible_mass: float
+    seen: np.ndarray | None = None  # (T,) bool: some reading rose above the floor (None: not recorded)
 
     @property
     def peak_cell(self) -> np.ndarray:
