@@ -60,9 +60,9 @@ def clone_records(rec: dict, ddir: Path, n: int, write_files: bool) -> None:
             cat._insert(r, ddir / "records" / f"{r['id']}.json")
 
 
-def ui_runs_tab(ddir: Path) -> float | None:
+def ui_runs_tab(ddir: Path) -> tuple[float, float] | None:
     """Seconds from clicking the dashboard's Runs tab to its table showing 10³ rows (headless chromium),
-    or None when chromium or playwright is missing. The table is filled from the catalog when the page is
+    and to the View tab (the page's baseline), or None when chromium or playwright is missing. The table is filled from the catalog when the page is
     built and on every Refresh, so this is the page's part; the query is in ``runs_list_10k_inproc_s``."""
     chromium = "/usr/bin/chromium"
     try:
@@ -82,12 +82,19 @@ def ui_runs_tab(ddir: Path) -> float | None:
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(url)
             page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
+            from ui import DRAWN_JS  # bench/ui.py: the workspace is drawn (the page has settled)
+
+            page.wait_for_function(DRAWN_JS, polling=50, timeout=60000)
+            t0 = time.perf_counter()  # the baseline: switching to a tab of three dropdowns
+            page.get_by_text("View", exact=True).first.click()
+            page.get_by_text("Heat-map scale").first.wait_for(state="visible", timeout=30000)
+            baseline = time.perf_counter() - t0
             t0 = time.perf_counter()
             page.get_by_text("Runs", exact=True).first.click()
             page.locator("#seres-runs[data-rows='1000'] tr:nth-child(1000)").wait_for(state="visible", timeout=30000)
             t_tab = time.perf_counter() - t0
             b.close()
-        return t_tab
+        return t_tab, baseline
     finally:
         proc.terminate()
         proc.wait(10)
@@ -150,8 +157,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         ui_dir = Path(d)
         clone_records(rec, ui_dir, 1_000, write_files=False)
-        t = ui_runs_tab(ui_dir)
+        tt = ui_runs_tab(ui_dir)
+    t = None if tt is None else tt[0]
     res["ui_runs_tab_1k_s"] = None if t is None else round(t, 3)
+    res["ui_tab_switch_baseline_s"] = None if tt is None else round(tt[1], 3)
     res["ui_runs_tab_1k_s_target"] = 2.0
     res["ui_runs_tab_1k_s_met"] = None if t is None else t <= 2.0
     print(json.dumps(res) if a.json else "\n".join(f"{k:28s} {v}" for k, v in res.items()))
