@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import json
 import sqlite3
 from pathlib import Path
 from typing import Any, Iterator
@@ -120,9 +119,9 @@ class Catalog:
         return n, problems
 
     # -- reading ------------------------------------------------------------------------------------------
-    def runs(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
-             kind: str | None = None, limit: int | None = None) -> list[dict[str, Any]]:
-        """Catalog rows, newest first, filtered by module id, outcome, start date (ISO prefix) and kind."""
+    @staticmethod
+    def _filter(module: int | None, outcome: str | None, since: str | None, kind: str | None,
+                limit: int | None) -> tuple[str, list]:
         where, args = [], []
         for col, val in (("module_id", module), ("outcome", outcome), ("kind", kind)):
             if val is not None:
@@ -131,16 +130,29 @@ class Catalog:
         if since:
             where.append("started >= ?")
             args.append(since)
-        sql = f"SELECT {','.join(COLUMNS)} FROM runs"
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY started DESC, id DESC"
-        if limit:
-            sql += f" LIMIT {int(limit)}"
+        sql = (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY started DESC, id DESC"
+        return sql + (f" LIMIT {int(limit)}" if limit else ""), args
+
+    def _query(self, sql: str, args: list) -> list[tuple]:
         try:
-            return [dict(zip(COLUMNS, r)) for r in self.db.execute(sql, args)]
+            return self.db.execute(sql, args).fetchall()
         except sqlite3.Error as e:
             raise CatalogError(f"{self.path}: {e}; rebuild it with `seres-hil runs reindex`") from None
+
+    def runs(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
+             kind: str | None = None, limit: int | None = None) -> list[dict[str, Any]]:
+        """Catalog rows, newest first, filtered by module id, outcome, start date (ISO prefix) and kind."""
+        tail, args = self._filter(module, outcome, since, kind, limit)
+        return [dict(zip(COLUMNS, r)) for r in self._query(f"SELECT {','.join(COLUMNS)} FROM runs{tail}", args)]
+
+    def lines(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
+              kind: str | None = None, limit: int | None = None) -> list[str]:
+        """The same rows as :meth:`runs`, as the text lines of ``runs list`` (formatted by SQLite: fast)."""
+        tail, args = self._filter(module, outcome, since, kind, limit)
+        sql = ("SELECT printf('%-36s %-11s %-19s %6s %-10s %-10s %-9s %s', id, coalesce(kind, ''), "
+               "substr(coalesce(started, ''), 1, 19), coalesce(module_id, ''), substr(coalesce(operator, ''), 1, 10), "
+               "substr(coalesce(station, ''), 1, 10), coalesce(status, ''), coalesce(outcome, '—')) FROM runs" + tail)
+        return [r[0] for r in self._query(sql, args)]
 
     def find(self, ref: str) -> dict[str, Any]:
         """The run whose id is ``ref`` or starts with it (unique prefix). :class:`CatalogError` otherwise."""
@@ -157,10 +169,6 @@ class Catalog:
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         return iter(self.runs())
-
-
-def dumps_row(row: dict[str, Any]) -> str:
-    return json.dumps(row)
 
 
 __all__ = ["CATALOG_NAME", "Catalog", "CatalogError"]

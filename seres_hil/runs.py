@@ -75,19 +75,16 @@ def main(argv: list[str]) -> int:
 
 def _list(a: argparse.Namespace) -> int:
     ddir = data_dir(a.data_dir)
+    filters = {"module": a.module, "outcome": a.outcome, "since": a.since, "kind": a.kind, "limit": a.limit}
     with Catalog(ddir, create=False) as cat:
-        rows = cat.runs(module=a.module, outcome=a.outcome, since=a.since, kind=a.kind, limit=a.limit)
-    if a.json:
-        print(json.dumps({"data_dir": str(ddir), "runs": rows}))
-        return 0
-    out = [f"{'id':36s} {'kind':11s} {'started (UTC)':19s} {'module':>6s} {'operator':10s} {'station':10s} "
-           f"{'status':9s} outcome"]
-    for r in rows:
-        out.append(f"{r['id']:36s} {r['kind'] or '':11s} {(r['started'] or '')[:19]:19s} "
-                   f"{'' if r['module_id'] is None else r['module_id']:>6} {(r['operator'] or '')[:10]:10s} "
-                   f"{(r['station'] or '')[:10]:10s} {r['status'] or '':9s} {r['outcome'] or '—'}")
-    out.append(f"{len(rows)} run{'s' if len(rows) != 1 else ''} in {ddir / 'catalog.sqlite'}")
-    sys.stdout.write("\n".join(out) + "\n")
+        if a.json:
+            print(json.dumps({"data_dir": str(ddir), "runs": cat.runs(**filters)}))
+            return 0
+        lines = cat.lines(**filters)
+    head = (f"{'id':36s} {'kind':11s} {'started (UTC)':19s} {'module':>6s} {'operator':10s} {'station':10s} "
+            f"{'status':9s} outcome")
+    tail = f"{len(lines)} run{'s' if len(lines) != 1 else ''} in {ddir / 'catalog.sqlite'}"
+    sys.stdout.write("\n".join([head, *lines, tail]) + "\n")
     return 0
 
 
