@@ -75,7 +75,7 @@ class ModelImage:
         for name in ("org_yaw_q8", "org_pitch_q8"):
             if not -60 * 256 <= getattr(self, name) <= 0:
                 problems.append(f"{name} {getattr(self, name) / 256:g} deg is outside -60..0 deg")
-        if not 1 <= self.scale_q8 <= 65535 or not 0 <= self.far_q4 <= 16368:
+        if not 1 <= self.scale_q8 <= 1027 or not 0 <= self.far_q4 <= 16368:  # 255 units <= 1023 counts
             problems.append("scale or far-field level out of range")
         if not 0 <= self.e_shift <= 10 or len(self.vn_q4) != N_KNOTS or len(self.vm_q4) != N_KNOTS:
             problems.append("noise tables malformed")

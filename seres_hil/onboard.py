@@ -34,7 +34,7 @@ CHUNK = 48  # bytes per MODEL_CHUNK: ~0.41 s of EEPROM writing, well inside the 
 STEP_DEG = 2.5
 HALF_DEG = 50.0
 CELL_DEG = 4.2
-STEP_TIMEOUT_S = 6.0  # between two LOCATE frames: the policy (<= 1.5 s), the move, the samples, the update
+STEP_TIMEOUT_S = 15.0  # between two LOCATE frames: the policy (<= 1.5 s), the move, the samples, the update
 
 
 def build_image(model: Any, step_deg: float = STEP_DEG, half_deg: float = HALF_DEG) -> ob.ModelImage:

@@ -2,7 +2,7 @@
  * seres-sim: the SeReS reference firmware on a simulated ATmega128 (simavr), processor in the loop.
  *
  *   seres-sim [--elf build/seres.elf] [--speed 1.0] [--physics] [--adc-counts N] [--no-hold]
- *             [--eeprom FILE] [--verbose]
+ *             [--eeprom FILE] [--ee-write-ms 8.5] [--verbose]
  *
  * - ATmega128 at 4 MHz, VCC = AVCC = AREF = 5 V.
  * - UART0 is bridged to a fresh pty; its slave path is the FIRST line on stdout (just the path).
@@ -16,6 +16,10 @@
  *   --adc-counts (default 0).
  * - Time: the simulation is paced so that simulated time runs at --speed times wall-clock time
  *   (0 = as fast as the host allows). Host timeouts therefore stay meaningful in simulated time.
+ * - EEPROM: simavr stores a byte at once; the harness holds EECR.EEWE (busy) for --ee-write-ms after each
+ *   write (8.5 ms, the ATmega128's typical write time; 0 = simavr's instant writes), so firmware that
+ *   polls EEWE waits as long as on the chip. With --eeprom FILE the EEPROM is loaded from FILE at start and
+ *   saved to it after every completed write (atomically, via FILE.tmp) and at exit.
  * - --hold (default): the CPU is held in reset until a client opens the pty (then 50 ms more), so the boot
  *   HELLO (seq 0) is not lost to pyserial's input flush.
  *
@@ -44,6 +48,7 @@
 #include "avr_timer.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
+#include "sim_cycle_timers.h"
 #include "sim_elf.h"
 #include "sim_irq.h"
 
@@ -61,6 +66,8 @@ static int opt_physics, opt_verbose, opt_hold = 1;
 static double opt_speed = 1.0;
 static int opt_adc_counts;
 static const char *opt_eeprom;
+static double opt_ee_write_ms = 8.5;
+static volatile int ee_dirty; /* a write completed since the last save */
 static avr_uart_t *uart0;
 static avr_irq_t *adc_irq;
 
@@ -268,8 +275,10 @@ static void eeprom_io(int save)
     if (save) {
         /* simavr's EEPROM ioctl returns -1 even when it has copied the data: do not trust the result */
         avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d);
-        FILE *f = fopen(opt_eeprom, "wb");
-        if (!f || fwrite(d.ee, 1, d.size, f) != d.size || fclose(f) != 0)
+        char tmp[4096];
+        snprintf(tmp, sizeof tmp, "%s.tmp", opt_eeprom);
+        FILE *f = fopen(tmp, "wb");
+        if (!f || fwrite(d.ee, 1, d.size, f) != d.size || fclose(f) != 0 || rename(tmp, opt_eeprom) != 0)
             fprintf(stderr, "seres-sim: %s: cannot save the EEPROM: %s\n", opt_eeprom, strerror(errno));
     } else {
         FILE *f = fopen(opt_eeprom, "rb");
@@ -281,10 +290,41 @@ static void eeprom_io(int save)
     }
 }
 
+/* EEPROM write time: ATmega128 EECR (I/O 0x1C, data 0x3C), EEMWE bit 2, EEWE bit 1. simavr's handler stores
+ * the byte at once; this wrapper then holds EEWE set for --ee-write-ms, as the chip does. */
+#define EECR_DATA 0x3C
+#define EEWE_BIT 1
+#define EEMWE_BIT 2
+static avr_io_write_t ee_orig_write;
+static void *ee_orig_param;
+
+static avr_cycle_count_t ee_write_done(avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)when;
+    (void)param;
+    a->data[EECR_DATA] &= (uint8_t)~(1u << EEWE_BIT);
+    ee_dirty = 1;
+    return 0;
+}
+
+static void ee_write_hook(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    (void)param;
+    int start = (a->data[EECR_DATA] & (1u << EEMWE_BIT)) && (v & (1u << EEWE_BIT));
+    ee_orig_write(a, addr, v, ee_orig_param);
+    if (!start) return;
+    if (opt_ee_write_ms > 0) {
+        a->data[EECR_DATA] |= (uint8_t)(1u << EEWE_BIT);
+        avr_cycle_timer_register_usec(a, (uint32_t)(opt_ee_write_ms * 1000.0), ee_write_done, NULL);
+    } else {
+        ee_dirty = 1;
+    }
+}
+
 static void usage(void)
 {
     fprintf(stderr, "usage: seres-sim [--elf FILE] [--speed X] [--physics] [--adc-counts N] [--no-hold]\n"
-                    "                 [--eeprom FILE] [--verbose]\n");
+                    "                 [--eeprom FILE] [--ee-write-ms MS] [--verbose]\n");
 }
 
 int main(int argc, char **argv)
@@ -298,6 +338,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--adc-counts") && i + 1 < argc) opt_adc_counts = atoi(argv[++i]);
         else if (!strcmp(a, "--no-hold")) opt_hold = 0;
         else if (!strcmp(a, "--eeprom") && i + 1 < argc) opt_eeprom = argv[++i];
+        else if (!strcmp(a, "--ee-write-ms") && i + 1 < argc) opt_ee_write_ms = atof(argv[++i]);
         else if (!strcmp(a, "--verbose")) opt_verbose++;
         else if (!strcmp(a, "-h") || !strcmp(a, "--help")) { usage(); return 0; }
         else { usage(); return 2; }
@@ -357,6 +398,13 @@ int main(int argc, char **argv)
     for (int pin = 0; pin < 8; pin++)
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), pin), marker_hook, (void *)(intptr_t)pin);
     eeprom_io(0);
+    ee_orig_write = avr->io[AVR_DATA_TO_IO(EECR_DATA)].w.c;
+    ee_orig_param = avr->io[AVR_DATA_TO_IO(EECR_DATA)].w.param;
+    if (ee_orig_write) {
+        avr->io[AVR_DATA_TO_IO(EECR_DATA)].w.c = ee_write_hook;
+    } else {
+        fprintf(stderr, "seres-sim: no EEPROM write handler at EECR: EEPROM write time not modelled\n");
+    }
 
     char path[128];
     pty_fd = open_pty(path, sizeof path);
@@ -397,6 +445,10 @@ int main(int argc, char **argv)
         if (avr->cycle >= next_service) {
             next_service = avr->cycle + SERVICE_CYCLES;
             service(t0);
+            if (ee_dirty) {
+                ee_dirty = 0;
+                eeprom_io(1); /* the file follows every completed write: a killed simulator loses none */
+            }
         }
     }
     eeprom_io(1);

@@ -29,8 +29,8 @@ static const uint16_t EXP_Q16[257] PROGMEM = {
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
     0, 0, 0, 0, 0,};
 
-static uint16_t bel[BAYES_N * BAYES_N];  /* belief, scaled so the peak is in [2^15, 2^16); never 0 */
-static uint16_t lik[BAYES_N * BAYES_N];  /* the last update's likelihoods, Q0.16 */
+uint16_t bel[BAYES_N * BAYES_N];         /* belief, scaled so the peak is in [2^15, 2^16); never 0 */
+uint16_t lik[BAYES_N * BAYES_N];         /* the last update's likelihoods, Q0.16 */
 static uint16_t n_updates;
 
 #define VAR_MIN_Q8 256UL      /* 1 count^2 */

@@ -18,6 +18,10 @@ typedef struct {
     uint8_t status;         /* 0 ok; 1 the reading is impossible everywhere: belief left unchanged */
 } bayes_result_t;
 
+/* the grid (also LOCATE's belief, onboard.c) and the likelihood scratch (LOCATE's too) */
+extern uint16_t bel[BAYES_N * BAYES_N];
+extern uint16_t lik[BAYES_N * BAYES_N];
+
 void bayes_reset(void); /* uniform prior */
 /* Model body (BAYES_MODEL). Returns -1 when accepted, else the offending field index. */
 int8_t bayes_set_model(const uint8_t *body);

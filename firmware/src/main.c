@@ -11,10 +11,13 @@
 #include "config.h"
 #include "eim.h"
 #include "link.h"
+#include "model.h"
+#include "onboard.h"
 #include "persist.h"
 #include "proto.h"
 #include "schema.h" /* SCHEMA_HASH, generated from protocol/vectors.json */
 #include "servo.h"
+#include <math.h>
 
 static persist_t g_ee;
 static uint16_t cfg_speed = DEFAULT_SERVO_SPEED;
@@ -398,7 +401,113 @@ static void do_bayes_update(const uint8_t *b)
     reply(T_BAYES_RESULT, body, 11);
 }
 
-/* Body size of each request type; -1 unknown, -2 optional and not implemented. */
+/* ---- the model store and LOCATE (SPEC 9.1, 9.2) ----------------------------------------------- */
+static void reply_model(model_err_t e, uint8_t acked)
+{
+    if (e) reply_error((uint8_t)(e >> 8), (int16_t)(e & 0xFF));
+    else reply_ack(acked);
+}
+
+/* LOCATE's link check once per candidate: serve the link, stop the choice at an ABORT */
+static uint8_t locate_poll(void)
+{
+    service();
+    return sw.aborts != 0;
+}
+
+static void do_locate(const uint8_t *b, uint16_t seq)
+{
+    uint8_t maxr = b[0], n = b[1];
+    uint16_t thr = get16(b + 2);
+    uint32_t crc = 0;
+    if (maxr < 1 || maxr > 40) { reply_error(E_BAD_ARGUMENT, 0); return; }
+    if (n < 1 || n > 64) { reply_error(E_BAD_ARGUMENT, 1); return; }
+    if (thr == 0) { reply_error(E_BAD_ARGUMENT, 2); return; }
+    uint16_t base = model_base(&crc);
+    if (!base) { reply_error(E_BAD_ARGUMENT, 3); return; }
+    ob_model_t mdl;
+    ob_pose_t ps;
+    ob_summary_t s;
+    ob_load(&mdl, base, n);
+    ob_reset();
+    /* never replayed, as a SWEEP (SPEC 2.3): no cached reply, a duplicate is ignored */
+    cache_len = 0;
+    sw.have_last = 1;
+    sw.last_seq = seq;
+    sw.last_crc = cur_crc;
+    sw.running = 1;
+    sw.aborts = 0;
+    uint8_t readings = 0;
+    while (readings < maxr) {
+        float score;
+        uint32_t c0 = clock_cycles();
+        mark(1);
+        uint8_t cand = ob_choose(&mdl, &ps, &score, locate_poll);
+        mark(0);
+        uint32_t pc = clock_cycles() - c0;
+        if (cand == 0xFF || sw.aborts) break;
+        servo_set_target(ob_cand_yaw(cand), ob_cand_pitch(cand));
+        wait_motion(1);
+        if (sw.aborts) break;
+        wait_ms(cfg_settle, 1);
+        if (sw.aborts) break;
+        int16_t ry = servo_reported(AXIS_YAW), rp = servo_reported(AXIS_PITCH);
+        uint16_t sum = 0;
+        for (uint8_t k = 0; k < n && !sw.aborts; k++) {
+            sum += adc_sample(0, cfg_avg);
+            service();
+        }
+        if (sw.aborts) break;
+        uint16_t b16 = (uint16_t)((16UL * sum + n / 2) / n);
+        c0 = clock_cycles();
+        mark(1);
+        ob_pose(&ps, ry, rp);
+        ob_update(&mdl, &ps, b16);
+        mark(0);
+        uint32_t uc = clock_cycles() - c0;
+        readings++;
+        ob_summary(&s);
+        float g = 500.0f * logf(1.0f + score / 16.0f);
+        uint8_t *p = body;
+        p[0] = readings;
+        p[1] = cand;
+        put16(p + 2, (uint16_t)ry);
+        put16(p + 4, (uint16_t)rp);
+        put16(p + 6, sum);
+        p[8] = s.peak_i;
+        p[9] = s.peak_j;
+        put16(p + 10, s.peak_q16);
+        put16(p + 12, s.none_q16);
+        put16(p + 14, g >= 65535.0f ? 65535U : (uint16_t)g);
+        put32(p + 16, pc);
+        put32(p + 20, uc);
+        send_frame(T_LOCATE_STEP, seq, p, 24);
+        if (s.none_q16 >= 64880U || s.peak_q16 >= thr) break;
+    }
+    ob_summary(&s);
+    body[0] = sw.aborts ? 3 : s.none_q16 > 32768U ? 1 : s.peak_q16 >= thr ? 0 : 2;
+    body[1] = readings;
+    body[2] = s.peak_i;
+    body[3] = s.peak_j;
+    put16(body + 4, s.peak_q16);
+    put16(body + 6, s.none_q16);
+    put32(body + 8, crc);
+    send_frame(T_LOCATE_RESULT, seq, body, 12);
+    if (sw.aborts) {
+        servo_set_target(0, 0);
+        wait_motion(2);
+        for (uint8_t k = 0; k < sw.aborts; k++) {
+            cur_type = T_ABORT;
+            cur_seq = sw.abort_seq[k];
+            cur_crc = sw.abort_crc[k];
+            reply_ack(T_ABORT);
+        }
+        sw.aborts = 0;
+    }
+    sw.running = 0;
+}
+
+/* Body size of each request type; -1 unknown, -2 optional and not implemented, -3 MODEL_CHUNK (5..64). */
 static int8_t request_len(uint8_t t)
 {
     switch (t) {
@@ -417,6 +526,11 @@ static int8_t request_len(uint8_t t)
     case T_BAYES_MODEL: return BAYES_MODEL_LEN;
     case T_BAYES_UPDATE: return 6;
     case T_BAYES_GET: return 1;
+    case T_MODEL_BEGIN: return 9;
+    case T_MODEL_CHUNK: return -3;
+    case T_MODEL_COMMIT: return 2;
+    case T_MODEL_INFO_REQ: return 0;
+    case T_LOCATE: return 4;
 #ifdef SERES_TEST_HOOKS
     case T_STALL: return 0;
 #endif
@@ -442,9 +556,11 @@ static void handle(uint8_t n, uint8_t busy)
         return;
     }
     if (want == -2) { send_error(E_NOT_SUPPORTED, 0); return; }
-    if (blen != (uint8_t)want) { send_error(E_BAD_LENGTH, want); return; }
+    if (want == -3) {
+        if (blen < 4) { send_error(E_BAD_LENGTH, 4); return; } /* header of MODEL_CHUNK; the data may be empty */
+    } else if (blen != (uint8_t)want) { send_error(E_BAD_LENGTH, want); return; }
 
-    if (type == T_SWEEP) {
+    if (type == T_SWEEP || type == T_LOCATE) {
         if (sw.have_last && seq == sw.last_seq && cur_crc == sw.last_crc) return; /* duplicate: ignored */
     } else if (cache_len && type == cache_type && seq == cache_seq && cur_crc == cache_crc) {
         link_send_raw(cache_raw, cache_len); /* duplicate: re-send, do not execute again */
@@ -509,6 +625,19 @@ static void handle(uint8_t n, uint8_t busy)
         break;
     }
     case T_BAYES_UPDATE: do_bayes_update(b); break;
+    case T_MODEL_BEGIN: reply_model(model_begin(get16(b), get16(b + 2), get32(b + 4), b[8]), T_MODEL_BEGIN); break;
+    case T_MODEL_CHUNK: reply_model(model_chunk(get16(b), get16(b + 2), b + 4, (uint8_t)(blen - 4)), T_MODEL_CHUNK); break;
+    case T_MODEL_COMMIT: reply_model(model_commit(get16(b)), T_MODEL_COMMIT); break;
+    case T_MODEL_INFO_REQ:
+        model_info(body);
+        reply(T_MODEL_INFO, body, 10);
+        break;
+    case T_LOCATE: {
+        uint8_t args[4];
+        memcpy(args, b, sizeof args); /* rx_raw is reused while LOCATE serves the link */
+        do_locate(args, seq);
+        break;
+    }
     case T_BAYES_GET:
         if (b[0] >= BAYES_N) { reply_error(E_BAD_ARGUMENT, 0); break; }
         body[0] = b[0];
@@ -535,6 +664,7 @@ int main(void)
     MARK_DDR |= _BV(MARK_BIT);
     mark(0);
     persist_boot(&g_ee);
+    model_boot();
     servo_set_speed(cfg_speed);
     servo_init(&g_ee.cal, 0, 0);
     adc_init();
