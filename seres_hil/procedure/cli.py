@@ -189,6 +189,10 @@ def _run(a: argparse.Namespace) -> int:
                 rec = execute(rec, ddir, mod, prompt, limits)
             except KeyboardInterrupt:  # between phases, or while opening
                 rec["status"] = "paused"
+            except ProcedureError as e:  # the record says which phase; it can be resumed once fixed
+                raise ProcedureError(f"{e}; record {record_path(ddir, rec['id'])} kept: fix it, then "
+                                     f"seres-hil procedure resume {shlex.quote(rec['id'])} --data-dir "
+                                     f"{shlex.quote(str(ddir))}") from None
     except KeyboardInterrupt:
         rec["status"] = "paused"
     finally:
