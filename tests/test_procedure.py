@@ -240,3 +240,26 @@ def test_progress_is_plain_lines_off_a_terminal():
     sp({"record": "stop", "status": "complete", "points": 3, "n_points": 3})
     assert buf.getvalue().splitlines() == [buf.getvalue().splitlines()[0], "complete: 3/3 points"]
     assert buf.getvalue().startswith("yaw sweep: 3/3 pt (100%)")
+
+
+def test_a_failed_phase_is_one_line_naming_the_kept_record(tmp_path: Path, capsys):
+    limits = load_limits()
+    rec = new_procedure_record(tmp_path, limits, Options(raster=False, port=BENCH), "ada", "s1")
+
+    def decline(text: str, action: dict) -> None:
+        raise Declined("not now")
+
+    url, _, dev = mock_hand(BENCH, "test-fail")
+    try:
+        with Module(url) as mod:
+            rec = execute(rec, tmp_path, mod, decline, limits)
+        assert rec["status"] == "paused" and rec["phases"][1]["status"] == "interrupted"
+        run_dir = Path(rec["procedure"]["run_dir"])
+        (run_dir / "yaw.jsonl").write_text("not json\n")  # a damaged sweep file
+        rc = procedure_main(["resume", rec["id"], "--data-dir", str(tmp_path), "--port", url, "--yes"])
+    finally:
+        dev.stop()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "yaw.jsonl:1" in err[-1] and "kept" in err[-1] and f"procedure resume {rec['id']}" in err[-1]
+    saved = read_record(record_path(tmp_path, rec["id"]))
+    assert saved["status"] == "error" and saved["phases"][1]["status"] == "error"
