@@ -140,8 +140,8 @@ def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
     t_start = time.perf_counter()
     from .trials import METHOD_NAMES
-    from .ui.mockpanel import _registry, build_mock
     from .ui.locate_panel import Locator
+    from .ui.mockpanel import _registry, build_mock
     from .ui.session import Session
 
     seed = a.seed

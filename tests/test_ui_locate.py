@@ -80,7 +80,7 @@ def located(model_file, tmp_path):
 
 
 def test_locate_runs_live_and_explains_every_pose(located):
-    s, loc, seen, _ = located
+    _, loc, seen, _ = located
     live = loc.live
     assert live.done and seen == live.steps and 1 <= len(live.steps) <= 12
     n_cand = len(live.candidates)
@@ -113,10 +113,10 @@ def test_locate_joins_the_history_and_the_trials_log(located):
 def test_run_adaptive_detail_gives_the_gains_that_chose_each_pose(located):
     """detail=True: each record's gains_nats (C,) has its maximum at the commanded candidate; without
     detail the records carry no arrays."""
-    from seres_hil.locate import adaptive_policy
     from seres_hil.localize.adaptive import run_adaptive
+    from seres_hil.locate import adaptive_policy
 
-    s, loc, _, _ = located
+    s = located[0]
     policy = adaptive_policy(s.model, 8)
     rng = np.random.default_rng(0)
 

@@ -90,7 +90,7 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
     gains = np.full((T, R), np.nan)
     used = np.zeros(T, dtype=int)
     active = np.ones(T, dtype=bool)
-    second: dict[int, tuple[int, float]] = {}
+    second: dict[int, tuple[int, float, np.ndarray]] = {}
     first_idx, first_gains = policy.first_choice
     for r in range(R):
         idx = np.flatnonzero(active)

@@ -128,7 +128,7 @@ class Locator:
     ``on_step(live, rec)`` and ``on_done(live)`` are called on the session's worker thread.
     """
 
-    def __init__(self, session: "Session", on_step: Callable[[LiveLocate, dict], None] | None = None,
+    def __init__(self, session: Session, on_step: Callable[[LiveLocate, dict], None] | None = None,
                  on_done: Callable[[LiveLocate], None] | None = None):
         self.session = session
         self.on_step = on_step
@@ -160,10 +160,9 @@ class Locator:
         return s.submit("locate", lambda: self._job(live), client)
 
     def _job(self, live: LiveLocate) -> str:
-        from ..locate import adaptive_policy, score_against_truth
         from ..localize.adaptive import run_adaptive
         from ..localize.sequential import P_NONE_PRIOR, Belief
-        from .session import Aborted
+        from ..locate import adaptive_policy, score_against_truth
 
         s = self.session
         mod, model = s.module, s.model
@@ -205,11 +204,8 @@ class Locator:
             if self.on_step is not None:
                 self.on_step(live, clean)
 
-        try:
-            run = run_adaptive(policy, read, 1, max_readings=live.max_readings, stop_deg=live.stop_deg,
-                               on_step=step, detail=True)
-        except Aborted:
-            raise
+        run = run_adaptive(policy, read, 1, max_readings=live.max_readings, stop_deg=live.stop_deg,
+                           on_step=step, detail=True)
         res = dict(run.results[0])
         res.update(score_against_truth(res, live.truth))
         res["truth_deg"] = list(live.truth) if live.truth else None
@@ -452,7 +448,7 @@ class LocatePanel:
                 sc.remove_by_name("/locate/estimate_label")
 
 
-def _outline(poly: np.ndarray, view: str, lift: float, step_deg: float = 1.0) -> np.ndarray:
+def _outline(poly: np.ndarray, view: Any, lift: float, step_deg: float = 1.0) -> np.ndarray:
     """Closed outline of a [yaw, pitch] polygon (degrees) as (N, 2, 3) segments, edges cut into ≤ 1° pieces."""
     if len(poly) < 2:
         return np.zeros((0, 2, 3))
