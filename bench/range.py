@@ -21,7 +21,8 @@ Keys and targets:
                             ranges x 5625 cells, at most 400 (range, cell) states after pruning
                             1e-3 of the mass; median over the beliefs of real trials after 1-6
                             readings                                                              <= 50
-Figures (no target): range_coverage90, readings_mean, policy_setup_s, calibration_s, pose_sigma_deg,
+Figures (no target): direction_only_step_ms (the direction-only policy's step, measured at the same
+time: the yardstick on a busy host), range_coverage90, readings_mean, policy_setup_s, calibration_s, pose_sigma_deg,
 update_ms (one belief update, 25 ranges x 5625 cells), and with --compare the paper plan's
 bayes-range and eim-evidence rows (docs/RESULTS.md).
 """
@@ -72,6 +73,26 @@ def step_ms(mset, seed: int) -> tuple[float, float, float]:
     return float(np.median(choose) * 1e3), float(np.median(update) * 1e3), setup
 
 
+def direction_only_step_ms(mset, seed: int) -> float:
+    """The same step of the direction-only policy with the set's 30 cm model, measured now (a yardstick
+    for a busy host: bench/active.py's next_pose_ms, target 20 ms on a quiet one)."""
+    from seres_hil.localize.active import ActivePolicy
+    from seres_hil.localize.sequential import Belief
+
+    pol = ActivePolicy(mset.reference, 8)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(4):
+        b = Belief(pol.grid)
+        c = pol.first_choice[0]
+        for _ in range(6):
+            b.update(mset.reference, pol.candidates[c], np.asarray(float(rng.uniform(2, 120))), 8)
+            t1 = time.perf_counter()
+            c, _ = pol.choose(np.exp(b.log_cells), float(b.p_none))
+            out.append(time.perf_counter() - t1)
+    return float(np.median(out) * 1e3)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -107,6 +128,7 @@ def main() -> int:
                           (0.6, 0.1, 0.1), 12, 4.2)
     say("timing one policy step")
     ch, up, setup = step_ms(mset, a.seed)
+    ref = direction_only_step_ms(mset, a.seed)
     out = {"trials": trials, "seed": a.seed, "models_at_cm": [20, 30, 45, 60], "distance_range_cm": [20, 60],
            "range_p90_cells": ar["p90_cells"], "range_median_rel_err": ar["range_median_rel_err"],
            "range_p90_rel_err": ar["range_p90_rel_err"], "range_coverage90": ar.get("range_coverage90"),
@@ -114,7 +136,7 @@ def main() -> int:
            "single_model_p90_cells": single["p90_cells"], "single_model_median_deg": single["median_deg"],
            "slop_gain_median_deg": round(noslop["median_deg"] - ar["median_deg"], 4),
            "no_slop_median_deg": noslop["median_deg"], "pose_sigma_deg": mset.pose_sigma_deg,
-           "locate_step_ms": round(ch, 2), "update_ms": round(up, 2), "policy_setup_s": round(setup, 2),
+           "locate_step_ms": round(ch, 2), "direction_only_step_ms": round(ref, 2), "update_ms": round(up, 2), "policy_setup_s": round(setup, 2),
            "calibration_s": round(cal_s, 1), "methods": m}
     if a.json:
         print(json.dumps(out))

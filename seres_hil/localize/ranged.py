@@ -18,7 +18,9 @@ ln(distance) and uniform over the workspace in direction, plus the "no beacon in
   bins; uint16, 441 × 13 × 5625 = 64 MB). `seres_hil.localize.active.expected_gain` then gives the mutual
   information between the next reading and the joint (direction, range) state: a pose that tells 20 cm
   from 30 cm counts as much as one that tells two cells apart. Same bins, kernel, pruning (400 shares)
-  and first-choice cache as the direction-only policy.
+  and first-choice cache as the direction-only policy; before the gain's sort, the least probable states
+  holding at most a tenth of the pruned mass (1e-4) are dropped in one histogram pass (`_drop_dust`:
+  after two readings 69 000 live states become about 3 600; the gains move by at most 0.03 nats).
 * **Summary** (`range_summary`): the range posterior given a beacon, P(r) = sum over cells, as a density
   piecewise constant over each bin in ln(distance): ``range_cm`` its median, ``range_interval_cm`` its
   central 90 % interval (5 % and 95 % quantiles), ``range_posterior`` the bins' (cm, P) for a plot. The
@@ -237,4 +239,23 @@ class RangedPolicy(ActivePolicy):
         b = np.asarray(belief, float)
         if b.ndim == 3 or b.size == len(self.ranges) * self.grid.n_yaw * self.grid.n_pitch:
             b = self.joint_for_policy(b)
-        return super().choose(b, p_none, current_pose, travel_weight, slew_deg_per_s)
+        return super().choose(_drop_dust(b, self.prune_mass / 10), p_none, current_pose, travel_weight, slew_deg_per_s)
+
+
+def _drop_dust(b: np.ndarray, mass: float) -> np.ndarray:
+    """``b`` with its least probable states zeroed, at most ``mass`` of the total: found in one pass on
+    a histogram of log10 b (0.25 decades a bin), so that the gain's sort sees only the states that matter
+    (the joint has 73 000 of them, most of them dust after two readings)."""
+    tot = b.sum()
+    top = b.max()
+    if tot <= 0 or top <= 0:
+        return b
+    with np.errstate(divide="ignore"):
+        lb = np.log10(b / top)
+    edges = np.arange(-16.0, 0.25, 0.25)
+    idx = np.clip(np.searchsorted(edges, lb), 0, len(edges))
+    cum = np.cumsum(np.bincount(idx, weights=b, minlength=len(edges) + 1))
+    k = int(np.searchsorted(cum, mass * tot, side="right"))  # bins 0..k-1 hold at most `mass`
+    if k == 0:
+        return b
+    return np.where(idx < k, 0.0, b)
