@@ -5,9 +5,11 @@ sweep run to its end and one aborted (with a duplicate ABORT), a SWEEP re-sent a
 write over 256 bytes, a receive-ring overrun, and a reset. Every frame that comes back is compared field by
 field. Excluded, because they are physics or timing and not protocol: ``uptime_ms``; ADC sample values
 (their count is compared); READING_STATS ``sum``, ``sum_sq``, ``min``, ``max`` (``count`` is compared);
-HELLO ``boot_count`` is compared as the change since the first HELLO; and CAPABILITIES bits 0x10-0x1F (the
+HELLO ``boot_count`` is compared as the change since the first HELLO; CAPABILITIES bits 0x10-0x1F (the
 firmware implements the on-board EIM/Bayes messages and, in its test image, the STALL hook; the mock does
-not — every other bit is compared). Replies to requests sent in one write are compared per seq, in the
+not — every other bit is compared); of a LOCATE_STEP only the reading number, and for the first reading
+the candidate and pose (the policy's choice from the uniform prior, deterministic), and of a LOCATE_RESULT
+after readings its status, readings and model CRC (the rest follows the readings' noise). Replies to requests sent in one write are compared per seq, in the
 order each seq's frames arrived: the interleaving of different seqs follows the wire's timing, which the
 two devices do not share (the mock has no input wire time).
 
@@ -53,6 +55,12 @@ class Step:
     reset: bool = False  # reset the module first (then collect its boot HELLO)
 
 
+def ob_crc(data: bytes) -> int:
+    from protocol import onboard as ob
+
+    return ob.crc32(data)
+
+
 def f(msg: m.Message, seq: int) -> bytes:
     return pc.encode(msg, seq)
 
@@ -75,6 +83,21 @@ def crc_flipped(frame: bytes) -> bytes:
 SWEEP_FULL = m.Sweep(m.Axis.PITCH, 0, 0, 1000, 500, 0, 2, 40, 0)  # 3 points
 SWEEP_LONG = m.Sweep(m.Axis.YAW, 0, 3000, 5000, 500, 1000, 1, 1500, 50)  # 5 points, 1.5 s settle each
 MOVE = m.Move(1000, -500)
+
+
+def small_image():
+    """A 12 x 12 model image (10° nodes): a Gaussian lobe, quick to write at 8.5 ms per EEPROM byte."""
+    import numpy as np
+
+    from protocol import onboard as ob
+
+    ax = -55.0 + 10.0 * np.arange(12)
+    dy, dp = np.meshgrid(ax, ax, indexing="ij")
+    tab = np.rint(4 + 240 * np.exp(-(dy**2 + dp**2) / (2 * 15.0**2))).astype(np.uint8)
+    return ob.ModelImage(12, 12, -55 * 256, -55 * 256, 10 * 256, 128, 32, 7, 900, (36,) * 17, (8,) * 17, tab)
+
+
+IMAGE = small_image().to_bytes()
 
 
 def conversation() -> list[Step]:
@@ -115,6 +138,22 @@ def conversation() -> list[Step]:
         Step("abort duplicate after the ACK: cached ACK", f(m.Abort(), 160), n_frames(1)),
         Step("status after the abort", f(m.StatusRequest(), 161), n_frames(1)),
         Step("abort with no sweep", f(m.Abort(), 162), n_frames(1)),
+        # the model store and LOCATE (SPEC §9.1, §9.2)
+        Step("no model yet", f(m.ModelInfoRequest(), 170) + f(m.Locate(2, 4, 65535), 171)
+             + raw_frame(1, m.Locate.TYPE, 172), n_frames(3)),
+        Step("model begin", f(m.ModelBegin(0x5151, len(IMAGE), ob_crc(IMAGE), 1), 173)
+             + f(m.ModelBegin(1, 10, 0, 1), 174) + f(m.ModelBegin(1, 200, 0, 2), 175), n_frames(3)),
+        *(Step(f"model chunk at {off}", f(m.ModelChunk(0x5151, off, tuple(IMAGE[off:off + 48])), 176 + off // 48),
+               n_frames(1)) for off in range(0, len(IMAGE), 48)),
+        Step("chunks refused", f(m.ModelChunk(0x5152, 0, (1,)), 190) + f(m.ModelChunk(0x5151, 0, ()), 191)
+             + f(m.ModelChunk(0x5151, len(IMAGE) - 1, (1, 2)), 192), n_frames(3)),
+        Step("commit: a wrong tag, then the upload's", f(m.ModelCommit(0x5152), 193) + f(m.ModelCommit(0x5151), 194),
+             n_frames(2), timeout_s=8.0),
+        Step("model info", f(m.ModelInfoRequest(), 195), n_frames(1)),
+        Step("locate, two readings", f(m.Locate(2, 4, 65535), 196), has(m.LocateResult, 196), timeout_s=15.0),
+        Step("the same LOCATE again: ignored", f(m.Locate(2, 4, 65535), 196), quiet_s=0.5),
+        Step("locate aborted at once", f(m.Locate(12, 4, 65535), 197), has(m.Ack, 198), then=f(m.Abort(), 198),
+             then_after_s=0.05, timeout_s=10.0),
         Step("a single write over 256 bytes", b"".join(f(m.Ping(i), 200 + i) for i in range(25))
              + f(m.StatusRequest(), 230), n_frames(26), timeout_s=8.0),
         Step("averaging 8", f(m.ConfigSet(m.ConfigKey.ADC_AVERAGING, 8), 231), n_frames(1)),
@@ -173,6 +212,11 @@ def normalize(item, dev: Device) -> tuple:
         if dev.boot_base is None:
             dev.boot_base = msg.boot_count
         d["boot_count"] = f"+{msg.boot_count - dev.boot_base}"
+    if isinstance(msg, m.LocateStep):  # the first pose is the policy's choice from the uniform prior
+        keep = ("reading", "candidate", "yaw_cdeg", "pitch_cdeg") if msg.reading == 1 else ("reading",)
+        d = {k: d[k] for k in keep}
+    if isinstance(msg, m.LocateResult) and msg.readings:
+        d = {k: d[k] for k in ("status", "readings", "model_crc32")}
     if isinstance(msg, m.Capabilities):
         d = {"types": [f"0x{t:02X}" for t in msg.types() if not 0x10 <= t <= 0x1F]}
     return (type(msg).__name__, d)
@@ -247,3 +291,7 @@ def test_mock_and_firmware_answer_the_same_conversation_alike(devices):
     assert len(steps["a single write over 256 bytes"]) == 26
     assert steps["status after the overrun"][234][0][1]["overruns"] == 400 - 255
     assert steps["reset"][0][0][1]["boot_count"] == "+1"
+    assert steps["model info"][195][0][1]["present"] == 1
+    assert [k for k, _ in steps["locate, two readings"][196]] == ["LocateStep", "LocateStep", "LocateResult"]
+    assert steps["locate aborted at once"][197][-1][1]["status"] == 3
+    assert steps["the same LOCATE again: ignored"] == {}

@@ -333,7 +333,7 @@ def test_host_hello_shows_the_firmware_capabilities(sim, capsys):
 
     assert host_main(["hello", "--port", sim.port, "--baud", "38400", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
-    assert shown["request_types"].split() == [f"0x{t:02X}" for t in (*range(1, 11), *range(0x10, 0x15))]
+    assert shown["request_types"].split() == [f"0x{t:02X}" for t in (*range(1, 11), *range(0x10, 0x1A))]
 
 
 # --- link robustness ------------------------------------------------------------------------------------------
@@ -559,8 +559,8 @@ def test_release_image_has_no_stall_hook_and_lists_its_capabilities(client):
     e = client.request(S.Stall()).msg
     assert isinstance(e, m.Error) and (e.code, e.ref_type) == (m.ErrorCode.NOT_SUPPORTED, 0x1F)
     caps = client.request(m.CapabilitiesRequest()).msg
-    assert caps == m.Capabilities(0x001F07FE, 0)
-    assert 0x1F not in caps.types() and set(caps.types()) == {*range(1, 11), *range(0x10, 0x15)}
+    assert caps == m.Capabilities(0x03FF07FE, 0)
+    assert 0x1F not in caps.types() and set(caps.types()) == {*range(1, 11), *range(0x10, 0x1A)}
     assert status(client).busy == 0  # still running: no reset
 
 
@@ -568,7 +568,7 @@ def test_watchdog_resets_a_stalled_main_loop_in_the_test_image(built):
     with S.Simulator(preset="ideal", seed=3, do_build=False, image="test") as tsim:
         with S.RawClient(tsim.port, timeout=3.0) as client:
             assert client.receive(3.0).msg.boot_count >= 1  # the boot HELLO
-            assert client.request(m.CapabilitiesRequest()).msg == m.Capabilities(0x801F07FE, 0)
+            assert client.request(m.CapabilitiesRequest()).msg == m.Capabilities(0x83FF07FE, 0)
             set_config(client, m.ConfigKey.SETTLE_MS, 12)
             boots = status(client)
             h0 = client.request(m.HelloRequest(1)).msg
@@ -592,3 +592,68 @@ def test_eeprom_file_keeps_the_boot_count_across_runs(built, tmp_path):
         assert s.stop() == 0, s.stderr_tail
         assert ee.stat().st_size == 4096  # the ATmega128's whole EEPROM, saved on exit
     assert counts[1] == counts[0] + 1
+
+
+# --- the model on the module and LOCATE (SPEC §9.1, §9.2) -----------------------------------------------------
+@pytest.fixture(scope="module")
+def onboard_model(tmp_path_factory):
+    from seres_hil.evaluate import calibrate_on_mock
+
+    path = tmp_path_factory.mktemp("obmodel") / "model.json"
+    calibrate_on_mock("bench", None, 1001, True).save(path)
+    return path
+
+
+def test_model_survives_a_restart_and_locate_matches_the_reference(built, onboard_model, tmp_path):
+    """Upload at simavr speed with the EEPROM write time modelled; restart the simulator on the same EEPROM
+    file; the model is still in force, and LOCATE's answer is the reference algorithm's, bit for bit."""
+    from calibration import load_model
+    from seres_hil.onboard import build_image, info, locate_onboard, upload
+
+    model = load_model(onboard_model)
+    image = build_image(model)
+    ee = tmp_path / "ee.bin"
+    with S.Simulator(preset="bench", source=(-35, 30), seed=2, speed=0.0, eeprom=ee, do_build=False) as sim:
+        with Module(sim.port, baudrate=38400) as mod:
+            got = upload(mod, image)
+    assert got["crc32"] == f"0x{image.crc:08X}" and got["present"]
+    with S.Simulator(preset="bench", source=(-35, 30), seed=2, speed=0.0, eeprom=ee, do_build=False, image="test") as sim:
+        with Module(sim.port, baudrate=38400) as mod:
+            now = info(mod)
+            assert (now["crc32"], now["size"], now["generation"]) == (got["crc32"], 1767, 1)
+            # a torn upload (another image's first chunks, then a watchdog reset): the model stays
+            other = image.to_bytes()[:16] + bytes([image.to_bytes()[16] ^ 1]) + image.to_bytes()[17:]
+            from protocol import onboard as ob
+
+            mod.request(m.ModelBegin(5, len(other), ob.crc32(other), 1), reply=(m.Ack,))
+            mod.request(m.ModelChunk(5, 0, tuple(other[:48])), extra_s=1.0, reply=(m.Ack,))
+            try:
+                mod.request(S.Stall(), reply=(m.Ack,))
+            except Exception:  # noqa: BLE001 - the reset may overtake the ACK
+                pass
+            time.sleep(1.0)
+            assert info(mod)["crc32"] == got["crc32"]
+            res = locate_onboard(mod, model=model)
+        time.sleep(0.2)
+    assert res["status"] == "localized" and max(abs(res["peak_cell"][0] - 4), abs(res["peak_cell"][1] - 19)) <= 1
+    assert res["checks"]["exact"]["match"] and res["checks"]["host_agrees"]
+    # the first pose is the reference policy's choice from the uniform prior
+    assert res["steps"][0]["candidate"] == ob.choose(image, ob.vt_table(image, 8), ob.new_belief())[0]
+    size = S.firmware_size()
+    assert sim.stack_peak_bytes is not None and size["stack_margin_bytes"] - sim.stack_peak_bytes >= 64
+
+
+def test_locate_refuses_bad_requests(client):
+    e = client.request(m.Locate(0, 8, 100)).msg
+    assert isinstance(e, m.Error) and (e.code, e.detail) in ((m.ErrorCode.BAD_ARGUMENT, 0),)
+    client.write(pc.encode(m.Ping(1), 9))  # a LOCATE with an empty body: BAD_LENGTH (detail 4)
+    from mock_device.testing import raw_frame
+
+    client.write(raw_frame(1, 0x19, 4321))
+    err = None
+    for _ in range(20):
+        item = client.receive(1.0)
+        if isinstance(item, pc.Frame) and item.seq == 4321:
+            err = item.msg
+            break
+    assert isinstance(err, m.Error) and (err.code, err.detail) == (m.ErrorCode.BAD_LENGTH, 4)

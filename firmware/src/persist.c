@@ -1,4 +1,6 @@
 #include <avr/eeprom.h>
+#include <avr/io.h>
+#include <avr/wdt.h>
 #include <stddef.h>
 #include <util/crc16.h>
 
@@ -36,5 +38,12 @@ void persist_boot(persist_t *p)
     }
     p->boot_count++;
     p->crc = crc_of(p);
-    eeprom_update_block(p, (void *)0, sizeof *p);
+    /* byte by byte, feeding the watchdog while each write is busy (~8.5 ms each): after a watchdog reset the
+     * watchdog may still run at its shortest timeout until wdt_enable takes effect */
+    const uint8_t *b = (const uint8_t *)p;
+    for (uint8_t i = 0; i < sizeof *p; i++) {
+        while (EECR & _BV(EEWE)) wdt_reset();
+        eeprom_update_byte((uint8_t *)(uintptr_t)i, b[i]);
+    }
+    while (EECR & _BV(EEWE)) wdt_reset();
 }
