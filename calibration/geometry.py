@@ -39,10 +39,14 @@ def detector_offsets(
     tp = np.radians(np.asarray(pose_pitch_deg, dtype=float))
     by = np.radians(np.asarray(beacon_yaw_deg, dtype=float))
     bp = np.radians(np.asarray(beacon_pitch_deg, dtype=float))
-    # beacon unit vector in a frame turned by the pose's yaw: only the yaw difference matters there
-    d = by - ty
+    # beacon unit vector in a frame turned by the pose's yaw: only the yaw difference d matters there.
+    # cos d and sin d by the difference formulas, so the sines and cosines are taken on each argument's
+    # own shape (C poses, S cells) and only products run over the broadcast shape (C x S)
+    cby, sby, cty, sty = np.cos(by), np.sin(by), np.cos(ty), np.sin(ty)
     cb = np.cos(bp)
-    sx, sy, sz = cb * np.cos(d), cb * np.sin(d), np.sin(bp)
+    sx = cb * (cby * cty + sby * sty)
+    sy = cb * (sby * cty - cby * sty)
+    sz = np.sin(bp)
     ct, st = np.cos(tp), np.sin(tp)
     forward = ct * sx + st * sz  # along the detector axis
     up = ct * sz - st * sx  # along the detector's up vector

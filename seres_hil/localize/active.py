@@ -42,7 +42,8 @@ from numpy.typing import ArrayLike
 from scipy.special import ndtr
 
 from seres_hil.grid import Grid
-from seres_hil.localize.reading import expected_counts, far_field_counts, reading_variance
+from calibration.geometry import detector_offsets
+from seres_hil.localize.reading import far_field_counts, reading_variance
 
 __all__ = ["candidate_poses", "ActivePolicy", "expected_gain", "gain_of_bins", "fine_grid"]
 
@@ -91,8 +92,9 @@ class ActivePolicy:
     def __post_init__(self) -> None:
         self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)
         g = self.grid
-        mu, _ = expected_counts(self.model, self.candidates, g.yaw_deg, g.pitch_deg, g.cell_deg, self.samples)
-        self.mu = mu.reshape(len(self.candidates), -1)  # (C, S) expected counts
+        dy, dp = detector_offsets(self.candidates[:, :1], self.candidates[:, 1:], g.yaw_deg.ravel()[None, :],
+                                  g.pitch_deg.ravel()[None, :])
+        self.mu = np.asarray(self.model.brightness(dy, dp), dtype=float)  # (C, S) expected counts
         self.mu_none = far_field_counts(self.model)
         self.edges, centres = _bin_edges(self.model, self.samples, min(self.mu.min(), self.mu_none),
                                          max(self.mu.max(), self.mu_none))
