@@ -105,21 +105,24 @@ def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readin
     return out
 
 
-def score_against_truth(result: dict, truth: tuple[float, float] | None, grid: Grid | None = None) -> dict:
-    """error_deg, error_cells (Chebyshev, peak cell) and verdict (PASS <= 1 cell, MARGINAL <= 2) against
-    an operator-measured truth; a not-found result FAILs."""
-    from .trials import verdict
+def score_against_truth(result: dict, truth: tuple[float, float] | None, grid: Grid | None = None,
+                        limits: Any = None) -> dict:
+    """error_deg, error_cells (Chebyshev, peak cell) and verdict against an operator-measured truth, by
+    ``limits`` (`seres_hil.limits`; default the shipped ones: PASS <= 1 cell, MARGINAL <= 2); a
+    not-found result FAILs."""
+    from .limits import load_limits
 
+    limits = limits or load_limits(None)
     grid = grid or Grid()
     if truth is None:
         return {}
     tc = grid.deg_to_cell(*truth)
     if result.get("peak_cell") is None:
-        return {"error_deg": None, "error_cells": None, "verdict": verdict(None)}
+        return {"error_deg": None, "error_cells": None, "verdict": limits.trial_verdict(None)}
     e = result["estimate_deg"]
     ec = max(abs(result["peak_cell"][0] - tc[0]), abs(result["peak_cell"][1] - tc[1]))
     return {"error_deg": round(math.hypot(e[0] - truth[0], e[1] - truth[1]), 3), "error_cells": int(ec),
-            "verdict": verdict(int(ec))}
+            "verdict": limits.trial_verdict(int(ec))}
 
 
 # --- CLI ------------------------------------------------------------------------------------------------
@@ -144,6 +147,8 @@ def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
                     help="stop when the 90%% credible region is one part of at most D² deg² (default 4.2: one cell)")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per reading, 1..28 (default 8)")
     ap.add_argument("--truth", type=pose, help="beacon direction YAW,PITCH as measured on the bench, for a verdict")
+    ap.add_argument("--limits", metavar="FILE", help="TOML limits for the verdict: verification_error_cells "
+                    "(default PASS <= 1 cell, MARGINAL <= 2; see seres-hil procedure limits)")
     ap.add_argument("--name", default="", help="trial name for the log and tables")
     ap.add_argument("--log", help="append the steps and the result to this JSON Lines trials log")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -177,6 +182,9 @@ def run_locate_cli(a: argparse.Namespace) -> int:
         raise ValueError(f"--stop-deg {a.stop_deg} must be a positive number of degrees")
     if a.truth is not None and not all(-50.0 <= v <= 50.0 for v in a.truth):
         raise ValueError(f"--truth {a.truth[0]:g},{a.truth[1]:g} is outside the ±50° workspace")
+    from .limits import load_limits
+
+    limits = load_limits(getattr(a, "limits", None))  # a bad file is refused before anything moves
     model = load_model(a.model)
     if getattr(model, "raster", None) is None:
         print(f"seres-hil locate: warning: {a.model} has no raster: the model is checked only along the yaw "
@@ -215,7 +223,7 @@ def run_locate_cli(a: argparse.Namespace) -> int:
                 writer.close()
             raise
     steps = res.pop("steps")
-    res.update(score_against_truth(res, a.truth))
+    res.update(score_against_truth(res, a.truth, limits=limits))
     res["truth_deg"] = list(a.truth) if a.truth else None
     if writer is not None:
         rec = {"record": "trial", "name": a.name, "host_time": round(time.time(), 3), "port": a.port,
@@ -231,6 +239,12 @@ def run_locate_cli(a: argparse.Namespace) -> int:
                                                                    if "range_cm" in res else ()))}}}
         writer.write(rec)
         writer.close()
+        if not a.json:
+            print(f"wrote {log}", file=sys.stderr)
+    from .records import record_trial
+
+    record_trial({"truth_deg": res["truth_deg"], "methods": {"adaptive": res}}, limits, log=log, identity=ident,
+                 port=a.port, model=a.model)
     if a.json:
         print(json.dumps(res))
     else:
