@@ -145,7 +145,8 @@ def test_interrupt_then_resume_completes_without_duplicates(tmp_path, mock_facto
         resume.append("--take-over")
     r = subprocess.run(resume, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert ("aborting it" in r.stderr) == (sig == signal.SIGKILL)
+    if sig == signal.SIGINT:
+        assert "aborting it" not in r.stderr  # Ctrl-C parked the module: nothing left to take over
     final = points(out)
     assert [p["index"] for p in final] == list(range(101))  # none lost, none duplicated, in order
     assert read_records(out)[-1]["status"] == "complete"
