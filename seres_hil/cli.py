@@ -13,13 +13,17 @@ import json
 import os
 import statistics
 import sys
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from . import __version__
 from .argtypes import add_baud, baud_of, join_negative_pairs, non_negative_float
-from .link import LinkError, Module, available_ports
-from .link_options import add_link_options, link_kwargs
 from .outputs import check_capture, wrote
+
+if TYPE_CHECKING:
+    from .link import Module
+
+# seres_hil.link (and with it numpy and pyserial) is imported only by the commands that open a port, so
+# delegated commands such as `runs list` start without it.
 
 EXIT_OK, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
 
@@ -42,7 +46,10 @@ def _port(args: argparse.Namespace) -> str:
     return port
 
 
-def _open(args: argparse.Namespace) -> Module:
+def _open(args: argparse.Namespace) -> "Module":
+    from .link import Module
+    from .link_options import link_kwargs
+
     check_capture(args.capture)
     # hello, status and abort work on a module still running a stale sweep (abort is how to end one)
     on_busy = "ignore" if args.command in ("hello", "status", "abort") and not args.take_over else None
@@ -52,6 +59,8 @@ def _open(args: argparse.Namespace) -> Module:
 
 # --- commands -----------------------------------------------------------------------------------------
 def cmd_ports(args: argparse.Namespace) -> int:
+    from .link import available_ports
+
     ports = available_ports()
     _emit(args, {"ports": ports}, lambda: "\n".join(ports) if ports else "no serial ports found "
           "(pseudo-terminals such as the mock's /dev/pts/N are not listed)")
@@ -166,6 +175,8 @@ def run_delegated(name: str, rest: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .link_options import add_link_options
+
     parser = argparse.ArgumentParser(
         prog="seres-hil", allow_abbrev=False,
         description="Hardware-in-the-loop tool for the SeReS module's IR docking detector: talk to a module "
@@ -219,7 +230,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     argv = join_negative_pairs(list(sys.argv[1:] if argv is None else argv))
-    parser = build_parser()
     if argv and argv[0] in DELEGATED:
         try:
             return run_delegated(argv[0], argv[1:])
@@ -230,6 +240,9 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"seres-hil {argv[0]}: an input is nested too deeply to read (deeply nested JSON?)",
                   file=sys.stderr)
             return EXIT_ERROR
+    from .link import LinkError
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
