@@ -21,7 +21,8 @@ Keys and targets:
     one_beacon_false_second_frac  one beacon, a second one reported                                   <= 0.05
     track_step_ms                 one filter step + one policy choice (median)                        <= 20
 Figures: the error curve against speed x reading interval (speeds 2.5-20°/s, extra waits 0-1 s per
-reading; the RMS over every reading after the first whose 90 % region is within 2 cells, and the
+reading; the motion model's speed (`track --speed`) set to the beacon's; the RMS over every reading
+after the first whose 90 % region is within 2 cells, and the
 fraction of those readings whose region is), the info policy against the paper's weighted random
 sampling.
 """
@@ -175,7 +176,7 @@ def curve(model, policy, speeds, waits, runs: int, duration: float, seed: int, k
                 for k in range(runs):
                     rng = np.random.default_rng(seed + 97 * k)
                     recs, truths = sim_run(model, policy, circle_at(v, rng), duration=duration, kind=kind, wait=w,
-                                           seed=seed + 97 * k, speed_cfg=max(10.0, v))
+                                           seed=seed + 97 * k, speed_cfg=v)
                     intervals.append((recs[-1]["t_ms"] - recs[0]["t_ms"]) / 1000.0 / (len(recs) - 1))
                     first = next((i for i, r in enumerate(recs) if r["within_2_cells"]), None)
                     if first is None:
