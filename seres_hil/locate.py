@@ -40,6 +40,7 @@ from .datafile import RecordWriter, read_file
 from .errors import guarded
 from .grid import Grid
 from .link import Module
+from .link_options import add_link_options, link_kwargs
 
 __all__ = ["locate_on_module", "locate_main", "adaptive_policy", "score_against_truth"]
 
@@ -85,7 +86,9 @@ def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readin
         r = module.read(samples)
         assert r.samples is not None
         taken.append(list(r.samples))
-        return np.array([[got.yaw, got.pitch]]), np.array([float(np.mean(r.samples))])
+        # the pose the reading is proven to come from (re-established after a module reset)
+        at = (got.yaw, got.pitch) if r.yaw is None or r.pitch is None else (r.yaw, r.pitch)
+        return np.array([at]), np.array([float(np.mean(r.samples))])
 
     def step(_t: int, rec: dict) -> None:
         rec = {"record": "step", **rec, "samples": taken[-1]}
@@ -130,7 +133,7 @@ def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, allow_abbrev=False,
         description="Localize the beacon with readings chosen one at a time by expected information gain. "
-        "Prints the result (status, peak cell, estimate in degrees, 90 %% credible region); --log keeps "
+        "Prints the result (status, peak cell, estimate in degrees, 90 % credible region); --log keeps "
         "every step.",
         epilog="Example: seres-hil locate --model model.json --port 'mock://?preset=bench&source=-40,35&"
         "time_scale=0' --json. Exit codes: 0 done, 1 --truth given and the verdict is FAIL, 2 usage, port, "
@@ -140,6 +143,7 @@ def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
                     help="the module localizes by itself with its uploaded model (LOCATE, SPEC §9.2; seres_hil/onboard.py)")
     ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
     add_baud(ap)
+    add_link_options(ap)
     ap.add_argument("--max-readings", type=int, default=None, help="most readings (default 12; 16 with --max-beacons 2)")
     ap.add_argument("--max-beacons", type=int, default=1, choices=(1, 2),
                     help="2: decide between one and two beacons by evidence; --json then lists each in 'beacons'")
@@ -198,7 +202,7 @@ def run_locate_cli(a: argparse.Namespace) -> int:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
     writer = None
     t0 = time.time()
-    with Module(a.port, baudrate=baud_of(a)) as mod:
+    with Module(a.port, baudrate=baud_of(a), **link_kwargs(a)) as mod:
         if log is not None:
             writer = RecordWriter(log, append=appending)
             if not appending:

@@ -16,18 +16,19 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .argtypes import add_baud, baud_of, pose, semi_axes
-from .link_options import add_link_options, link_kwargs
-from .errors import guarded
 from .datafile import DataFileError, RecordWriter, read_file
+from .errors import guarded
 from .grid import Grid
 from .link import Module
+from .link_options import add_link_options, link_kwargs
 
 METHOD_NAMES = ("eim", "eim-lsq", "bayes-ring", "bayes-forward", "elfes")
 GRID_METHODS = ("bayes-ring", "bayes-forward", "elfes")
@@ -109,11 +110,13 @@ def measure(module: Module, poses: list[tuple[float, float]], samples: int, face
         pose = module.move(y, p)
         r = module.read(samples, face=face)
         assert r.samples is not None
+        # the pose the reading is proven to come from (re-established after a module reset)
+        at = (pose.yaw, pose.pitch) if r.yaw is None or r.pitch is None else (r.yaw, r.pitch)
         cmd.append((y, p))
-        rep.append((pose.yaw, pose.pitch))
+        rep.append(at)
         smp.append(list(r.samples))
         if on_reading:
-            on_reading(i, {"cmd": [y, p], "pose": [pose.yaw, pose.pitch], "samples": list(r.samples)})
+            on_reading(i, {"cmd": [y, p], "pose": list(at), "samples": list(r.samples)})
     return TrialReadings(np.array(cmd, float), np.array(rep, float), smp)
 
 
@@ -296,6 +299,8 @@ def _trial(a: argparse.Namespace) -> int:
             writer.write(rec)
         finally:
             writer.close()
+        if not a.json:
+            print(f"wrote {log}", file=sys.stderr)
     from .records import record_trial
 
     record_trial(out, limits, log=log, identity=ident, port=a.port, model=a.model)
