@@ -16,6 +16,7 @@ import hashlib
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,6 +178,12 @@ def calibrate_main(argv: list[str]) -> int:
     return 0
 
 
+def _say(text: str) -> float:
+    """A progress line on stderr (``seres-hil calibrate: TEXT``); returns the time now (monotonic, s)."""
+    print(f"seres-hil calibrate: {text}", file=sys.stderr, flush=True)
+    return time.monotonic()
+
+
 def _calibrate(a: argparse.Namespace) -> dict:
     check_outputs([("-o", a.output)] + ([("--report", a.report)] if a.report else []),
                   inputs=[*a.sweeps, *a.holdout], force=a.force)
@@ -210,6 +217,9 @@ def _calibrate(a: argparse.Namespace) -> dict:
     }
     pts = {ax: PointSet.concat([s.points for s in g[ax]]) for ax in ("yaw", "pitch")}
     raster = PointSet.concat([s.points for s in g["raster"]]) if g["raster"] else None
+    n_pts = f"yaw {len(pts['yaw'].dyaw)}, pitch {len(pts['pitch'].dyaw)}" + (
+        f", raster {len(raster.dyaw)}" if raster is not None else "")
+    t0 = _say(f"fitting the model ({n_pts} points)...")
     try:
         res = calibrate(pts["yaw"], pts["pitch"], raster, families=a.family, criterion=a.criterion,
                         floor_sigma_k=a.floor_sigma, provenance=provenance)
@@ -219,6 +229,7 @@ def _calibrate(a: argparse.Namespace) -> dict:
                                + f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
     from .calibrate_set import pose_sigma_from_sweeps  # the pose uncertainty, from --both-directions sweeps
 
+    _say(f"fitted in {time.monotonic() - t0:.1f} s")
     pose = pose_sigma_from_sweeps(sweeps, res.model)
     if pose is not None:
         res.model.pose_sigma_deg = pose["pose_sigma_deg"]
@@ -239,9 +250,11 @@ def _calibrate(a: argparse.Namespace) -> dict:
     if a.report:
         from calibration import make_report
 
+        t0 = _say(f"drawing the report {a.report}...")
         with atomic_path(a.report) as tmp:
             make_report(res, tmp, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
                     f"{provenance['distance_cm']} cm, {provenance['date']}")
+        _say(f"report drawn in {time.monotonic() - t0:.1f} s")
     from .records import record_calibration
 
     record_calibration(res, sweeps + holdouts, a.output, a.report, provenance.get("operator"))

@@ -31,6 +31,7 @@ import argparse
 import json
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -80,46 +81,64 @@ def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int,
     return Simulation(sources, poses, rep, counts, samples)
 
 
+LOCALIZE_CHUNK = 250  # trials per batched call when a progress tick is asked for (same results, any size)
+
+
 def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
                  options: dict[str, dict] | None = None,
-                 progress: Callable[[str], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
+                 progress: Callable[[str], None] | None = None,
+                 tick: Callable[[str, int], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,).
 
-    ``progress`` gets a short line per method."""
+    ``progress`` gets a short line per method; ``tick(method, n)`` (for a progress bar) is called after each
+    chunk of ``n`` trials: with it, the trials go to each method ``LOCALIZE_CHUNK`` at a time."""
     say = progress or (lambda _text: None)
-    from .localize import bayes_batch, eim_batch, eim_lsq_batch, elfes_batch, ellipses_from_readings, peak_ties
-
     options = options or {}
     out: dict[str, dict[str, np.ndarray]] = {}
     T = len(sim.sources)
+    step = LOCALIZE_CHUNK if tick is not None else max(T, 1)
     for name in methods:
-        opts = options.get(name, {})
-        if name in EIM_METHODS:
-            idx = eim_subset(sim.poses_cmd, grid)
-            poses, counts = sim.poses_rep[:, idx], sim.counts[:, idx]
-            opts = dict(opts)
-            h, k, a, b, oor = ellipses_from_readings(poses, counts, model, oor_axes=opts.pop("oor_axes", None))
-            if name == "eim":
-                res = eim_batch(h, k, a, b, **opts)
-            else:
-                res = eim_lsq_batch(h, k, a, b, out_of_range=oor, **opts)
-            est, ok = res.estimate_deg, res.ok
-            cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
-        else:
-            fn = elfes_batch if name == "elfes" else bayes_batch
-            kw: dict[str, Any] = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
-            if name == "bayes-forward":
-                kw["samples"] = sim.samples  # the likelihood of a mean of n samples
-            res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
-            cell = res.peak_cell
-            est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
-            ties = peak_ties(res.belief)
-            ok = (ties == 1) & res.seen  # a tied peak, or a map no reading lit, names no cell
-        out[name] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
-        if name not in EIM_METHODS:
-            out[name]["ties"] = ties
+        parts = []
+        for lo in range(0, max(T, 1), step):
+            sl = slice(lo, min(lo + step, T))
+            part = Simulation(sim.sources[sl], sim.poses_cmd, sim.poses_rep[sl], sim.counts[sl], sim.samples)
+            parts.append(_localize_one(name, part, model, grid, options.get(name, {})))
+            if tick is not None:
+                tick(name, sl.stop - sl.start)
+        out[name] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         say(f"{name}: done")
     return out
+
+
+def _localize_one(name: str, sim: Simulation, model: Any, grid: Grid, opts: dict) -> dict[str, np.ndarray]:
+    """One method over the trials of ``sim`` (see `localize_all`)."""
+    from .localize import bayes_batch, eim_batch, eim_lsq_batch, elfes_batch, ellipses_from_readings, peak_ties
+
+    if name in EIM_METHODS:
+        idx = eim_subset(sim.poses_cmd, grid)
+        poses, counts = sim.poses_rep[:, idx], sim.counts[:, idx]
+        opts = dict(opts)
+        h, k, a, b, oor = ellipses_from_readings(poses, counts, model, oor_axes=opts.pop("oor_axes", None))
+        if name == "eim":
+            res = eim_batch(h, k, a, b, **opts)
+        else:
+            res = eim_lsq_batch(h, k, a, b, out_of_range=oor, **opts)
+        est, ok = res.estimate_deg, res.ok
+        cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
+    else:
+        fn = elfes_batch if name == "elfes" else bayes_batch
+        kw: dict[str, Any] = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
+        if name == "bayes-forward":
+            kw["samples"] = sim.samples  # the likelihood of a mean of n samples
+        res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
+        cell = res.peak_cell
+        est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
+        ties = peak_ties(res.belief)
+        ok = (ties == 1) & res.seen  # a tied peak, or a map no reading lit, names no cell
+    one = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
+    if name not in EIM_METHODS:
+        one["ties"] = ties
+    return one
 
 
 def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) -> dict[str, dict[str, float]]:
@@ -210,8 +229,10 @@ def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, titl
     plt.close(fig)
 
 
-def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster: bool) -> Any:
-    """Sweep the in-process mock and fit a model, exactly as a bench user would."""
+def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster: bool,
+                      subscribers: list[Callable[[dict], None]] | None = None) -> Any:
+    """Sweep the in-process mock and fit a model, exactly as a bench user would (``subscribers`` get every
+    sweep record, e.g. a progress display)."""
     from .link import Module
     from .session import calibrate_on_module
 
@@ -219,18 +240,21 @@ def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster
     if response_table:
         url += f"&response_table={response_table}"
     with Module(url) as mod, tempfile.TemporaryDirectory() as d:
-        return calibrate_on_module(mod, Path(d), raster=raster).result.model
+        return calibrate_on_module(mod, Path(d), raster=raster, subscribers=subscribers).result.model
 
 
 def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: list[str] | None = None,
              plan: str = "paper", samples: int = 8, model: Any = None, response_table: str | None = None,
              raster: bool = False, source_range: float = 50.0, options: dict[str, dict] | None = None,
              plot_path: str | None = None, progress: Callable[[str], None] | None = None,
-             adaptive: bool = False, max_readings: int = 12, stop_deg: float = 4.2, beacons: int = 1) -> dict:
+             adaptive: bool = False, max_readings: int = 12, stop_deg: float = 4.2, beacons: int = 1,
+             bars: bool = False) -> dict:
     """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``).
 
     ``adaptive`` adds the sequential localizer (``locate``) on the same beacons; ``beacons=0`` simulates
-    a scene with no beacon in view (every method should then name no cell)."""
+    a scene with no beacon in view (every method should then name no cell). ``bars`` shows progress with
+    an ETA on stderr (`seres_hil.progress`: the calibration sweeps, the trials of every method, the
+    adaptive trials' pose choices)."""
     from mock_device.physics import from_preset
 
     methods = list(METHOD_NAMES) if methods is None else methods
@@ -240,14 +264,23 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
         physics = from_preset(preset, source=None, response_table=response_table)
     say = progress or (lambda _text: None)
     if model is None:
-        say(f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''})")
-        model = calibrate_on_mock(preset, response_table, seed + 1000, raster)
+        say(f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''}, "
+            "then the fit)")
+        t0 = time.monotonic()
+        model = calibrate_on_mock(preset, response_table, seed + 1000, raster,
+                                  [_SweepBars()] if bars else None)
+        say(f"model calibrated in {time.monotonic() - t0:.1f} s")
     say(f"simulating {trials} trials")
     rng = np.random.default_rng(seed)
     sources = rng.uniform(-source_range, source_range, size=(trials, 2))
     poses = np.array(load_plan(plan, grid), float)
     sim = simulate(physics, poses, sources, samples, rng, *servo_error_deg(preset))
-    est = localize_all(sim, model, methods, grid, options, progress)
+    loc_bar = _bar(len(methods) * trials, "localize", "trial") if bars and methods else None
+    est = localize_all(sim, model, methods, grid, options, None if loc_bar else progress,
+                       tick=_tick(loc_bar) if loc_bar else None)
+    if loc_bar is not None:
+        loc_bar.set_postfix_str(", ".join(methods))
+        loc_bar.close()
     stats = score(sim, est, grid) if beacons else score_no_beacon(est)
     for name in stats:
         stats[name]["plan"] = plan
@@ -256,8 +289,12 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
         from .evaluate_adaptive import run_adaptive_trials, score_adaptive
 
         say(f"adaptive: {trials} sequential trials, at most {max_readings} readings each")
+        ad_bar = _bar(trials * max_readings, "adaptive", "pose") if bars else None
         res = run_adaptive_trials(model, physics, sources if beacons else None, trials, samples, rng,
-                                  *servo_error_deg(preset), max_readings=max_readings, stop_deg=stop_deg)
+                                  *servo_error_deg(preset), max_readings=max_readings, stop_deg=stop_deg,
+                                  on_progress=_moving_total(ad_bar) if ad_bar else None)
+        if ad_bar is not None:
+            ad_bar.close()
         stats["adaptive"] = {**score_adaptive(res, sources if beacons else None, grid), "plan": "adaptive",
                              "max_readings": max_readings, "stop_deg": stop_deg}
         res["poses_shown"] = res["poses"][:1, 0]
@@ -268,6 +305,46 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
         plot(sim, est, plot_path, f"{preset}: {trials} beacons uniform over ±{source_range:g}°, {samples} samples per reading")
     return {"preset": preset, "trials": trials, "seed": seed, "plan": plan, "samples": samples, "beacons": beacons,
             "source_range_deg": source_range, "methods": stats, "_sim": sim, "_est": est}
+
+
+def _bar(total: int, desc: str, unit: str) -> Any:
+    from .progress import bar
+
+    return bar(total, desc, unit=unit)
+
+
+def _tick(b: Any) -> Callable[[str, int], None]:
+    """A `localize_all` tick that moves bar ``b`` and names the method in its postfix."""
+    def tick(name: str, n: int) -> None:
+        b.set_postfix_str(name, refresh=False)
+        b.update(n)
+    return tick
+
+
+def _moving_total(b: Any) -> Callable[[int, int], None]:
+    """An ``on_progress(done, at_most)`` that drives bar ``b`` whose total shrinks as trials stop."""
+    last = [0]
+
+    def on_progress(done: int, at_most: int) -> None:
+        b.total = at_most
+        b.update(done - last[0])
+        last[0] = done
+    return on_progress
+
+
+class _SweepBars:
+    """A sweep record subscriber: one `SweepProgress` bar per sweep (its length from the start record)."""
+
+    def __init__(self) -> None:
+        self.cur: Any = None
+
+    def __call__(self, rec: dict) -> None:
+        from .progress import SweepProgress
+
+        if rec.get("record") == "start":
+            self.cur = SweepProgress(int(rec.get("n_points") or 0), desc=f"calibration {rec.get('axis')} sweep")
+        if self.cur is not None:
+            self.cur(rec)
 
 
 def score_no_beacon(est: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
@@ -359,7 +436,12 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
     res = evaluate(a.preset, a.trials, a.seed, methods, plan, a.samples, model,
                    a.response_table, a.raster, a.source_range, options=options, plot_path=a.plot,
                    progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True),
-                   adaptive=adaptive, max_readings=a.max_readings, stop_deg=a.stop_deg, beacons=a.beacons)
+                   adaptive=adaptive, max_readings=a.max_readings, stop_deg=a.stop_deg, beacons=a.beacons,
+                   bars=not a.quiet)
+    if a.plot and a.beacons:
+        from .outputs import wrote
+
+        wrote(a.plot, "error plot")
     if a.plan == "adaptive":
         res["plan"] = "adaptive"
     res = {k: v for k, v in res.items() if not k.startswith("_")}

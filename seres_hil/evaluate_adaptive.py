@@ -60,17 +60,19 @@ def simulated_reader(physics: Any, sources: np.ndarray | None, samples: int, rng
 
 def run_adaptive_trials(model: Any, physics: Any, sources: np.ndarray | None, trials: int, samples: int,
                         rng: np.random.Generator, slop_deg: float, quant_deg: float, *,
-                        max_readings: int = 12, stop_deg: float = 4.2) -> dict[str, Any]:
+                        max_readings: int = 12, stop_deg: float = 4.2,
+                        on_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run T adaptive trials on simulated readings. Returns per trial: ``estimate`` (T, 2) degrees (NaN
     when not-found), ``cell`` (T, 2), ``ok`` (T,) a cell was named, ``readings`` (T,), ``covered`` (T,) the
-    truth's fine cell lies in the 90 % region, ``status`` (T,) strings, ``poses`` (T, R, 2) commanded."""
+    truth's fine cell lies in the 90 % region, ``status`` (T,) strings, ``poses`` (T, R, 2) commanded.
+    ``on_progress(done, at_most)`` counts pose choices (see `run_adaptive`), for a progress bar."""
     from .localize.active import ActivePolicy
     from .localize.adaptive import run_adaptive
     from .localize.bayes import credible_region
 
     policy = ActivePolicy(model, samples)
     run = run_adaptive(policy, simulated_reader(physics, sources, samples, rng, slop_deg, quant_deg), trials,
-                       max_readings=max_readings, stop_deg=stop_deg)
+                       max_readings=max_readings, stop_deg=stop_deg, on_progress=on_progress)
     status = np.array([r["status"] for r in run.results])
     ok = status != "not-found"
     est = np.array([r["estimate_deg"] if r["estimate_deg"] else [np.nan, np.nan] for r in run.results], float)

@@ -239,8 +239,9 @@ def _run(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(summary))
     elif status == "complete":
-        print(f"{out_path}: complete, {len(runner.done_indices)}/{plan.n_points} points", file=sys.stderr)
+        wrote(out_path, f"complete, {len(runner.done_indices)}/{plan.n_points} points")
     else:
+        wrote(out_path, f"{status}, {len(runner.done_indices)}/{plan.n_points} points")
         print(f"{out_path}: {status}; {resume_hint(a, out_path)}", file=sys.stderr)
     return 0 if status == "complete" else 1
 

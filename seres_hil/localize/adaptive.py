@@ -66,7 +66,7 @@ def region_area_deg2(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> np.nda
 
 def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_readings: int = 12,
                  stop_deg: float = 4.2, on_step: Callable[[int, dict], None] | None = None,
-                 detail: bool = False) -> AdaptiveRun:
+                 detail: bool = False, on_progress: Callable[[int, int], None] | None = None) -> AdaptiveRun:
     """Run T sequential trials with one policy (see the module docstring).
 
     Args:
@@ -80,6 +80,9 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         detail: also put two arrays (not JSON) in each record, for a live view: ``gains_nats`` (C,), the
             expected gain of every candidate when this pose was chosen, and ``cells`` (n_yaw, n_pitch), the
             posterior P(cell, beacon in view) after the reading.
+        on_progress: called as ``on_progress(done, at_most)`` after every pose choice and every reading
+            round (cheap: for a progress bar): poses chosen so far over all trials, and the most there can
+            be (T x max_readings at first; it shrinks as trials stop).
     """
     T, R = int(trials), int(max_readings)
     grid, n = policy.grid, policy.samples
@@ -92,10 +95,12 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
     active = np.ones(T, dtype=bool)
     second: dict[int, tuple[int, float, np.ndarray]] = {}
     first_idx, first_gains = policy.first_choice
+    chosen = 0  # poses chosen so far, over all trials (for on_progress)
     for r in range(R):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
+        bound = chosen + idx.size * (R - r)
         choice = np.empty(idx.size, dtype=int)
         gain = np.empty(idx.size)
         gmap: list[np.ndarray] = [first_gains] * idx.size  # every candidate's gain at this choice
@@ -111,6 +116,9 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
                 continue
             c, g = policy.choose(np.exp(bel.log_cells[t]), float(np.exp(bel.log_none[t])))
             choice[j], gain[j], gmap[j] = c, g[c], g
+            if on_progress is not None:
+                on_progress(chosen + j + 1, bound)
+        chosen += idx.size
         cmd = policy.candidates[choice]
         rep, cnt = read(idx, cmd)
         rep = np.asarray(rep, float).reshape(-1, 2)
@@ -139,6 +147,8 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
                     rec["gains_nats"], rec["cells"] = gmap[j], cells[j]
                 on_step(int(t), rec)
         active[idx[done]] = False
+        if on_progress is not None:
+            on_progress(chosen, chosen + int(active.sum()) * (R - r - 1))
     final = bel.cells
     results = [summarize(final[t], float(np.exp(bel.log_none[t])), grid) for t in range(T)]
     if hasattr(policy, "extra_summary"):

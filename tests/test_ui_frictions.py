@@ -1,0 +1,129 @@
+"""Issue 16 part 5: the frictions a new user hit (progress with an ETA, "wrote PATH", the dashboard's texts,
+buttons and plots, the calibration report's legends).
+
+The dashboard parts run a real viser server in-process (no browser: the GUI handles' state is what a browser
+is sent); the browser check of the page is in tests/test_ui.py.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from seres_hil.cli import main
+
+MOCK = "mock://?preset=ideal&seed=1&time_scale=0"
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        code = main(list(argv))
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """Yaw and pitch sweep files and a model fitted from them (the ideal mock, 5° steps: quick)."""
+    d = tmp_path_factory.mktemp("frictions")
+    for axis in ("yaw", "pitch"):
+        assert main(["sweep", "--port", MOCK, "--axis", axis, "--step", "5", "--out", str(d / f"{axis}.jsonl"),
+                     "--no-progress"]) == 0
+    assert main(["calibrate", str(d / "yaw.jsonl"), str(d / "pitch.jsonl"), "-o", str(d / "model.json")]) == 0
+    return d
+
+
+# ------------------------------------------------------------------------------------- "wrote PATH" lines
+def test_sweep_out_is_announced_at_the_end(tmp_path, capsys):
+    out = tmp_path / "y.jsonl"
+    code, _, err = run(capsys, "sweep", "--port", MOCK, "--axis", "yaw", "--step", "10", "--out", str(out),
+                       "--no-progress")
+    assert code == 0, err
+    assert err.strip().splitlines()[-1] == f"wrote {out} (complete, 11/11 points)"
+
+
+def test_trial_log_is_announced(made, tmp_path, capsys):
+    log = tmp_path / "trials.jsonl"
+    code, out, err = run(capsys, "trial", "--port", MOCK, "--model", str(made / "model.json"), "--method", "eim",
+                         "--log", str(log))
+    assert code in (0, 1), err
+    assert f"wrote {log}" in err.splitlines() and log.exists()
+    code, out, err = run(capsys, "trial", "--port", MOCK, "--model", str(made / "model.json"), "--method", "eim",
+                         "--log", str(log), "--json")
+    assert "wrote" not in err and json.loads(out)["methods"]  # --json: one object, no chatter
+
+
+def test_calibrate_report_says_what_it_is_doing(made, tmp_path, capsys):
+    rep = tmp_path / "r.png"
+    code, out, err = run(capsys, "calibrate", str(made / "yaw.jsonl"), str(made / "pitch.jsonl"),
+                         "-o", str(tmp_path / "m.json"), "--report", str(rep))
+    assert code == 0, err
+    lines = err.splitlines()
+    assert lines[0] == "seres-hil calibrate: fitting the model (yaw 21, pitch 21 points)..."
+    assert lines[1].startswith("seres-hil calibrate: fitted in ") and lines[1].endswith(" s")
+    assert lines[2] == f"seres-hil calibrate: drawing the report {rep}..."
+    assert lines[3].startswith("seres-hil calibrate: report drawn in ")
+    assert out.splitlines()[-1] == f"wrote {rep} (report)"
+
+
+# --------------------------------------------------------------------------------- evaluate's progress
+@pytest.fixture(scope="module")
+def ideal_model(made):
+    from calibration import load_model
+
+    return load_model(made / "model.json")
+
+
+def test_localize_all_in_chunks_gives_the_same_result_and_ticks_every_trial(ideal_model, monkeypatch):
+    from mock_device.physics import from_preset
+    from seres_hil import evaluate as ev
+    from seres_hil.grid import Grid
+    from seres_hil.trials import load_plan
+
+    g = Grid()
+    rng = np.random.default_rng(3)
+    sim = ev.simulate(from_preset("ideal"), np.array(load_plan("paper", g), float),
+                      rng.uniform(-50, 50, (130, 2)), 8, rng, 0.3, 0.1)
+    whole = ev.localize_all(sim, ideal_model, ["eim", "bayes-ring"], g)
+    monkeypatch.setattr(ev, "LOCALIZE_CHUNK", 50)
+    ticks: list[tuple[str, int]] = []
+    parts = ev.localize_all(sim, ideal_model, ["eim", "bayes-ring"], g, tick=lambda m, n: ticks.append((m, n)))
+    assert ticks == [("eim", 50), ("eim", 50), ("eim", 30), ("bayes-ring", 50), ("bayes-ring", 50),
+                     ("bayes-ring", 30)]
+    for m in whole:
+        for k in whole[m]:
+            assert np.array_equal(whole[m][k], parts[m][k], equal_nan=True), (m, k)
+
+
+def test_adaptive_reports_its_pose_choices_for_a_bar(ideal_model):
+    from mock_device.physics import from_preset
+    from seres_hil.evaluate_adaptive import run_adaptive_trials
+
+    calls: list[tuple[int, int]] = []
+    rng = np.random.default_rng(5)
+    sources = rng.uniform(-40, 40, (6, 2))
+    res = run_adaptive_trials(ideal_model, from_preset("ideal"), sources, 6, 8, rng, 0.3, 0.1, max_readings=5,
+                              on_progress=lambda d, t: calls.append((d, t)))
+    done = [d for d, _ in calls]
+    bounds = [t for _, t in calls]
+    assert calls[0][1] <= 6 * 5 and all(d <= t for d, t in calls)
+    assert done == sorted(done) and bounds == sorted(bounds, reverse=True)  # progress up, the bound down
+    assert calls[-1] == (int(np.sum(res["readings"])), int(np.sum(res["readings"])))  # ends full
+
+
+def test_evaluate_shows_bars_with_an_eta_and_announces_the_plot(made, tmp_path, capsys):
+    png = tmp_path / "e.png"
+    code, out, err = run(capsys, "evaluate", "--preset", "ideal", "--trials", "40", "--methods", "eim,bayes-ring",
+                         "--model", str(made / "model.json"), "--plot", str(png))
+    assert code == 0, err
+    assert "localize: 80/80 trial (100%)" in err  # one bar over every method's trials (plain lines: no tty)
+    assert f"wrote {png} (error plot)" in err.splitlines() and png.read_bytes()[:4] == b"\x89PNG"
+    assert "\r" not in err
+    code, out, err = run(capsys, "evaluate", "--preset", "ideal", "--trials", "40", "--methods", "eim",
+                         "--model", str(made / "model.json"), "-q")
+    assert code == 0 and "localize" not in err and "evaluate:" not in err
