@@ -9,7 +9,17 @@ in degrees (offset = source - detector), brightness in 10-bit ADC counts.
 """
 
 from .curves import FAMILIES, AxisCurve
-from .fit import AxisFit, CalibrationError, CalibrationResult, CandidateFit, calibrate, evaluate, fit_axis, fit_curve, oblique_mask
+from .fit import (
+    AxisFit,
+    CalibrationError,
+    CalibrationResult,
+    CandidateFit,
+    calibrate,
+    evaluate,
+    fit_axis,
+    fit_curve,
+    oblique_mask,
+)
 from .model import KIND, SCHEMA_VERSION, CalibrationFileError, SensorModel, load_model
 from .noise import NoiseModel, fit_noise
 from .points import PointSet

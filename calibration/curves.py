@@ -235,7 +235,7 @@ class AxisCurve:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "AxisCurve":
+    def from_dict(cls, d: dict) -> AxisCurve:
         fam = get_family(d["family"])
         params = d["params"]
         missing = [n for n in fam.param_names if n not in params]

@@ -48,7 +48,7 @@ class ModelError:
                 "mu_above_floor_counts": list(self.mu_counts), "sd_counts": list(self.sd_counts)}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelError":
+    def from_dict(cls, d: dict) -> ModelError:
         mu = tuple(float(v) for v in d["mu_above_floor_counts"])
         sd = tuple(float(v) for v in d["sd_counts"])
         if not mu or len(mu) != len(sd):

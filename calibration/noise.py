@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-from .points import PointSet, QUANTIZATION_VAR
+from .points import QUANTIZATION_VAR, PointSet
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class NoiseModel:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NoiseModel":
+    def from_dict(cls, d: dict) -> NoiseModel:
         return cls(float(d["s0_counts"]), float(d["k_counts"]), float(d["floor_counts"]),
                    int(d.get("n_points", 0)), int(d.get("dof", 0)))
 

@@ -7,8 +7,8 @@ model value ``m`` is recovered exactly as ``(n-1)·var + n·(mean-m)²``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -43,7 +43,7 @@ class PointSet:
         dpitch: Sequence[float] | np.ndarray,
         samples: Sequence[Sequence[float]] | np.ndarray,
         adc_max: int = 1023,
-    ) -> "PointSet":
+    ) -> PointSet:
         """Build from offsets (deg) and the readings (counts) of each point; rows may differ in length."""
         dyaw = np.asarray(dyaw, dtype=float).ravel()
         dpitch = np.asarray(dpitch, dtype=float).ravel()
@@ -66,13 +66,13 @@ class PointSet:
         return cls(dyaw, dpitch, mean, var, n, rail)
 
     @classmethod
-    def concat(cls, sets: Sequence["PointSet"]) -> "PointSet":
+    def concat(cls, sets: Sequence[PointSet]) -> PointSet:
         """Join several point sets (e.g. repeated sweeps of one axis)."""
         if len(sets) == 1:
             return sets[0]
         return cls(*(np.concatenate([getattr(s, f) for s in sets]) for f in ("dyaw", "dpitch", "mean", "var", "n", "rail")))
 
-    def subset(self, mask: np.ndarray) -> "PointSet":
+    def subset(self, mask: np.ndarray) -> PointSet:
         """The points where ``mask`` is True (or at the given indices)."""
         return PointSet(self.dyaw[mask], self.dpitch[mask], self.mean[mask], self.var[mask], self.n[mask], self.rail[mask])
 

@@ -108,7 +108,7 @@ class ResponseMap:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ResponseMap":
+    def from_dict(cls, d: dict) -> ResponseMap:
         return cls(d["yaw_offset_deg"], d["pitch_offset_deg"], d["residual_counts"], d.get("mean_counts"), d.get("n_samples"))
 
 

@@ -35,8 +35,8 @@ the wire.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import Mapping
 
 import numpy as np
 
@@ -68,7 +68,7 @@ class FaultSpec:
     disconnect_after_tx: int | None = None
 
     @classmethod
-    def parse(cls, spec: str) -> "FaultSpec":
+    def parse(cls, spec: str) -> FaultSpec:
         """Parse ``name=value,name=value``. An empty string is no faults."""
         items: dict[str, str] = {}
         for part in spec.split(","):
@@ -82,7 +82,7 @@ class FaultSpec:
         return cls.from_mapping(items)
 
     @classmethod
-    def from_mapping(cls, items: Mapping[str, str | float | int]) -> "FaultSpec":
+    def from_mapping(cls, items: Mapping[str, str | float | int]) -> FaultSpec:
         """Build from name -> value (strings or numbers), checking each value."""
         kw: dict[str, float | int] = {}
         for name, raw in items.items():

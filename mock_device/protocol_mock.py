@@ -54,7 +54,7 @@ def forget_parked() -> None:
 class _HostEnd:
     """The link the module writes to: the host side's input buffer."""
 
-    def __init__(self, port: "Serial") -> None:
+    def __init__(self, port: Serial) -> None:
         self._port = port
 
     def write(self, data: bytes) -> None:

@@ -26,8 +26,8 @@ import sys
 import threading
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from .device import MockModule
 

@@ -7,7 +7,7 @@ with no retries or cleverness, so tests see exactly what the mock does.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import serial
 from cobs import cobs

@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
 

@@ -6,7 +6,7 @@ import argparse
 import math
 import os
 import re
-from typing import Callable
+from collections.abc import Callable
 
 _NEGATIVE_PAIR = re.compile(r"^-(\d+\.?\d*|\.\d+)(,[-+]?(\d+\.?\d*|\.\d+))+$")
 

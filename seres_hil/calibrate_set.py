@@ -18,8 +18,9 @@ import datetime as _dt
 import math
 import sys
 import tempfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
@@ -104,7 +105,7 @@ def calibrate_distances(a: argparse.Namespace, sweeps: list[Any], holdouts: list
         stats[f"{d:g}"] = res.summary_dict()
     first = sweeps[0].start
     prov = {"module_id": first.get("module_id"), "operator": first.get("operator"),
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "tool_version": __version__,
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "tool_version": __version__,
             "sweeps": [s.provenance() | {"distance_cm": s.start.get("distance_cm")} for s in sweeps]}
     pose = _combined_pose(models)
     mset = SensorModelSet(sorted(by_d), models, pose["pose_sigma_deg"] if pose else None,

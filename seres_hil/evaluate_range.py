@@ -22,7 +22,8 @@ Bayes methods ``range_coverage90`` (truth inside the 90 % interval).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -157,8 +158,8 @@ def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, see
     from mock_device.servo import SERVO_PRESETS
 
     from .localize.active import fine_grid
-    from .locate import adaptive_policy
     from .localize.ranged import RangedBelief, RangedPolicy, range_axis
+    from .locate import adaptive_policy
     from .trials import eim_subset, load_plan
 
     say = progress or (lambda _t: None)

@@ -62,7 +62,7 @@ class Grid:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def covering(cls, span_deg: float = 100.0, cell_deg: float = 4.2) -> "Grid":
+    def covering(cls, span_deg: float = 100.0, cell_deg: float = 4.2) -> Grid:
         """Square grid of ``ceil(span/cell)`` cells per axis with the centre cell at n // 2.
 
         ``Grid.covering(100, 4.2)`` is the paper's 24 x 24 grid; ``covering(100, 1.0)`` is 100 x 100,

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 PASS, MARGINAL, FAIL, INFO = "PASS", "MARGINAL", "FAIL", "INFO"
 _RANK = {INFO: -1, PASS: 0, MARGINAL: 1, FAIL: 2}
@@ -99,7 +100,7 @@ class Measurement:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Measurement":
+    def from_dict(cls, d: dict) -> Measurement:
         return cls(d["name"], d.get("unit", ""), d.get("value"), d["outcome"], dict(d.get("limits") or {}),
                    d.get("limit", d["name"]), d.get("phase", ""), d.get("note", ""))
 

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from .link import DEFAULT_BACKOFF, DEFAULT_RECONNECT_S, DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
 

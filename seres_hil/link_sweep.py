@@ -8,7 +8,7 @@ the pose the module reported with its samples. Degrees in, degrees out. Used onl
 from __future__ import annotations
 
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import serial
 

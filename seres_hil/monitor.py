@@ -17,8 +17,9 @@ import os
 import stat
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict
-from typing import Any, Callable
+from typing import Any
 
 import serial
 

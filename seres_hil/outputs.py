@@ -18,8 +18,9 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import IO, Iterator, Sequence, TextIO
+from typing import IO, TextIO
 
 PathLike = str | os.PathLike
 

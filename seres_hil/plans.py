@@ -14,8 +14,9 @@ point. Angles in degrees, settle times in milliseconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
-from typing import Iterator, Literal
+from typing import Literal
 
 Axis = Literal["yaw", "pitch", "raster"]
 
@@ -125,7 +126,7 @@ class SweepPlan:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SweepPlan":
+    def from_dict(cls, d: dict) -> SweepPlan:
         d = dict(d)
         d["reference"] = tuple(d["reference"])
         d["limits"] = tuple(d["limits"])

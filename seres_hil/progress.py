@@ -50,7 +50,7 @@ class PlainBar:
             self._closed = True
             self._line(time.monotonic())
 
-    def __enter__(self) -> "PlainBar":
+    def __enter__(self) -> PlainBar:
         return self
 
     def __exit__(self, *exc: object) -> None:

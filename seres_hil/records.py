@@ -17,8 +17,9 @@ import json
 import os
 import secrets
 import sys
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from . import __version__
 
@@ -41,12 +42,12 @@ def data_dir(arg: str | Path | None = None) -> Path:
 
 def now_iso() -> str:
     """The current time, ISO 8601 UTC to the millisecond."""
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="milliseconds")
+    return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds")
 
 
 def new_id(kind: str) -> str:
     """A sortable, unique run id: ``20250102T030405Z-procedure-1a2b3c``."""
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     return f"{stamp}-{kind}-{secrets.token_hex(3)}"
 
 
@@ -197,7 +198,7 @@ def record_trial(out: dict, limits: Any, *, log: Path | None, identity: Any, por
                  model: str | Path, operator: str = "") -> Path | None:
     """``seres-hil trial``'s record: per method the error in cells judged by ``limits`` (when the truth
     was given); the outcome is the best method's verdict, as the exit code has it."""
-    from .limits import FAIL, PASS, MARGINAL
+    from .limits import FAIL, MARGINAL, PASS
 
     ms = []
     for name, d in (out.get("methods") or {}).items():

@@ -27,8 +27,8 @@ def _date(text: str) -> str:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a date such as 2025-01-31 or 2025-01-31T12:00, got {text!r}") from None
     if d.tzinfo is None:
-        d = d.replace(tzinfo=dt.timezone.utc)
-    return d.astimezone(dt.timezone.utc).isoformat(timespec="milliseconds")
+        d = d.replace(tzinfo=dt.UTC)
+    return d.astimezone(dt.UTC).isoformat(timespec="milliseconds")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -32,7 +32,8 @@ Sampling plans, as data (cells of the paper's 24 x 24 grid):
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -59,11 +60,11 @@ from seres_hil.localize.eim import (
 )
 from seres_hil.localize.eim import eim as _eim
 from seres_hil.localize.eim_lsq import eim_lsq, eim_lsq_batch, eim_lsq_ellipses
-from seres_hil.localize.ellipse import intersect_ellipses, intersect_pairs, resultant_coefficients
-from seres_hil.localize.validate import check_readings
 from seres_hil.localize.elfes import elfes as _elfes
 from seres_hil.localize.elfes import elfes_batch, elfes_update, peak_ties, reading_probability
+from seres_hil.localize.ellipse import intersect_ellipses, intersect_pairs, resultant_coefficients
 from seres_hil.localize.result import EIMBatchResult, EIMLsqBatchResult, EIMResult, GridBatchResult, GridResult
+from seres_hil.localize.validate import check_readings
 
 PAPER_PLAN_CELLS: tuple[tuple[int, int], ...] = ((12, 12), (5, 12), (14, 6), (14, 14))
 EIM_TRIANGLE_CELLS: tuple[tuple[int, int], ...] = ((5, 12), (14, 6), (14, 14))

@@ -41,8 +41,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import ndtr
 
-from seres_hil.grid import Grid
 from calibration.geometry import detector_offsets
+from seres_hil.grid import Grid
 from seres_hil.localize.reading import far_field_counts, reading_variance
 
 __all__ = ["candidate_poses", "ActivePolicy", "expected_gain", "gain_of_bins", "fine_grid"]

@@ -48,7 +48,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.special import log_ndtr
 
 from calibration.geometry import detector_offsets
 from seres_hil.grid import Grid

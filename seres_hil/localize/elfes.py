@@ -37,14 +37,14 @@ from numpy.typing import ArrayLike
 from seres_hil.grid import Grid
 from seres_hil.localize.bayes import (
     TIE_RTOL,
-    saw_light,
-    peak_ties,
     _grid_result,
     _poses_counts,
     credible_region,
     peak_cell,
+    peak_ties,
     posterior_mean,
     ring_likelihood,
+    saw_light,
 )
 from seres_hil.localize.result import GridBatchResult, GridResult
 from seres_hil.localize.validate import check_readings

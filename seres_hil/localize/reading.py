@@ -36,7 +36,6 @@ from numpy.typing import ArrayLike
 from scipy.special import gammaln, log_ndtr, stdtr
 
 from calibration.geometry import detector_offsets
-from seres_hil.localize.validate import check_readings
 
 __all__ = ["DEFAULT_POSE_SIGMA_DEG", "OUTLIER", "pose_sigma_of", "reading_variance", "expected_counts",
            "log_likelihood", "far_field_counts"]

@@ -32,13 +32,13 @@ from scipy.special import logsumexp
 
 from seres_hil.grid import Grid
 from seres_hil.localize.bayes import credible_region
-from seres_hil.localize.validate import check_readings
 from seres_hil.localize.reading import (
     expected_counts,
     far_field_counts,
     log_likelihood,
     reading_variance,
 )
+from seres_hil.localize.validate import check_readings
 
 __all__ = ["P_NONE_PRIOR", "MODE_MASS", "WORKSPACE_DEG", "Belief", "summarize", "paper_cells", "workspace_mask"]
 

@@ -8,8 +8,9 @@ reads a record and runs from its first unfinished phase. Both return the record;
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ..limits import Limits, Measurement, loads_limits, worst
 from ..link import LinkError, Module

@@ -27,14 +27,15 @@ import secrets
 import sys
 import threading
 import weakref
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
 TOKEN_PARAM = "token"
 WILDCARD_HOSTS = ("0.0.0.0", "", "::")
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 
-_guards: "weakref.WeakKeyDictionary[Any, Guard]" = weakref.WeakKeyDictionary()  # viser server -> its guard
+_guards: weakref.WeakKeyDictionary[Any, Guard] = weakref.WeakKeyDictionary()  # viser server -> its guard
 _install_lock = threading.Lock()
 
 
