@@ -8,17 +8,65 @@ the pose the module reported with its samples. Degrees in, degrees out. Used onl
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
+from typing import TYPE_CHECKING
 
 import serial
 
 from protocol import messages as m
 
-from .link_types import DeviceTimeout, Disconnected, LinkError, SweepAborted, SweepPoint, cdeg_to_deg, deg_to_cdeg
+from .link_types import (
+    DeviceError,
+    DeviceTimeout,
+    Disconnected,
+    Identity,
+    LinkCounters,
+    LinkError,
+    SweepAborted,
+    SweepPoint,
+    cdeg_to_deg,
+    deg_to_cdeg,
+)
+
+if TYPE_CHECKING:
+    import threading
+
+    import protocol as p
 
 
 class SweepMixin:
     """``Module.sweep`` and its helpers; the attributes it uses are ``Module``'s."""
+
+    if TYPE_CHECKING:  # what the mixin uses of ``Module`` (seres_hil.link), declared for the type checker
+        port: str
+        timeout: float  # s
+        retries: int
+        reconnect_s: float  # s
+        speed_cdeg_s: int  # centidegrees per second
+        counters: LinkCounters
+        identity: Identity | None
+        _lock: threading.RLock
+        _abort_event: threading.Event
+        _reset_flag: bool
+        _needs_reconnect: bool
+        _crc_seen: bool
+        _pose_cdeg: tuple[int, int]
+
+        @property
+        def is_open(self) -> bool: ...
+        def abort(self) -> None: ...
+        def check_pose(self, yaw: float, pitch: float) -> None: ...
+        def reconnect(self) -> None: ...
+        def request(self, msg: m.Message, extra_s: float = 0.0,
+                    reply: tuple[type, ...] | None = None) -> m.Message: ...
+        def _sampling_s(self, n: int) -> float: ...
+        def _motion_s(self, yaw_cdeg: int, pitch_cdeg: int, settle_ms: float | None = None) -> float: ...
+        def _after_reset(self) -> None: ...
+        def _next_seq(self) -> int: ...
+        def _send(self, msg: m.Message, seq: int) -> None: ...
+        def _poll(self, until: float) -> p.Frame | None: ...
+        def _note_uptime(self, msg: m.Message) -> None: ...
+        def _device_error(self, err: m.Error, name: str) -> DeviceError: ...
 
     def sweep(
         self,
@@ -103,7 +151,7 @@ class SweepMixin:
 
     def _sweep_attempt(self, ax: int, face: int, s0: int, st: int, oc: int, samples: int, settle_ms: int,
                        first_index: int, done: int, n_points: int,
-                       per_point_s: float) -> Iterator[SweepPoint]:  # returns (points delivered, end status)
+                       per_point_s: float) -> Generator[SweepPoint, None, tuple[int, str]]:
         """One SWEEP request covering points done..n_points-1. Returns (points delivered, end status)."""
         start_c = s0 + done * st
         stop_c = s0 + (n_points - 1) * st
