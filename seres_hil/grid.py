@@ -32,7 +32,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Grid:
     """A rectangular grid of square cells over the yaw/pitch workspace.
 
@@ -43,22 +43,25 @@ class Grid:
             (12 for the paper's 24 x 24 grid).
     """
 
-    n_yaw: int = 24
-    n_pitch: int = 24
-    cell_deg: float = 4.2
-    centre_yaw: int | None = None
-    centre_pitch: int | None = None
+    n_yaw: int
+    n_pitch: int
+    cell_deg: float
+    centre_yaw: int
+    centre_pitch: int
     # cell-centre arrays are cached_property values (stored in the instance __dict__)
 
-    def __post_init__(self) -> None:
-        if self.n_yaw < 1 or self.n_pitch < 1:
+    def __init__(self, n_yaw: int = 24, n_pitch: int = 24, cell_deg: float = 4.2,
+                 centre_yaw: int | None = None, centre_pitch: int | None = None) -> None:
+        """A centre left as None is ``n // 2`` on its axis (the centre is always an int after this)."""
+        if n_yaw < 1 or n_pitch < 1:
             raise ValueError("grid needs at least one cell on each axis")
-        if not (self.cell_deg > 0 and math.isfinite(self.cell_deg)):
+        if not (cell_deg > 0 and math.isfinite(cell_deg)):
             raise ValueError("cell_deg must be a positive finite number")
-        if self.centre_yaw is None:
-            object.__setattr__(self, "centre_yaw", self.n_yaw // 2)
-        if self.centre_pitch is None:
-            object.__setattr__(self, "centre_pitch", self.n_pitch // 2)
+        object.__setattr__(self, "n_yaw", n_yaw)
+        object.__setattr__(self, "n_pitch", n_pitch)
+        object.__setattr__(self, "cell_deg", cell_deg)
+        object.__setattr__(self, "centre_yaw", n_yaw // 2 if centre_yaw is None else centre_yaw)
+        object.__setattr__(self, "centre_pitch", n_pitch // 2 if centre_pitch is None else centre_pitch)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
