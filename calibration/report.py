@@ -9,6 +9,7 @@ model's error (on the held-out sweep when given, otherwise its checkerboard cros
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -31,11 +32,22 @@ def make_report(
 ) -> Path:
     """Write the report PNG to ``path`` and return the path."""
     path = Path(path)
+    fig = report_figure(result, holdout, title)
+    fig.savefig(path, format="png", bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def report_figure(result: CalibrationResult, holdout: PointSet | None = None, title: str | None = None) -> Any:
+    """The report as a matplotlib figure (see the module docstring); the caller closes it.
+
+    The legends of the sweep and residual panels sit above their axes, between the title and the plot, so
+    they cover neither the data nor the tick labels."""
     model = result.model
     has_raster = model.raster is not None and "raster" in result.points
     nrows = 3 if has_raster else 2
     fig = plt.figure(figsize=(16, 4.6 * nrows), dpi=90)
-    gs = fig.add_gridspec(nrows, 3, height_ratios=[1.3, 1.0] + ([1.3] if has_raster else []), hspace=0.35, wspace=0.25)
+    gs = fig.add_gridspec(nrows, 3, height_ratios=[1.3, 1.0] + ([1.3] if has_raster else []), hspace=0.5, wspace=0.25)
 
     for col, name in enumerate(("yaw", "pitch")):
         af = result.axes[name]
@@ -51,11 +63,11 @@ def make_report(
         w = model.out_of_range_deg[col]
         for s in (-1, 1):
             ax.axvline(af.curve.center_deg + s * w, color="tab:purple", lw=0.8, ls="-.")
-        ax.set_title(f"{name} sweep (out-of-range width {w:.1f}°)", fontsize=11)
-        ax.set_ylim(top=1.6 * float(max(af.y.max(), af.curve.saturation_counts)))
+        ax.set_title(f"{name} sweep (out-of-range width {w:.1f}°)", fontsize=11, pad=54)
+        ax.set_ylim(top=1.12 * float(max(af.y.max(), af.curve.saturation_counts)))
         ax.set_xlabel(f"{name} offset (deg)")
         ax.set_ylabel("ADC counts")
-        ax.legend(fontsize=7, loc="upper center", ncol=2)
+        ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.03), ncol=2, frameon=False)
 
         rx = fig.add_subplot(gs[1, col])
         for fam, cand in af.candidates.items():
@@ -68,10 +80,10 @@ def make_report(
         rx.axhline(0, color="k", lw=0.6)
         lim = max(4.0 * float(np.median(af.sigma)), 3.0 * af.best.rms_counts, 1.0)
         rx.set_ylim(-lim, lim)
-        rx.set_title(f"{name} residuals (measured − fit)")
+        rx.set_title(f"{name} residuals (measured − fit)", pad=26)
         rx.set_xlabel(f"{name} offset (deg)")
         rx.set_ylabel("counts")
-        rx.legend(fontsize=7, loc="upper right")
+        rx.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.03), ncol=3, frameon=False)
 
     # noise model
     nx = fig.add_subplot(gs[0, 2])
@@ -104,10 +116,8 @@ def make_report(
     if has_raster:
         _raster_row(fig, gs, result, holdout)
 
-    fig.suptitle(title or "SeReS detector calibration", fontsize=13)
-    fig.savefig(path, format="png", bbox_inches="tight")
-    plt.close(fig)
-    return path
+    fig.suptitle(title or "SeReS detector calibration", fontsize=13, y=1.0)
+    return fig
 
 
 def _raster_row(fig, gs, result: CalibrationResult, holdout: PointSet | None) -> None:

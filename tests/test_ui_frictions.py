@@ -127,3 +127,45 @@ def test_evaluate_shows_bars_with_an_eta_and_announces_the_plot(made, tmp_path, 
     code, out, err = run(capsys, "evaluate", "--preset", "ideal", "--trials", "40", "--methods", "eim",
                          "--model", str(made / "model.json"), "-q")
     assert code == 0 and "localize" not in err and "evaluate:" not in err
+
+
+# ------------------------------------------------------------------------- the calibration report's legends
+def _boxes_overlap(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+@pytest.mark.parametrize("raster", [False, True])
+def test_report_legends_cover_no_tick_label_title_or_data(tmp_path, raster):
+    import matplotlib.pyplot as plt
+
+    from calibration import calibrate
+    from calibration.report import report_figure
+    from seres_hil.calibrate import read_sweep
+    from seres_hil.session import calibrate_on_module
+    from seres_hil.link import Module
+
+    with Module("mock://?preset=bench&seed=3&time_scale=0") as mod:
+        files = calibrate_on_module(mod, tmp_path, raster=raster, step_deg=2.0, samples=4).files
+    pts = {ax: read_sweep(p).points for ax, p in files.items()}
+    res = calibrate(pts["yaw"], pts["pitch"], pts.get("raster"))
+    fig = report_figure(res, title="t")
+    try:
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        texts = []  # every drawn tick label (inside its axis' view limits) and every title in the figure
+        for ax in fig.axes:
+            for axis, (lo, hi) in ((ax.xaxis, sorted(ax.get_xlim())), (ax.yaxis, sorted(ax.get_ylim()))):
+                texts += [t.label1 for t in axis.get_major_ticks()
+                          if lo <= t.get_loc() <= hi and t.label1.get_visible() and t.label1.get_text()]
+            texts.append(ax.title)
+        legends = [(ax, ax.get_legend()) for ax in fig.axes if ax.get_legend() is not None]
+        assert len(legends) >= 5  # two sweeps, two residual panels, the noise model
+        for ax, leg in legends:
+            lb = leg.get_window_extent(r)
+            for t in texts:
+                assert not _boxes_overlap(lb, t.get_window_extent(r)), (ax.get_title(), t.get_text())
+            if ax.get_title().endswith("residuals (measured − fit)") or " sweep (" in ax.get_title():
+                # above the plot area: it hides no data either
+                assert lb.y0 >= ax.get_window_extent(r).y1 - 1, ax.get_title()
+    finally:
+        plt.close(fig)
