@@ -43,6 +43,10 @@ _ANGLES = np.linspace(0, 2 * np.pi, 8, endpoint=False)
 _FD = 1e-6  # deg, central-difference step of the Jacobian
 
 
+# per-problem ellipse arrays (h, k, a, b, one_sided), each (P, N): centres and semi-axes in degrees
+_Ellipses = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 def _residuals(x: np.ndarray, h, k, a, b, one_sided, geometry: str) -> np.ndarray:
     """d_i at directions x (..., 2) for ellipses (..., N): (..., N) degrees (see the module docstring)."""
     if geometry == "detector":
@@ -68,7 +72,7 @@ def _starts(est: np.ndarray, ok: np.ndarray, h, k, ea, eb, inter: np.ndarray, on
     return np.concatenate([e, cen, inter, ring], axis=1)
 
 
-def _lm(x: np.ndarray, args: tuple, geometry: str, lo, hi, max_iter: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _lm(x: np.ndarray, args: _Ellipses, geometry: str, lo, hi, max_iter: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on P problems at once: x (P, 2), ellipse arrays (P, N). (x, f (P, N), iterations)."""
     P = len(x)
     f = _residuals(x, *args, geometry)
@@ -80,7 +84,7 @@ def _lm(x: np.ndarray, args: tuple, geometry: str, lo, hi, max_iter: int) -> tup
     for _ in range(max_iter):
         if not act.size:
             break
-        sub = tuple(v[act] for v in args)
+        sub: _Ellipses = (args[0][act], args[1][act], args[2][act], args[3][act], args[4][act])
         xa, fa = x[act], f[act]
         J = np.empty(fa.shape + (2,))
         for c in (0, 1):
@@ -169,7 +173,7 @@ def eim_lsq_batch(
         if _base is None:
             base = eim_batch(h, k, ea, eb)
             _base = (base.estimate_deg, base.ok, np.where(base.valid[..., None], base.intersections, np.nan))
-        S = _starts(*_base[:2], h, k, ea, eb, _base[2], one_sided)
+        S = _starts(_base[0], _base[1], h, k, ea, eb, _base[2], one_sided)
         if lo is not None:
             S = np.clip(S, lo, hi)
         R = _residuals(S, h[:, None], k[:, None], ea[:, None], eb[:, None], one_sided[:, None], geometry)
@@ -179,8 +183,9 @@ def eim_lsq_batch(
         X = np.take_along_axis(S, best[..., None], axis=1)
         X = np.where(np.isfinite(X), X, S[:, 1:2])  # fewer usable starts than n_best: the centroid
     B = X.shape[1]
-    rep = (np.repeat(v, B, axis=0) for v in (h, k, ea, eb, one_sided))
-    x, f, iters = _lm(X.reshape(-1, 2).copy(), tuple(rep), geometry, lo, hi, max_iter)
+    rep: _Ellipses = (np.repeat(h, B, axis=0), np.repeat(k, B, axis=0), np.repeat(ea, B, axis=0),
+                      np.repeat(eb, B, axis=0), np.repeat(one_sided, B, axis=0))
+    x, f, iters = _lm(X.reshape(-1, 2).copy(), rep, geometry, lo, hi, max_iter)
     cost = np.einsum("pn,pn->p", f, f).reshape(T, B)
     pick = np.argmin(cost, axis=1)
     est = x.reshape(T, B, 2)[np.arange(T), pick]

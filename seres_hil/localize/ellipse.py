@@ -473,7 +473,7 @@ def _intersect_degenerate(e1, e2, point_tol: float) -> tuple[list[tuple[float, f
             overlap = (abs(k1 - k2) <= b1 + b2) if vertical1 else (abs(h1 - h2) <= a1 + a2)
             return [], bool(same_line and overlap)
         x, y = (h1, k2) if vertical1 else (h2, k1)
-        if _on_ellipse(x, y, *e1, point_tol) and _on_ellipse(x, y, *e2, point_tol):
+        if _on_ellipse(x, y, h1, k1, a1, b1, point_tol) and _on_ellipse(x, y, h2, k2, a2, b2, point_tol):
             return [(x, y)], False
         return [], False
     pts: list[tuple[float, float]] = []  # segment vs proper ellipse
