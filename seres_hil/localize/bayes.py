@@ -387,7 +387,7 @@ def credible_region(belief: np.ndarray, mass: float = 0.9):
     """
     b = np.asarray(belief, dtype=float)
     lead = b.shape[:-2]
-    flat = b.reshape(lead + (-1,))
+    flat = b.reshape(*lead, -1)
     order = np.argsort(-flat, axis=-1, kind="stable")
     srt = np.take_along_axis(flat, order, axis=-1)
     cum = np.cumsum(srt, axis=-1)
@@ -417,7 +417,7 @@ def saw_light(counts: ArrayLike, model: Any) -> np.ndarray | bool:
     Without one, the map holds only exclusions ("not near these poses") and its peak is wherever the
     probing was thinnest; the grid methods then name no cell (status ``not-found``)."""
     c = np.asarray(counts, dtype=float)
-    seen = (c > float(model.floor_counts)).any(axis=-1)
+    seen = np.asarray((c > float(model.floor_counts)).any(axis=-1))
     return bool(seen) if seen.ndim == 0 else seen
 
 
@@ -483,7 +483,7 @@ def bayes(
         lik = fn(grid, poses[r], c[r], model, **lik_opts)
         bel = bayes_update(bel, lik, out=beliefs[r])
     info = {"likelihood": likelihood, **{k: v for k, v in lik_opts.items() if np.isscalar(v)}}
-    return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info, saw_light(c, model))
+    return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info, bool(saw_light(c, model)))
 
 
 def bayes_ring(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
@@ -539,4 +539,5 @@ def bayes_batch(
         bayes_update(bel, lik, out=bel)
         peaks[:, r] = peak_cell(bel)
     _, n = credible_region(bel, credible_mass)
-    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass, saw_light(c, model))
+    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass,
+                          np.asarray(saw_light(c, model), dtype=bool))

@@ -116,7 +116,7 @@ def elfes(
     info = {"prior": prior if np.isscalar(prior) else "map",
             **{k: v for k, v in ring_opts.items() if np.isscalar(v)},
             "peak_ties": peak_ties(maps[-1]) if len(c) else grid.n_cells}
-    return _grid_result("elfes", grid, maps, credible_mass, info, saw_light(c, model))
+    return _grid_result("elfes", grid, maps, credible_mass, info, bool(saw_light(c, model)))
 
 
 def elfes_batch(
@@ -145,4 +145,5 @@ def elfes_batch(
         elfes_update(p, r, out=p)
         peaks[:, i] = peak_cell(p)
     _, n = credible_region(p, credible_mass)
-    return GridBatchResult(grid, p, peaks, posterior_mean(p, grid), n, credible_mass, saw_light(c, model))
+    return GridBatchResult(grid, p, peaks, posterior_mean(p, grid), n, credible_mass,
+                          np.asarray(saw_light(c, model), dtype=bool))
