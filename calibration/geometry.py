@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["detector_offsets", "flat_offsets"]
+__all__ = ["detector_offsets", "flat_offsets", "raster_coords"]
 
 
 def detector_offsets(
@@ -64,3 +64,24 @@ def flat_offsets(
     """The paper's flat offsets ``beacon - pose`` (degrees): exact only near the detector axis."""
     return (np.asarray(beacon_yaw_deg, float) - np.asarray(pose_yaw_deg, float),
             np.asarray(beacon_pitch_deg, float) - np.asarray(pose_pitch_deg, float))
+
+
+def raster_coords(dyaw_deg: ArrayLike, dpitch_deg: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Where detector-frame offsets (degrees) fall on a calibration raster's pose grid, degrees.
+
+    A raster sweeps the detector over a regular grid of poses (θ, φ) with the beacon at (0°, 0°); the
+    offsets it records (`detector_offsets`) are then not on a regular grid. This inverts them: it gives
+    ``(-θ, -φ)``, the pose, negated, from which a beacon at (0°, 0°) appears at these offsets (the flat
+    offset of that reading), where the raster *is* a grid, so a map over them can be bilinear. Near the
+    axis it is the identity. Valid for offsets below 90°.
+    """
+    dy = np.radians(np.asarray(dyaw_deg, dtype=float))
+    dp = np.radians(np.asarray(dpitch_deg, dtype=float))
+    a = np.hypot(dy, dp)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(a > 0, np.sin(a) / np.where(a > 0, a, 1.0), 1.0)
+    right, up = dy * k, dp * k  # the beacon's components along the detector's right and up vectors
+    gy = np.arcsin(np.clip(right, -1.0, 1.0))
+    gp = np.arcsin(np.clip(up / np.sqrt(np.maximum(1.0 - right * right, 1e-300)), -1.0, 1.0))
+    return np.degrees(gy), np.degrees(gp)
+

@@ -1,7 +1,9 @@
 """2D response map from a raster: what the 1D axis model misses, over (yaw offset, pitch offset).
 
-The map stores, at each measured raster point, the residual ``measured mean - 1D model`` (counts) and
-interpolates it: bilinearly when the poses form a full rectangular grid (each row/column snapped to its
+The map stores, at each measured raster point, the residual ``measured mean - 1D model`` (counts) at its
+detector-frame offsets, and interpolates it over the raster's own pose grid (`geometry.raster_coords`
+maps detector offsets back to it: a raster of poses is a grid there, not in detector offsets):
+bilinearly when the poses form a full rectangular grid (each row/column snapped to its
 mean offset, tolerating measured-pose jitter up to a quarter step), otherwise piecewise-linearly over a
 Delaunay triangulation of the scattered points. (A Delaunay split of a square grid is ambiguous: either
 diagonal is valid, so grids get the unique, symmetric bilinear rule.) Adding it to the 1D model reproduces the measured
@@ -15,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator, RegularGridInterpolator
 from scipy.spatial import Delaunay, QhullError, cKDTree
+
+from .geometry import raster_coords
 
 
 class ResponseMap:
@@ -50,14 +54,15 @@ class ResponseMap:
         self.dyaw, self.dpitch, self.residual, self.mean, self.n = dyaw, dpitch, residual, mean, n
         if len(self.dyaw) < 3:
             raise ValueError(f"raster map needs at least 3 distinct poses, got {len(self.dyaw)}")
-        self._grid = _as_grid(self.dyaw, self.dpitch, self.residual)
+        gy, gp = raster_coords(self.dyaw, self.dpitch)  # where the raster's poses form a grid
+        self._grid = _as_grid(gy, gp, self.residual)
         if self._grid is not None:
             ay, ap, g = self._grid
             self._interp = RegularGridInterpolator((ay, ap), g, method="linear", bounds_error=False, fill_value=np.nan)
             self._tri = None
         else:
             try:
-                self._tri = Delaunay(np.stack([self.dyaw, self.dpitch], axis=1))
+                self._tri = Delaunay(np.stack([gy, gp], axis=1))
             except QhullError as e:
                 raise ValueError(f"raster poses do not span an area (all on a line?): {str(e).splitlines()[0]}") from None
             self._interp = LinearNDInterpolator(self._tri, self.residual, fill_value=np.nan)
@@ -72,7 +77,7 @@ class ResponseMap:
 
     def inside(self, dyaw: np.ndarray | float, dpitch: np.ndarray | float) -> np.ndarray:
         """True where an offset (degrees) lies inside the measured region (convex hull of the raster)."""
-        dy, dp = np.broadcast_arrays(np.asarray(dyaw, float), np.asarray(dpitch, float))
+        dy, dp = np.broadcast_arrays(*raster_coords(dyaw, dpitch))
         if self._grid is not None:
             ay, ap, _ = self._grid
             return (dy >= ay[0]) & (dy <= ay[-1]) & (dp >= ap[0]) & (dp <= ap[-1])
@@ -80,7 +85,7 @@ class ResponseMap:
 
     def __call__(self, dyaw: np.ndarray | float, dpitch: np.ndarray | float) -> np.ndarray:
         """Interpolated residual (counts) at offsets (degrees); 0 outside the measured region."""
-        dy, dp = np.broadcast_arrays(np.asarray(dyaw, float), np.asarray(dpitch, float))
+        dy, dp = np.broadcast_arrays(*raster_coords(dyaw, dpitch))
         r = self._interp(np.stack([dy.ravel(), dp.ravel()], axis=1)).reshape(dy.shape)
         return np.nan_to_num(r, nan=0.0)
 
@@ -120,7 +125,8 @@ def checkerboard_errors(dyaw: np.ndarray, dpitch: np.ndarray, residual: np.ndarr
     neighbours one diagonal (√2 steps) away instead of at most one step, so this overestimates the full
     map's error between points: a conservative figure. It includes the measured means' own noise.
     """
-    xy = np.stack([np.asarray(dyaw, float), np.asarray(dpitch, float)], axis=1)
+    dyaw, dpitch = np.asarray(dyaw, float), np.asarray(dpitch, float)
+    xy = np.stack(raster_coords(dyaw, dpitch), axis=1)  # the parity of the raster's pose grid
     residual = np.asarray(residual, float)
     out = np.full(len(xy), np.nan)
     if len(xy) < 8:
@@ -135,10 +141,10 @@ def checkerboard_errors(dyaw: np.ndarray, dpitch: np.ndarray, residual: np.ndarr
         if half.sum() < 3 or not test.any():
             continue
         try:
-            m = ResponseMap(xy[half, 0], xy[half, 1], residual[half])
+            m = ResponseMap(dyaw[half], dpitch[half], residual[half])
         except ValueError:
             continue
-        pred = np.where(m.inside(xy[test, 0], xy[test, 1]), m(xy[test, 0], xy[test, 1]), np.nan)
+        pred = np.where(m.inside(dyaw[test], dpitch[test]), m(dyaw[test], dpitch[test]), np.nan)
         out[test] = residual[test] - pred
     return out
 

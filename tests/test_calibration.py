@@ -2,7 +2,7 @@
 
 Data are made directly from ``mock_device.physics`` with seeded generators, the way the runner records
 them: poses at 1° steps −50..50 (1D) or at the 24 × 24 cell centres of 4.2° (raster), 8 readings each,
-offset = beacon − pose.
+offset = the beacon in the detector's pan/tilt frame (calibration.geometry.detector_offsets).
 """
 
 from __future__ import annotations
@@ -52,9 +52,12 @@ def raster_poses() -> tuple[np.ndarray, np.ndarray]:
 
 def measure(phys, poses, rng, beacon=(0.0, 0.0)) -> tuple[PointSet, np.ndarray]:
     """Readings at poses -> (PointSet, raw samples)."""
+    from calibration.geometry import detector_offsets
+
     py, pp = poses
     s = phys.sample_counts_at(py, pp, N_SAMPLES, rng)
-    return PointSet.from_samples(beacon[0] - py, beacon[1] - pp, s), s
+    dy, dp = detector_offsets(py, pp, beacon[0], beacon[1])  # as the runner records them (pan/tilt frame)
+    return PointSet.from_samples(dy, dp, s), s
 
 
 def fit_preset(preset: str, seed: int, raster: bool, table: Path | None = None):
@@ -269,20 +272,30 @@ def test_elliptical_combination_reproduces_axis_curves(bench):
 
 
 def test_scattered_raster_uses_triangles_and_is_exact_for_planes():
+    """Linear on triangles of the raster's pose grid coordinates (`raster_coords`), so exact for a plane there."""
+    from calibration.geometry import raster_coords
+
     rng = np.random.default_rng(4)
     dy, dp = rng.uniform(-40, 40, 300), rng.uniform(-40, 40, 300)
-    plane = 0.3 * dy - 0.2 * dp + 5.0
-    rm = ResponseMap(dy, dp, plane)
+
+    def plane(y, p):
+        gy, gp = raster_coords(y, p)
+        return 0.3 * gy - 0.2 * gp + 5.0
+
+    rm = ResponseMap(dy, dp, plane(dy, dp))
     assert rm.interpolation == "delaunay"
     qy, qp = rng.uniform(-20, 20, 50), rng.uniform(-20, 20, 50)
-    np.testing.assert_allclose(rm(qy, qp), 0.3 * qy - 0.2 * qp + 5.0, atol=1e-9)
+    np.testing.assert_allclose(rm(qy, qp), plane(qy, qp), atol=1e-9)
     assert rm(80.0, 0.0) == 0.0 and not rm.inside(80.0, 0.0)
 
 
 def test_jittered_grid_is_still_a_grid():
+    from calibration.geometry import detector_offsets
+
     Y, P = raster_poses()
     rng = np.random.default_rng(5)
-    rm = ResponseMap(Y + rng.normal(0, 0.1, Y.shape), P + rng.normal(0, 0.1, P.shape), np.ones_like(Y))
+    dy, dp = detector_offsets(-Y + rng.normal(0, 0.1, Y.shape), -P + rng.normal(0, 0.1, P.shape), 0.0, 0.0)
+    rm = ResponseMap(dy, dp, np.ones_like(Y))  # a raster of jittered poses, as the runner records it
     assert rm.interpolation == "bilinear"
     assert rm(0.0, 0.0) == pytest.approx(1.0)
 
@@ -353,10 +366,13 @@ def _write_sweep(path: Path, axis: str, phys, rng, beacon=(0.0, 0.0), status="co
               "module_id": 7, "operator": "test", "notes": "", "plan": {}, "n_points": len(poses[0]),
               "provenance": {"tool_version": "0.1.0", "protocol_version": 1, "firmware": "0.1.0", "port": "mock://",
                              "date": "2025-01-01T00:00:00+00:00", "seed": 1}}]
+    from calibration.geometry import detector_offsets
+
     for i, (y, p, row) in enumerate(zip(*poses, s)):
+        dy, dp = detector_offsets(y, p, beacon[0], beacon[1])
         lines.append({"record": "point", "index": i, "repeat": 0, "direction": 1, "cmd_yaw": float(y), "cmd_pitch": float(p),
-                      "yaw": float(y), "pitch": float(p), "yaw_offset": round(beacon[0] - y, 4),
-                      "pitch_offset": round(beacon[1] - p, 4), "face": 0, "samples": [int(v) for v in row],
+                      "yaw": float(y), "pitch": float(p), "yaw_offset": round(float(dy), 4),
+                      "pitch_offset": round(float(dp), 4), "face": 0, "samples": [int(v) for v in row],
                       "host_time": 0.0, "device_time_ms": 0})
     lines.append({"record": "stop", "status": status, "points": len(poses[0])})
     path.write_text("".join(json.dumps(r) + "\n" for r in lines))
