@@ -52,7 +52,7 @@ class PointSet:
             n = np.full(len(s), s.shape[1], dtype=int)
             mean = s.mean(axis=1)
             var = s.var(axis=1, ddof=1) if s.shape[1] > 1 else np.zeros(len(s))
-            rail = ((s <= 0) | (s >= adc_max)).any(axis=1)
+            rail = np.asarray(((s <= 0) | (s >= adc_max)).any(axis=1))
         else:
             rows = [np.asarray(r, dtype=float).ravel() for r in samples]
             if any(len(r) == 0 for r in rows):

@@ -63,9 +63,11 @@ class PtyServer:
         self._stop = threading.Event()
         self._reopen_requested = threading.Event()
         self._wake_lock = threading.Lock()  # wake() never writes to a closed (maybe reused) fd
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_w, False)
-        self._poller.register(self._wake_r, select.POLLIN)
+        wake_r, wake_w = os.pipe()  # stop() wakes the serving thread's poll by a byte; None once stopped
+        self._wake_r: int | None = wake_r
+        self._wake_w: int | None = wake_w
+        os.set_blocking(wake_w, False)
+        self._poller.register(wake_r, select.POLLIN)
 
     # ---- lifecycle --------------------------------------------------------------------------------------
     def start(self) -> str:

@@ -39,7 +39,8 @@ class FrameClient:
         self.port.write(data)
 
     def _read_some(self) -> None:
-        data = self.port.read(max(1, self.port.in_waiting))
+        # every pyserial port class defines in_waiting; SerialBase (serial_for_url's declared type) does not
+        data = self.port.read(max(1, self.port.in_waiting))  # type: ignore[attr-defined]
         for item in self.decoder.feed(data):
             if isinstance(item, Frame):
                 self._backlog.append(item)

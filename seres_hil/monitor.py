@@ -100,7 +100,8 @@ def _listen(port: str, args: argparse.Namespace, show: Callable[[bytes], None]) 
             if args.send_hello:
                 ser.write(p.encode(m.HelloRequest(), 1))
             while time.monotonic() < end:
-                show(ser.read(min(ser.in_waiting or 1, CHUNK_BYTES)))
+                # every pyserial port class defines in_waiting; SerialBase (serial_for_url's type) does not
+                show(ser.read(min(ser.in_waiting or 1, CHUNK_BYTES)))  # type: ignore[attr-defined]
         except KeyboardInterrupt:
             pass
         except (serial.SerialException, OSError) as e:
