@@ -112,15 +112,20 @@ def log_likelihood(counts: ArrayLike, mu: ArrayLike, var: ArrayLike, n: int, adc
     half = 0.5 / max(int(n), 1)
     z = (c - mu) / sd
     nu = TAIL_DF if df is None else float(df)
+
+    def log_cdf(x: np.ndarray) -> np.ndarray:
+        return log_ndtr(x) if math.isinf(nu) else np.log(np.maximum(stdtr(nu, x), 1e-300))
+
     if math.isinf(nu):
-        lo, hi = log_ndtr((half - mu) / sd), log_ndtr((mu - adc_max + half) / sd)
-        body = -0.5 * z * z - np.log(sd) - 0.5 * math.log(2.0 * math.pi)
+        logl = -0.5 * z * z - np.log(sd) - 0.5 * math.log(2.0 * math.pi)
     else:
-        lo = np.log(np.maximum(stdtr(nu, (half - mu) / sd), 1e-300))
-        hi = np.log(np.maximum(stdtr(nu, (mu - adc_max + half) / sd), 1e-300))
         const = gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi)
-        body = const - np.log(sd) - 0.5 * (nu + 1) * np.log1p(z * z / nu)
-    logl = np.where(c <= 0.0, lo, np.where(c >= adc_max, hi, body))
+        logl = const - np.log(sd) - 0.5 * (nu + 1) * np.log1p(z * z / nu)
+    # the censored branches only where a reading sits on a rail (rare: most updates skip them)
+    if np.any(c <= 0.0):
+        logl = np.where(c <= 0.0, log_cdf((half - mu) / sd), logl)
+    if np.any(c >= adc_max):
+        logl = np.where(c >= adc_max, log_cdf((mu - adc_max + half) / sd), logl)
     if outlier:
         logl = np.logaddexp(logl + math.log1p(-outlier), math.log(outlier / (adc_max + 1.0)))
     return logl
