@@ -29,12 +29,16 @@ from __future__ import annotations
 import threading
 import time
 import urllib.parse
+from typing import TYPE_CHECKING
 
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException, to_bytes
+from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
 from .device import MockModule
 from .options import OptionError, options_from_query
 from .registry import get_instance
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
 
 MAX_BUFFER_BYTES = 1 << 20  # host-side input buffer; beyond it output is dropped (a host that never reads)
 
@@ -86,14 +90,15 @@ class Serial(SerialBase):
     def open(self) -> None:
         if self.is_open:
             raise SerialException("Port is already open.")
-        if self._port is None:
+        url = self.port
+        if url is None:
             raise SerialException("Port must be configured before it can be used.")
-        device, owned = self._device_for_url(self._port)
+        device, owned = self._device_for_url(url)
         self._reconfigure_port()
         with self._cond:
             self._buf.clear()
             self._disconnected = False
-        self._device, self._owned, self._key = device, owned, self._port
+        self._device, self._owned, self._key = device, owned, url
         self.is_open = True
         device.attach(self._link)
         device.start()
@@ -135,8 +140,9 @@ class Serial(SerialBase):
             raise SerialException(f"mock:// {e}") from None
 
     def _reconfigure_port(self) -> None:
-        if not isinstance(self._baudrate, int) or not 0 < self._baudrate < 2**32:
-            raise ValueError(f"invalid baudrate: {self._baudrate!r}")
+        baud = self.baudrate
+        if not isinstance(baud, int) or not 0 < baud < 2**32:
+            raise ValueError(f"invalid baudrate: {baud!r}")
 
     @property
     def device(self) -> MockModule | None:
@@ -179,7 +185,8 @@ class Serial(SerialBase):
 
     def read(self, size: int = 1) -> bytes:
         self._check()
-        deadline = None if self._timeout is None else time.monotonic() + self._timeout
+        timeout = self.timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
             self._cancel = False
             while len(self._buf) < size and self.is_open and not self._cancel:
@@ -198,9 +205,9 @@ class Serial(SerialBase):
             del self._buf[:size]
         return data
 
-    def write(self, data: bytes) -> int:
+    def write(self, data: Buffer) -> int:
         self._check()
-        data = to_bytes(data)
+        data = bytes(data)
         assert self._device is not None
         self._device.feed(data)
         return len(data)
