@@ -313,6 +313,20 @@ def test_page_connects_and_draws_the_workspace(ui_server, browser):
     # a blank (all-white) canvas has std-dev ~0; the drawn workspace (dark map, white grid, labels) is far above
     assert region.std() > 30.0, f"canvas looks blank: std {region.std():.1f}"
     assert (region < 80).mean() > 0.10, "the dark heat map covers less than 10 % of the view"
+    # issue 16: the panel is docked beside the canvas, not over it, and the whole workspace fits the canvas
+    canvas = page.locator("canvas").first.bounding_box()
+    panel = page.get_by_text("Connected", exact=True).first.bounding_box()
+    assert canvas["x"] + canvas["width"] <= panel["x"], (canvas, panel)
+    from PIL import Image
+
+    im = np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+    right = int(canvas["x"] + canvas["width"])
+    dark = (im[100:700, :right] < 120).any(axis=0)  # columns where the map (dark) is drawn
+    assert dark.any() and np.flatnonzero(dark).max() < right - 20, "the workspace reaches the canvas' right edge"
+    # Pause, Resume and Abort wait for a job
+    page.get_by_role("tab", name="Calibration").click()
+    for name in ("Pause", "Resume", "Abort"):
+        assert page.get_by_role("button", name=name, exact=True).is_disabled(), name
     page.close()
 
 

@@ -169,3 +169,135 @@ def test_report_legends_cover_no_tick_label_title_or_data(tmp_path, raster):
                 assert lb.y0 >= ax.get_window_extent(r).y1 - 1, ax.get_title()
     finally:
         plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------- the dashboard
+@pytest.fixture
+def dash():
+    """A Dashboard on a real (in-process, no browser) viser server, with its Session."""
+    import contextlib
+    import io
+
+    import viser
+
+    from seres_hil.ui.dashboard import Dashboard
+    from seres_hil.ui.session import Session
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    s = Session(auto_prompts=True)
+    d = Dashboard(server, s)
+    yield d
+    d.stop()
+    s.close()
+    with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
+
+
+@pytest.fixture
+def slow_url():
+    """A registered in-process bench mock at real servo speed: a sweep takes seconds."""
+    import os
+
+    from seres_hil.ui.mockpanel import _registry, build_mock
+
+    dev = build_mock("bench", (10.0, 5.0), seed=2, time_scale=1.0)
+    register, unregister, _ = _registry()
+    name = f"test-frictions-{os.getpid()}"
+    yield register(name, dev)
+    unregister(name)
+    dev.stop()
+
+
+def _wait(cond, timeout: float = 10.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def _enabled(d) -> dict[str, bool]:
+    d.refresh(force=True)
+    return {n: not getattr(d, f"{n}_btn").disabled for n in ("pause", "resume", "abort", "trial_abort")}
+
+
+def test_pause_resume_abort_are_enabled_only_when_they_can_act(dash, slow_url):
+    s = dash.session
+    assert _enabled(dash) == {"pause": False, "resume": False, "abort": False, "trial_abort": False}
+    assert s.run_sync(lambda: s.connect(slow_url)).endswith("connected")
+    assert _enabled(dash) == {"pause": False, "resume": False, "abort": False, "trial_abort": False}
+    assert s.calibrate(["yaw"], samples=2) is None
+    assert _wait(lambda: len(s.cal_points["yaw"]) >= 2)
+    assert _enabled(dash) == {"pause": True, "resume": False, "abort": True, "trial_abort": True}
+    s.pause()
+    assert _enabled(dash) == {"pause": False, "resume": True, "abort": True, "trial_abort": True}
+    s.resume()
+    assert _enabled(dash)["pause"] and not _enabled(dash)["resume"]
+    s.abort()
+    assert s.wait(10)
+    assert _enabled(dash) == {"pause": False, "resume": False, "abort": False, "trial_abort": False}
+
+
+def test_calibration_progress_counts_the_whole_job_and_the_step_is_the_clis(dash):
+    from seres_hil.sweep import build_parser
+    from seres_hil.ui.dashboard import DEFAULT_STEP_DEG
+
+    assert dash.step_num.value == DEFAULT_STEP_DEG == build_parser().parse_args(["--out", "x"]).step == 1.0
+    s = dash.session
+    seen: list[tuple[int, int]] = []
+    s.on(lambda ev, d: seen.append(s.progress) if ev == "record" and s.progress else None)
+    s.run_sync(lambda: s.connect("mock://?preset=bench&seed=1&time_scale=0"))
+    assert s.run_sync(lambda: s.calibrate(["yaw", "pitch"], step_deg=10.0, samples=2)) == \
+        "calibrate yaw+pitch: complete"
+    assert {t for _, t in seen} == {22}  # one job of 11 + 11 points, not 11 twice
+    done = [d for d, _ in seen]
+    assert done == sorted(done) and done[-1] == 22 and 12 in done
+
+
+def test_status_texts_read_well(dash):
+    from seres_hil.ui.dashboard import last_job_text, status_text
+
+    assert last_job_text("trial: trial complete") == "trial complete"
+    assert last_job_text("connect: connected") == "connected"
+    assert last_job_text("calibrate yaw+pitch: complete") == "calibrate yaw+pitch, complete"
+    idle = {"busy": False, "connected": True, "port": "mock://x", "last_status": "connect: connected"}
+    assert status_text(idle) == "**Idle** · connected to `mock://x` · last job: connected"
+    run = {"busy": True, "connected": False, "port": None, "job": "calibrate yaw", "progress": (40, 101),
+           "eta_s": 12.3, "paused": False, "prompt": None, "elapsed_s": 4.0}
+    assert status_text(run) == "**Running: calibrate yaw** — 40/101, about 12 s left · 4 s · not connected"
+    dash.refresh(force=True)
+    cap = dash.belief_seq_html.content
+    assert "Heat map: none yet (no trial)" in cap and "#" not in cap.split("Heat map:")[1].split("<")[0]
+    assert "seres-colorbar" not in cap  # no map, no colour bar
+    dash.show_colors(np.zeros((576, 3), np.uint8), "bayes-ring after reading 1/4")
+    cap = dash.belief_seq_html.content
+    assert "Heat map: bayes-ring after reading 1/4 (log scale, 3 decades)" in cap
+    assert 'id="seres-colorbar"' in cap and "≤ 10⁻³ × max" in cap and "rgb(253, 231, 37)" in cap
+
+
+def test_live_plots_have_axis_labels_and_a_legend_without_values(dash):
+    for axis, plot in dash.plots.items():
+        labels = [a.get("label") for a in plot.axes]
+        assert labels == [f"{axis} offset (°)", "brightness (ADC counts)"]
+        assert plot.legend == {"show": True, "live": False}  # labels only: no "offset °: --" values
+
+
+def test_workspace_ticks_every_10_degrees_on_the_flat_map(dash):
+    from seres_hil.ui.dashboard import tick_degrees
+
+    sc = dash.server.scene
+    assert tick_degrees("sphere") == [-40, -20, 0, 20, 40]  # not at the ±50° corners, where labels crowded
+    assert sc.get_handle_by_name("/workspace/labels/yaw-50") is None
+    dash.view = "flat"
+    dash._draw_static()
+    assert tick_degrees("flat") == list(range(-50, 51, 10))
+    for d in tick_degrees("flat"):
+        assert sc.get_handle_by_name(f"/workspace/labels/yaw{d}") is not None
+        assert sc.get_handle_by_name(f"/workspace/labels/pitch{d}") is not None
+    dash.view = "sphere"
+    dash._draw_static()
+    assert sc.get_handle_by_name("/workspace/labels/yaw-50") is None  # the switch back drops the extra ticks

@@ -43,11 +43,50 @@ PLOT_PERIOD_S = 0.2  # at most 5 plot pushes per second
 STATUS_PERIOD_S = 0.1
 COUNTERS_PERIOD_S = 0.5
 MOCK_URL_HINT = "mock://?preset=bench&source=17,17&seed=1&time_scale=0"
+# the camera looks at the section's middle (labels included: a little west and below (0°, 0°))
+CAMERA_LOOK_AT = (0.8, -0.04, -0.04)
+CAMERA_POSITION = {"sphere": (3.6, -0.04, 0.3), "flat": (3.6, -0.04, -0.04)}
+DEFAULT_STEP_DEG = 1.0  # the calibration sweeps' step, as seres-hil sweep's --step
 LINE_TH = {"degree": 1.6, "cell": 0.8, "ellipse": 2.4, "ray": 2.0}  # screen pixels
 
 
 def _fmt_deg(v: Any) -> str:
     return "—" if v is None else f"({v[0]:+.1f}°, {v[1]:+.1f}°)"
+
+
+def tick_degrees(view: str) -> list[int]:
+    """Where the workspace view labels its axes, degrees: every 10° on the flat map, every 20° on the sphere
+    (whose labels crowd toward its edges)."""
+    return list(range(-50, 51, 10)) if view == "flat" else [-40, -20, 0, 20, 40]
+
+
+def last_job_text(last_status: str) -> str:
+    """``Session.last_status`` (``"JOB: OUTCOME"``) as a phrase: ``"trial: trial complete"`` -> ``"trial
+    complete"``, ``"connect: connected"`` -> ``"connected"``, ``"calibrate yaw: complete"`` -> ``"calibrate
+    yaw, complete"``."""
+    job, sep, outcome = last_status.partition(": ")
+    if not sep:
+        return last_status
+    if outcome.split(" ", 1)[0][:5] == job.split(" ", 1)[0][:5]:  # the outcome names the job already
+        return outcome
+    return f"{job}, {outcome}"
+
+
+def status_text(st: dict) -> str:
+    """The status line (markdown) of a ``Session.run_state()``."""
+    conn = f"connected to `{st['port']}`" if st["connected"] else "not connected"
+    if st["busy"]:
+        prog = ""
+        if st["progress"]:
+            d, n = st["progress"]
+            prog = f" — {d}/{n}"
+            if st["eta_s"] is not None and d < n:
+                prog += f", about {st['eta_s']:.0f} s left"
+        paused = " (paused)" if st["paused"] else ""
+        prompt = " — **waiting for the operator**" if st["prompt"] else ""
+        return f"**Running: {st['job']}**{paused}{prog} · {st['elapsed_s']:.0f} s{prompt} · {conn}"
+    last = f" · last job: {last_job_text(st['last_status'])}" if st["last_status"] else ""
+    return f"**Idle** · {conn}{last}"
 
 
 class Dashboard:
@@ -88,8 +127,8 @@ class Dashboard:
         sc.add_light_ambient("/light", intensity=math.pi)
         sc.set_up_direction("+z")
         cam = self.server.initial_camera
-        cam.position = (3.4, 0.3, 0.35)  # off-centre: the control panel covers the right of the page
-        cam.look_at = (0.8, 0.3, 0.0)
+        cam.position = CAMERA_POSITION["sphere"]  # the panel is beside the canvas (fixed layout), not over it
+        cam.look_at = CAMERA_LOOK_AT
         cam.up = (0.0, 0.0, 1.0)
         cam.fov = math.radians(40.0)
         for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial",
@@ -136,17 +175,31 @@ class Dashboard:
         deg_lines = geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=5.0 if v == "sphere" else 100.0)
         sc.add_line_segments("/workspace/degree/lines", deg_lines, (250, 250, 250), thickness=LINE_TH["degree"],
                              thickness_units="screen")
-        # few labels: each costs start-up time in the browser (text rendering)
-        ticks = ((-50, "−50°", "−50°"), (0, "0°  yaw θ, east →", "pitch φ, up ↑  0°"), (50, "+50°", "+50°"))
-        for d, yname, pname in ticks:
-            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, lo - 4.0, v, 0.01)),
-                         anchor="top-center" if d else "top-left")
+        # few labels: each costs start-up time in the browser (text rendering). The ticks stop short of the
+        # ±50° corners, where the sphere's perspective would stack the yaw, pitch and cell labels
+        ticks = tick_degrees(v)
+        for d in range(-50, 51, 10):  # a projection switch changes the set
+            if d not in ticks:
+                sc.remove_by_name(f"/workspace/labels/yaw{d}")
+                sc.remove_by_name(f"/workspace/labels/pitch{d}")
+        for d in ticks:
+            yname = "0°" if d == 0 else f"{d:+d}°".replace("-", "−")
+            pname = "pitch φ, up ↑  0°" if d == 0 else f"{d:+d}°".replace("-", "−")
+            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, lo - 3.0, v, 0.01)),
+                         anchor="top-center")
             sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(lo - 2.0, d, v, 0.01)),
                          anchor="center-right")
-        sc.add_label("/workspace/labels/c00", "(0,0)", position=tuple(geo.project(lo - 3.0, lo - 3.0, v, 0.01)),
+        # the yaw axis' name: below the ticks on the flat map; on the sphere, whose bottom edge is foreshortened,
+        # beside the last tick
+        at = (0.0, lo - 8.0, "top-center") if v == "flat" else (hi + 5.0, lo - 2.0, "top-left")
+        sc.add_label("/workspace/labels/yaw_title", "yaw θ, east →", position=tuple(geo.project(at[0], at[1], v, 0.01)),
+                     anchor=at[2])
+        # the corner cells' indices, inside their cells (outside, they met the corner ticks)
+        c0 = tuple(geo.project(*g.cell_to_deg(0, 0), v, 0.012))
+        c1 = tuple(geo.project(*g.cell_to_deg(g.n_yaw - 1, g.n_pitch - 1), v, 0.012))
+        sc.add_label("/workspace/labels/c00", "cell (0,0)", position=c0, anchor="bottom-left")
+        sc.add_label("/workspace/labels/c2323", f"cell ({g.n_yaw - 1},{g.n_pitch - 1})", position=c1,
                      anchor="top-right")
-        sc.add_label("/workspace/labels/c2323", f"({g.n_yaw - 1},{g.n_pitch - 1})",
-                     position=tuple(geo.project(hi + 1.0, hi + 1.0, v, 0.01)), anchor="bottom-left")
         if v == "sphere":
             sc.add_icosphere("/workspace/detector", radius=0.035, color=(40, 40, 40), position=(0.0, 0.0, 0.0))
         else:
@@ -205,7 +258,7 @@ class Dashboard:
                 if self.map_method == RASTER_MAP:
                     self._show_raster()
                 else:
-                    self._show_map(None, "no trial yet")
+                    self._show_map(None, "none yet (no trial)")
                 return
             rep = np.array(tr.reported, float)
             self._points("/trial/samples/points", rep, (255, 255, 255), 0.03, 0.03)
@@ -276,7 +329,7 @@ class Dashboard:
         """The last raster sweep's mean counts per cell (scaled to the brightest cell; log scale as chosen)."""
         recs = list(self.session.cal_points.get("raster", ()))
         if not recs:
-            self._show_map(None, "no raster sweep yet")
+            self._show_map(None, "none yet (no raster sweep)")
             return
         g = self.grid
         img = np.full(g.shape, np.nan)
@@ -287,7 +340,9 @@ class Dashboard:
         vals = np.where(np.isfinite(img), img, 0.0)
         disp = geo.belief_display(vals, True, self.map_scale) if top > 0 else np.zeros(g.shape)
         colors = geo.colormap(np.where(np.isfinite(img), disp, np.nan)).reshape(-1, 3)
-        self.show_colors(colors, f"raster: {len(recs)} cells, brightest {top:.0f} counts")
+        lo = f"≤ {top / 1000:.2g}" if self.map_scale == "log" else "0"
+        self.show_colors(colors, f"raster: {len(recs)} cells, brightest {top:.0f} counts",
+                         bar=(lo, f"{top:.0f} counts"), empty=not top > 0)
 
     def _show_map(self, belief: np.ndarray | None, label: str, normalized: bool = True) -> None:
         if self.map_method == ADAPTIVE_MAP:  # the Locate tab's belief instead of a trial method's
@@ -296,11 +351,13 @@ class Dashboard:
             colors = np.tile(np.array(EMPTY_TILE, np.uint8), (self.grid.n_cells, 1))
         else:
             colors = geo.colormap(geo.belief_display(belief, normalized, self.map_scale)).reshape(-1, 3)
-        self.show_colors(colors, label)
+        self.show_colors(colors, label, empty=belief is None)
 
-    def show_colors(self, colors: np.ndarray, label: str) -> int:
+    def show_colors(self, colors: np.ndarray, label: str, bar: tuple[str, str] | None = None,
+                    empty: bool = False) -> int:
         """Push one heat-map update (``colors`` (n_cells, 3) uint8, ``[i_yaw, i_pitch]`` row-major) and its
-        sequence number. Returns the sequence number.
+        sequence number. Returns the sequence number. ``bar``: the colour bar's end labels (default: those
+        of the chosen method and scale); ``empty``: no map (no colour bar).
 
         Every update goes at once to the flat map in the panel (an image: cheap for any browser) with its
         sequence number, in one message window. The 3D workspace is redrawn at most ``MAX_3D_MAPS_PER_S``
@@ -313,7 +370,9 @@ class Dashboard:
             self._cell_colors = colors
         with self.server.atomic():
             self.flat_map.image = self._flat_image(colors)
-            self.belief_seq_html.content = self._seq_html(seq, label)
+            ends = None if empty else (bar or self._bar_ends())
+            scale = "log scale, 3 decades" if self.map_scale == "log" else "linear scale"
+            self.belief_seq_html.content = self._seq_html(seq, label, ends, scale)
         self._push_3d()
         return seq
 
@@ -342,21 +401,41 @@ class Dashboard:
             self._pending_3d = None
         self._push_3d()
 
+    def _bar_ends(self) -> tuple[str, str]:
+        """The colour bar's end labels for the map shown now (its method and scale)."""
+        log = self.map_scale == "log"
+        if self.map_method == "elfes":  # P(cell) as it is
+            return ("P ≤ 0.001" if log else "P = 0", "P = 1")
+        return ("≤ 10⁻³ × max" if log else "0", "max")
+
     @staticmethod
-    def _seq_html(seq: int, label: str) -> str:
-        return (f'<div style="font-size:0.8em;color:#555">Heat map: {html.escape(label)} '
-                f'<span id="seres-belief-seq" data-seq="{seq}">#{seq}</span></div>')
+    def _seq_html(seq: int, label: str, ends: tuple[str, str] | None = None, scale: str = "") -> str:
+        """The heat map's caption and colour bar (none for an empty map); the update count is in
+        ``#seres-belief-seq``'s ``data-seq`` (for tests and bench/ui.py), not in the text."""
+        more = f" ({html.escape(scale)})" if ends and scale else ""
+        box = "box-sizing:border-box;width:100%;padding:0 0.75em;"
+        cap = (f'<div style="{box}font-size:0.8em;color:#555">Heat map: {html.escape(label)}{more}'
+               f'<span id="seres-belief-seq" data-seq="{seq}"></span></div>')
+        if not ends:
+            return cap
+        stops = ", ".join(f"rgb{tuple(int(v) for v in c)}" for c in geo.colormap(np.linspace(0.0, 1.0, 9)))
+        return cap + (f'<div id="seres-colorbar" style="{box}display:flex;align-items:center;gap:6px;'
+                      f'font-size:0.72em;color:#555"><span>{html.escape(ends[0])}</span><div style="flex:1;height:10px;'
+                      f'border:1px solid #999;background:linear-gradient(to right, {stops})"></div>'
+                      f'<span>{html.escape(ends[1])}</span></div>')
 
     # ==================================================================================== GUI
     def _setup_gui(self, port_hint: str | None, model_path: str, title: str) -> None:
         gui = self.server.gui
         gui.configure_theme(dark_mode=False, show_logo=False, show_share_button=False)
+        # docked: the panel takes its own column beside the canvas, so no part of the workspace hides behind it
+        gui.main_panel.dock_right()
         gui.main_panel.set_width(400)
         self.status_md = gui.add_markdown("**Idle.** Connect to a module to begin.")
-        self.belief_seq_html = gui.add_html(self._seq_html(0, "no map yet"))
         g = self.grid
         self.flat_map = gui.add_image(self._flat_image(np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))),
                                       label="flat map", format="png")
+        self.belief_seq_html = gui.add_html(self._seq_html(0, "none yet"))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Connection", viser.Icon.PLUG):
             self._gui_connection(port_hint)
@@ -415,15 +494,21 @@ class Dashboard:
         gui = self.server.gui
         self.sweep_dd = gui.add_dropdown("Sweep", ("yaw + pitch", "yaw", "pitch", "raster", "yaw + pitch + raster"),
                                          initial_value="yaw + pitch")
-        self.step_num = gui.add_number("Step (°)", 2.0, min=0.25, max=10.0, step=0.25)
+        self.step_num = gui.add_number("Step (°)", DEFAULT_STEP_DEG, min=0.25, max=10.0, step=0.25,
+                                       hint="as seres-hil sweep's --step (default 1°)")
         self.cal_samples = gui.add_number("Samples per point", 8, min=1, max=24, step=1)
         start = gui.add_button("Start sweep", icon=viser.Icon.PLAYER_PLAY, color="green")
-        bg = gui.add_button_group("Run", ("Pause", "Resume", "Abort"))
+        # three buttons (a button group has one enabled state): each enabled only when it can act
+        self.pause_btn = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE, disabled=True,
+                                        hint="hold a running sweep between points")
+        self.resume_btn = gui.add_button("Resume", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+        self.abort_btn = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True,
+                                        hint="stop the running job and park the servos")
         self.progress = gui.add_progress_bar(0.0, animated=False)
         self.progress_md = gui.add_markdown("No sweep yet.")
         x0 = np.array([-50.0, 50.0])
         series = (
-            viser.uplot.Series(label="offset °"),
+            viser.uplot.Series(label="offset (°)"),
             viser.uplot.Series(label="measured", stroke="#1f77b4", width=0,
                                points={"show": True, "size": 5, "fill": "#1f77b4"}),
             viser.uplot.Series(label="model", stroke="#d62728", width=2, points={"show": False}),
@@ -431,8 +516,11 @@ class Dashboard:
         scales = {"x": {"time": False, "auto": False, "range": (-50.0, 50.0)}, "y": {"auto": True}}
         self.plots = {}
         for axis in ("yaw", "pitch"):
-            self.plots[axis] = gui.add_uplot((x0, np.zeros(2), np.zeros(2)), series, scales=scales,
-                                             title=f"{axis} sweep: counts vs {axis} offset (°)", aspect=1.6)
+            axes = (viser.uplot.Axis(label=f"{axis} offset (°)", labelSize=18),
+                    viser.uplot.Axis(label="brightness (ADC counts)", labelSize=18, size=48))
+            self.plots[axis] = gui.add_uplot((x0, np.zeros(2), np.zeros(2)), series, scales=scales, axes=axes,
+                                             legend={"show": True, "live": False}, title=f"{axis} sweep",
+                                             aspect=1.4)
         self.fit_md = gui.add_markdown("No fit yet.")
         self.model_text = gui.add_text("Model file", initial_value=model_path)
         fit_bg = gui.add_button_group("Model", ("Fit now", "Save model", "Load model"))
@@ -444,9 +532,17 @@ class Dashboard:
             self._tell(e, self.session.calibrate(axes, float(self.step_num.value), int(self.cal_samples.value),
                                                  client=e.client_id))
 
-        @bg.on_click
-        def _(e: viser.GuiEvent) -> None:
-            {"Pause": self.session.pause, "Resume": self.session.resume, "Abort": self.session.abort}[bg.value]()
+        @self.pause_btn.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.session.pause()
+
+        @self.resume_btn.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.session.resume()
+
+        @self.abort_btn.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.session.abort()
 
         @fit_bg.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -470,7 +566,8 @@ class Dashboard:
         self.truth_md = gui.add_markdown("")
         run = gui.add_button("Run trial", icon=viser.Icon.PLAYER_PLAY, color="green")
         step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
-        abort = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red")
+        abort = self.trial_abort_btn = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red",
+                                                      disabled=True)
         self.trial_md = gui.add_markdown("No trial yet.")
         self.results_html = gui.add_html(self._results_html([]))
 
@@ -546,11 +643,11 @@ class Dashboard:
             with self._lock:
                 self.view = "sphere" if proj.value.startswith("spher") else "flat"
             self._draw_static()
-            z = 0.35 if self.view == "sphere" else 0.0  # the flat map is seen head-on
-            self.server.initial_camera.position = (3.4, 0.3, z)
+            pos = CAMERA_POSITION[self.view]  # the flat map is seen head-on
+            self.server.initial_camera.position = pos
             for c in self.server.get_clients().values():
-                c.camera.position = (3.4, 0.3, z)
-                c.camera.look_at = (0.8, 0.3, 0.0)
+                c.camera.position = pos
+                c.camera.look_at = CAMERA_LOOK_AT
 
         @heat.on_update
         def _(_e: viser.GuiEvent) -> None:
@@ -683,33 +780,28 @@ class Dashboard:
 
     def _render_status(self) -> None:
         st = self.session.run_state()
-        conn = f"`{st['port']}`" if st["connected"] else "not connected"
-        if st["busy"]:
-            prog = ""
-            if st["progress"]:
-                d, n = st["progress"]
-                prog = f" — {d}/{n}"
-                if st["eta_s"] is not None and d < n:
-                    prog += f", ETA {st['eta_s']:.1f} s"
-            paused = " (paused)" if st["paused"] else ""
-            prompt = " — **waiting for the operator**" if st["prompt"] else ""
-            text = f"**Running: {st['job']}**{paused}{prog} · {st['elapsed_s']:.0f} s{prompt} · {conn}"
-        else:
-            last = f" · last: {st['last_status']}" if st["last_status"] else ""
-            text = f"**Idle** · {conn}{last}"
-        if self.extra_status:
-            text += f"  \n{self.extra_status}"
-        self.status_md.content = text
-        # calibration progress bar (only the sweep's own progress)
+        self.status_md.content = status_text(st) + (f"  \n{self.extra_status}" if self.extra_status else "")
+        self._set_enabled(st)
+        # the calibration progress bar: the whole job (every sweep in it), not one axis
         if st["busy"] and st["job"].startswith("calibrate") and st["progress"]:
             d, n = st["progress"]
             self.progress.value = min(100.0, 100.0 * d / max(n, 1))
-            eta = f", ETA {st['eta_s']:.1f} s" if st["eta_s"] is not None else ""
-            self.progress_md.content = f"{self.session.cal_axis or ''} sweep: {d}/{n} points{eta}"
+            eta = f", about {st['eta_s']:.0f} s left" if st["eta_s"] is not None and d < n else ""
+            axis = self.session.cal_axis
+            now = f" ({axis} sweep)" if axis else (" (fitting)" if d >= n else "")
+            self.progress_md.content = f"{st['job']}: {d}/{n} points{now}{eta}"
         elif not st["busy"] and st["last_status"].startswith("calibrate"):
             self.progress_md.content = st["last_status"]
             if st["last_status"].endswith("complete"):
                 self.progress.value = 100.0
+
+    def _set_enabled(self, st: dict) -> None:
+        """Pause only while a sweep runs unpaused, Resume only while paused, Abort only while a job runs."""
+        want = ((self.pause_btn, st["can_pause"] and not st["paused"]), (self.resume_btn, st["can_pause"] and st["paused"]),
+                (self.abort_btn, st["busy"]), (self.trial_abort_btn, st["busy"]))
+        for btn, on in want:
+            if btn.disabled == on:  # assigned only on a change: every assignment is a message to each browser
+                btn.disabled = not on
 
     def _render_identity(self) -> None:
         ident = self.session.identity

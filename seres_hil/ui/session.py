@@ -183,6 +183,9 @@ class Session:
         # calibration
         self.cal_points: dict[str, list[dict]] = {"yaw": [], "pitch": [], "raster": []}
         self.cal_axis: str | None = None  # axis of the sweep running now
+        self._job_points: tuple[int, int] = (0, 0)  # (points of earlier sweeps in this job, the job's points)
+        self._job_est = 0.0  # the job's expected duration, s
+        self._sweep_t0, self._sweep_base, self._sweep_total, self._sweep_est = 0.0, 0, 0, 0.0
         self.calibration: Any = None  # calibration.CalibrationResult of the last fit
         self.model: Any = None
         self.model_source: str = ""
@@ -216,6 +219,7 @@ class Session:
             return {"job": self.job if self.busy else "idle", "busy": self.busy, "client": self.job_client,
                     "elapsed_s": time.monotonic() - self.job_started if self.busy else 0.0,
                     "progress": self.progress, "eta_s": self.eta_s, "paused": self._paused,
+                    "can_pause": self.busy and self._runner is not None,
                     "last_status": self.last_status, "port": self.port, "connected": self.module is not None,
                     "prompt": self.prompt_text}
 
@@ -252,6 +256,7 @@ class Session:
             status = "error"
             traceback.print_exc()
             self.message(f"{name}: internal error: {type(e).__name__}: {e}", "error")
+        self._job_points = (0, 0)
         if status in ("aborted", "error"):
             if self.trial is not None and not self.trial.done:
                 self.trial.abandoned = True
@@ -417,9 +422,11 @@ class Session:
         self.emit("pose", yaw=self.pose[0], pitch=self.pose[1])
 
     # -- calibration --------------------------------------------------------------------------------------------
-    def calibrate(self, axes: list[str], step_deg: float = 2.0, samples: int = 8, settle_ms: int = 20,
+    def calibrate(self, axes: list[str], step_deg: float = 1.0, samples: int = 8, settle_ms: int = 20,
                   fit: bool = True, client: Any = None) -> str | None:
-        """Sweep each axis in ``axes`` (``yaw``, ``pitch``, ``raster``) past the beacon at (0°, 0°), then fit."""
+        """Sweep each axis in ``axes`` (``yaw``, ``pitch``, ``raster``) past the beacon at (0°, 0°), then fit.
+
+        The progress (``run_state()["progress"]``) counts the points of the whole job, every sweep in it."""
         if self.module is None:
             return "Not connected: connect to a module first."
         try:
@@ -432,9 +439,13 @@ class Session:
             self.operator_prompt("Place the beacon at 0°, 0° (straight ahead of the detector) at 30 cm, "
                                  "then press Continue.", {"beacon": (0.0, 0.0), "distance_cm": 30.0})
             status = "complete"
+            self._job_points = (0, sum(p.n_points for p in plans))
+            speed = max(self._need_module().speed_cdeg_s, 1) / 100.0
+            self._job_est = sum(p.estimate_s(speed) for p in plans)
             for plan in plans:
                 self.check_abort()
                 status = self._run_sweep(plan)
+                self._job_points = (self._job_points[0] + plan.n_points, self._job_points[1])
                 if status != "complete":
                     return f"sweep {plan.axis} {status}"
             if fit and self.cal_points["yaw"] and self.cal_points["pitch"]:
@@ -461,8 +472,12 @@ class Session:
             self._runner = runner
         t0 = time.monotonic()
         est = plan.estimate_s(max(mod.speed_cdeg_s, 1) / 100.0)
-        self._sweep_t0, self._sweep_total, self._sweep_est = t0, plan.n_points, est
-        self._set_progress(0, plan.n_points, est)
+        base, total = self._job_points if self._job_points[1] else (0, plan.n_points)
+        if base == 0:
+            self._sweep_t0 = t0  # the job's first sweep: the rate (for the ETA) is over the whole job
+        self._sweep_base, self._sweep_total = base, total
+        self._sweep_est = self._job_est if self._job_points[1] else est
+        self._set_progress(base, total, self._sweep_est if base == 0 else self.eta_s)
         try:
             status = runner.run()
         finally:
@@ -480,7 +495,7 @@ class Session:
         if kind == "point":
             axis = self.cal_axis or "yaw"
             self.cal_points[axis].append(rec)
-            n = len(self.cal_points[axis])
+            n = self._sweep_base + len(self.cal_points[axis])  # points of the whole job so far
             el = time.monotonic() - self._sweep_t0
             eta = el / n * (self._sweep_total - n) if n else self._sweep_est
             self.progress, self.eta_s = (n, self._sweep_total), eta
