@@ -18,7 +18,7 @@ from seres_hil.limits import load_limits
 from seres_hil.link import Module
 from seres_hil.procedure import Declined, Options, execute, new_procedure_record
 from seres_hil.procedure.cli import main as procedure_main, mock_hand
-from seres_hil.records import read_record, record_path
+from seres_hil.records import read_record, record_path, write_record
 from seres_hil.runs import main as runs_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,6 +240,19 @@ def test_progress_is_plain_lines_off_a_terminal():
     sp({"record": "stop", "status": "complete", "points": 3, "n_points": 3})
     assert buf.getvalue().splitlines() == [buf.getvalue().splitlines()[0], "complete: 3/3 points"]
     assert buf.getvalue().startswith("yaw sweep: 3/3 pt (100%)")
+
+
+def test_resume_without_any_port_is_one_line_and_exit_2(tmp_path: Path, capsys, monkeypatch):
+    """A record that names no port, no --port and no SERES_PORT: refused with one line, record unchanged."""
+    monkeypatch.delenv("SERES_PORT", raising=False)
+    rec = new_procedure_record(tmp_path, load_limits(), Options(raster=False, port=""), "ada", "s1")
+    write_record(rec, tmp_path)
+    path = record_path(tmp_path, rec["id"])
+    before = path.read_bytes()
+    rc = procedure_main(["resume", rec["id"], "--data-dir", str(tmp_path), "--yes"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "no port" in err[0] and "--port" in err[0]
+    assert path.read_bytes() == before
 
 
 def test_a_failed_phase_is_one_line_naming_the_kept_record(tmp_path: Path, capsys):

@@ -176,6 +176,8 @@ def _run(a: argparse.Namespace) -> int:
         ddir = path.parent.parent if not a.data_dir else ddir
         limits = limits or record_limits(rec)
         port = a.port or rec["procedure"]["options"].get("port") or os.environ.get("SERES_PORT")
+        if not port:
+            raise ValueError(f"{rec['id']}: the record names no port: pass --port PATH|URL or set SERES_PORT")
         if a.baud is None:
             a.baud = rec["procedure"]["options"].get("baud")
         print(f"resuming {rec['id']} at {first_unfinished(rec)}", file=sys.stderr)

@@ -46,7 +46,7 @@ def paper_plan_locate(module: Module, model: Any, *, samples: int = 8, grid: Gri
 def pick_localizer() -> tuple[Localizer, str]:
     """``seres_hil.locate.locate_on_module`` once it exists, else the paper's plan with bayes-forward."""
     try:
-        from .. import locate  # type: ignore[attr-defined]
+        from .. import locate
     except ImportError:
         return paper_plan_locate, "paper plan, bayes-forward"
     fn = getattr(locate, "locate_on_module", None)
@@ -313,9 +313,11 @@ def verify(ctx: Context, st: dict) -> None:
         res = ctx.localize(ctx.module, model, samples=ctx.options.trial_samples, grid=grid)
         tc = [int(v) for v in grid.deg_to_cell(*pos)]
         est, pc = res.get("estimate_deg"), res.get("peak_cell")
-        ok = res.get("status") != "not-found" and est is not None and pc is not None  # ambiguous: judged by error
-        err_deg = math.hypot(est[0] - pos[0], est[1] - pos[1]) if ok else None
-        err_cells = int(max(abs(int(pc[0]) - tc[0]), abs(int(pc[1]) - tc[1]))) if ok else None
+        err_deg: float | None = None
+        err_cells: int | None = None
+        if res.get("status") != "not-found" and est is not None and pc is not None:  # ambiguous: judged by error
+            err_deg = math.hypot(est[0] - pos[0], est[1] - pos[1])
+            err_cells = int(max(abs(int(pc[0]) - tc[0]), abs(int(pc[1]) - tc[1])))
         trial = {"k": k + 1, "truth_deg": list(pos), "truth_cell": tc, **res, "error_deg": err_deg,
                  "error_cells": err_cells, "verdict": ctx.limits.trial_verdict(err_cells, err_deg),
                  "seconds": round(time.perf_counter() - t0, 3)}

@@ -19,10 +19,7 @@ NOISE_CHOICES = {"preset": 1.0, "none": 0.0, "half": 0.5, "double": 2.0}
 
 
 def _registry():
-    try:
-        from mock_device import get_instance, register_instance, unregister_instance  # type: ignore[attr-defined]
-    except ImportError:
-        from mock_device.registry import get_instance, register_instance, unregister_instance
+    from mock_device import get_instance, register_instance, unregister_instance
     return register_instance, unregister_instance, get_instance
 
 
