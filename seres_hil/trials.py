@@ -50,7 +50,7 @@ class TrialReadings:
 
     def to_dict(self) -> list[dict]:
         return [{"cmd": [float(c[0]), float(c[1])], "pose": [float(r[0]), float(r[1])], "samples": list(s),
-                 "mean": float(np.mean(s))} for c, r, s in zip(self.commanded, self.reported, self.samples)]
+                 "mean": float(np.mean(s))} for c, r, s in zip(self.commanded, self.reported, self.samples, strict=True)]
 
 
 def paper_plan(grid: Grid) -> list[tuple[float, float]]:
@@ -158,7 +158,7 @@ def summarize(name: str, result: Any, grid: Grid, truth: tuple[float, float] | N
         e = d["estimate_deg"]
         d["error_deg"] = round(math.hypot(e[0] - truth[0], e[1] - truth[1]), 3)
         tc = grid.deg_to_cell(*truth)  # the truth lies in the workspace: clip as the paper does (±50° -> 0, 23)
-        ec = d["peak_cell"] if name in GRID_METHODS else grid.deg_to_cell(*e, clip=False)  # an EIM estimate may leave it
+        ec = d["peak_cell"] if name in GRID_METHODS else grid.deg_to_cell(e[0], e[1], clip=False)  # an EIM estimate may leave it
         d["error_cells"] = int(max(abs(int(ec[0]) - int(tc[0])), abs(int(ec[1]) - int(tc[1]))))
     if truth is not None:
         d["verdict"] = verdict(d["error_cells"])
@@ -183,7 +183,7 @@ def detail(name: str, result: Any) -> dict:
 
 
 def expand_methods(spec: str) -> list[str]:
-    names = []
+    names: list[str] = []
     for part in spec.split(","):
         part = part.strip()
         if part == "all":
@@ -269,8 +269,8 @@ def _trial(a: argparse.Namespace) -> int:
     log = Path(a.log) if a.log else None
     if log is not None and (log.is_dir() or not log.parent.is_dir()):  # refuse before moving, not after
         raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))
-    appending = bool(log and log.exists() and log.stat().st_size)
-    if appending:
+    appending = log is not None and log.exists() and log.stat().st_size > 0
+    if log is not None and appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
     with Module(a.port, baudrate=baud_of(a), **link_kwargs(a),
                 on_notice=lambda line: print(f"seres-hil trial: {line}", file=sys.stderr)) as mod:
@@ -371,7 +371,7 @@ def tables(trials: list[dict]) -> tuple[list[dict], list[dict]]:
         for m, d in tr["methods"].items():
             if m in EIM_METHODS:
                 ell = tr.get("details", {}).get(m, {})
-                oor = [e[2:] for e, o in zip(ell.get("ellipses", []), ell.get("out_of_range", [])) if o]
+                oor = [e[2:] for e, o in zip(ell.get("ellipses", []), ell.get("out_of_range", []), strict=False) if o]
                 t1.append({"trial": name, "method": m, "actual_deg": tr.get("truth_deg"),
                            "actual_cell": tr.get("truth_cell"), "cluster_deg": d["estimate_deg"],
                            "status": d["status"], "oor_axes": oor[0] if oor else None, "error_deg": d["error_deg"]})
