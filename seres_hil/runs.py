@@ -144,7 +144,7 @@ def compare(rec1: dict, rec2: dict, png: Path) -> dict:
     m1, m2 = _model_of(rec1), _model_of(rec2)
     x = np.linspace(-50, 50, 401)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    for ax, name in zip(axes, ("yaw", "pitch")):
+    for ax, name in zip(axes, ("yaw", "pitch"), strict=True):
         for m, rec, style in ((m1, rec1, "-"), (m2, rec2, "--")):
             y = m.brightness_1d(x, 0 * x) if name == "yaw" else m.brightness_1d(0 * x, x)
             c = m.axis(name)
@@ -159,11 +159,11 @@ def compare(rec1: dict, rec2: dict, png: Path) -> dict:
     ms1 = {m["name"]: m for m in rec1.get("measurements") or []}
     ms2 = {m["name"]: m for m in rec2.get("measurements") or []}
     names = list(dict.fromkeys([*ms1, *ms2]))
-    rows = [{"name": n, "unit": (ms1.get(n) or ms2.get(n))["unit"],
+    rows = [{"name": n, "unit": (ms1[n] if n in ms1 else ms2[n])["unit"],
              "value1": ms1[n]["value"] if n in ms1 else None, "outcome1": ms1[n]["outcome"] if n in ms1 else None,
              "value2": ms2[n]["value"] if n in ms2 else None, "outcome2": ms2[n]["outcome"] if n in ms2 else None}
             for n in names]
-    models = {}
+    models: dict[str, dict[str, Any]] = {}
     for key, m in (("model1", m1), ("model2", m2)):
         models[key] = {ax: {"family": m.axis(ax).family, "params": m.axis(ax).to_dict()["params"]} for ax in ("yaw", "pitch")}
         models[key]["out_of_range_deg"] = list(m.out_of_range_deg)
