@@ -206,7 +206,7 @@ def guided_sweeps(a: argparse.Namespace, run_one: Callable[[argparse.Namespace],
     ask = ask or input
     rc = 0
     try:
-        for d, o in zip(dists, outs):
+        for d, o in zip(dists, outs, strict=True):
             if hand is not None:
                 hand(d)
                 print(f"seres-hil sweep: the mock moved the beacon to {d:g} cm", file=sys.stderr)
@@ -242,7 +242,7 @@ def calibrate_set_on_mock(preset: str, distances: Sequence[float], seed: int, ra
     moving its beacon with ``set_distance``, and fit the set, as `calibrate_distances` does from files."""
     from .calibrate import _group, read_sweep
     from .link import Module
-    from .plans import SweepPlan
+    from .plans import Axis, SweepPlan
     from .runner import RunSetup
     from .session import run_sweep
 
@@ -257,7 +257,8 @@ def calibrate_set_on_mock(preset: str, distances: Sequence[float], seed: int, ra
                 say(f"calibrating at {d:g} cm")
                 setup = RunSetup(distance_cm=float(d))
                 files = []
-                for axis in ["yaw", "pitch"] + (["raster"] if raster else []):
+                axes: list[Axis] = ["yaw", "pitch", "raster"] if raster else ["yaw", "pitch"]
+                for axis in axes:
                     plan = SweepPlan(axis=axis, samples=samples, settle_ms=0,
                                      both_directions=both_directions and axis != "raster")
                     path = Path(tmp) / f"{axis}-{d:g}.jsonl"
