@@ -23,11 +23,15 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .grid import Grid
+
+if TYPE_CHECKING:
+    from calibration import SensorModel
+    from calibration.model_set import SensorModelSet
 
 __all__ = ["ServoSim", "ranged_reader", "evaluate_range", "eim_evidence"]
 
@@ -63,7 +67,7 @@ def ranged_reader(physics: Any, sources: np.ndarray, distances: np.ndarray, samp
         rep, true = servo.move(idx, np.asarray(poses, float))
         dy, dp = detector_frame_offsets(true[:, 0], true[:, 1], sources[idx, 0], sources[idx, 1])
         frac = np.array([float(dataclasses.replace(physics, distance_cm=float(distances[t])).fraction(a, b))
-                         for t, a, b in zip(idx, dy, dp)])
+                         for t, a, b in zip(idx, dy, dp, strict=True)])
         mean = physics.ambient_counts + ADC_MAX * frac
         sig = physics.noise_sigma(mean - physics.ambient_counts)
         x = mean[:, None] + sig[:, None] * rng.standard_normal((len(idx), samples))
@@ -110,7 +114,7 @@ def _adaptive(policy: Any, physics: Any, sources: np.ndarray, distances: np.ndar
     out = score_adaptive(res, sources, Grid())
     out.pop("credible90_coverage")
     if "range_cm" in run.results[0]:
-        r = np.array([x["range_cm"] if o else np.nan for x, o in zip(run.results, ok)], float)
+        r = np.array([x["range_cm"] if o else np.nan for x, o in zip(run.results, ok, strict=True)], float)
         iv = np.array([x["range_interval_cm"] for x in run.results], float)
         out.update(_range_scores(r, distances, iv))
     return out, run
@@ -239,7 +243,7 @@ def evaluate_range_cli(a: Any) -> int:
     if not 0 < lo < hi or not np.isfinite(hi):
         raise ValueError(f"--distance-range {a.distance_range!r}: need 0 < NEAR < FAR cm")
     say = None if a.quiet else (lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True))
-    model = None
+    model: SensorModel | SensorModelSet | None = None
     if a.model:
         from calibration import load_model
         from calibration.model_set import is_model_set
