@@ -413,7 +413,7 @@ class Dashboard:
         """The heat map's caption and colour bar (none for an empty map); the update count is in
         ``#seres-belief-seq``'s ``data-seq`` (for tests and bench/ui.py), not in the text."""
         more = f" ({html.escape(scale)})" if ends and scale else ""
-        box = "box-sizing:border-box;width:100%;padding:0 0.75em;"
+        box = "box-sizing:border-box;width:100%;padding:0 1.5em 0 0.75em;"
         cap = (f'<div style="{box}font-size:0.8em;color:#555">Heat map: {html.escape(label)}{more}'
                f'<span id="seres-belief-seq" data-seq="{seq}"></span></div>')
         if not ends:
