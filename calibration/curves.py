@@ -231,7 +231,7 @@ class AxisCurve:
         return {
             "family": self.family,
             "formula": self.fam.formula,
-            "params": {n: float(v) for n, v in zip(self.fam.param_names, self.params)},
+            "params": {n: float(v) for n, v in zip(self.fam.param_names, self.params, strict=True)},
         }
 
     @classmethod

@@ -27,7 +27,7 @@ def make_set_report(model_set: Any, results: dict[float, Any] | None, path: str 
     K = len(model_set.models)
     for col, name in enumerate(("yaw", "pitch")):
         ax = axes[0, col]
-        for k, (d, m) in enumerate(zip(model_set.distances_cm, model_set.models)):
+        for k, (d, m) in enumerate(zip(model_set.distances_cm, model_set.models, strict=True)):
             c = cmap(k / max(K - 1, 1))
             x = np.linspace(-50, 50, 400)
             ax.plot(x, m.axis(name)(x), color=c, lw=2, label=f"{d:g} cm ({m.axis(name).family})")

@@ -144,7 +144,7 @@ class Catalog:
              kind: str | None = None, limit: int | None = None) -> list[dict[str, Any]]:
         """Catalog rows, newest first, filtered by module id, outcome, start date (ISO prefix) and kind."""
         tail, args = self._filter(module, outcome, since, kind, limit)
-        return [dict(zip(COLUMNS, r)) for r in self._query(f"SELECT {','.join(COLUMNS)} FROM runs{tail}", args)]
+        return [dict(zip(COLUMNS, r, strict=True)) for r in self._query(f"SELECT {','.join(COLUMNS)} FROM runs{tail}", args)]
 
     def lines(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
               kind: str | None = None, limit: int | None = None) -> list[str]:
@@ -157,7 +157,7 @@ class Catalog:
 
     def find(self, ref: str) -> dict[str, Any]:
         """The run whose id is ``ref`` or starts with it (unique prefix). :class:`CatalogError` otherwise."""
-        rows = [dict(zip(COLUMNS, r)) for r in self.db.execute(
+        rows = [dict(zip(COLUMNS, r, strict=True)) for r in self.db.execute(
             f"SELECT {','.join(COLUMNS)} FROM runs WHERE id >= ? AND id < ? LIMIT 3", (ref, ref + "\uffff"))]
         exact = [r for r in rows if r["id"] == ref]
         if exact:

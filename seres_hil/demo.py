@@ -183,7 +183,8 @@ def main(argv: list[str]) -> int:
             return 2
         dash = Dashboard(server, session, port_hint=url)
         panel = MockPanel(server, dash, device, instance, preset=a.preset, seed=seed, time_scale=a.time_scale)
-        panel.noise.value = a.noise
+        # the ignore: viser defines .value's setter apart from its getter, so mypy reads it as read-only
+        panel.noise.value = a.noise  # type: ignore[misc]
         if not a.json:
             print(f"seres-hil demo: dashboard at {url_of(server, a.host)}  (calibrating…)", flush=True)
 
@@ -201,7 +202,7 @@ def main(argv: list[str]) -> int:
         # The demo made the mock and placed its beacon, so it knows the truth and enters it as the operator would.
         truth_deg = (float(source[0]), float(source[1]))
         if dash is not None:
-            dash.truth_text.value = f"{truth_deg[0]:g}, {truth_deg[1]:g}"
+            dash.truth_text.value = f"{truth_deg[0]:g}, {truth_deg[1]:g}"  # type: ignore[misc]  # viser, as above
         t0 = time.perf_counter()
         session.run_sync(lambda: session.start_trial(list(METHOD_NAMES), "paper", min(a.samples, 28),
                                                      f"{truth_deg[0]}, {truth_deg[1]}"))

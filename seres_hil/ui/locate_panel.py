@@ -455,7 +455,7 @@ def _outline(poly: np.ndarray, view: Any, lift: float, step_deg: float = 1.0) ->
         return np.zeros((0, 2, 3))
     ring = np.vstack([poly, poly[:1]])
     pts = [ring[:1]]
-    for a, b in zip(ring[:-1], ring[1:]):
+    for a, b in zip(ring[:-1], ring[1:], strict=True):
         n = max(1, int(np.ceil(np.abs(b - a).max() / step_deg)))
         pts.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
     d = np.vstack(pts)

@@ -80,7 +80,7 @@ class Guard:
         Bound to all addresses: the ``Host`` the browser asked for (any page of this dashboard) — the token
         then stands alone against a page reaching the port under another name.
         """
-        names = set()
+        names: set[str] = set()
         if self.host in WILDCARD_HOSTS:
             names.update(LOOPBACK_NAMES)
             if host_header:
