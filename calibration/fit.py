@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -153,9 +154,9 @@ def fit_curve(
     n = len(x)
     errors: dict[str, float | None] = {}
     try:
-        J = best.jac
+        J = np.asarray(best.jac, dtype=float)  # dense: no jac_sparsity was given
         cov = np.linalg.pinv(J.T @ J) * max(chi2 / max(n - k, 1), 1.0)
-        for name, v in zip(fam.param_names, np.sqrt(np.clip(np.diag(cov), 0, None))):
+        for name, v in zip(fam.param_names, np.sqrt(np.clip(np.diag(cov), 0, None)), strict=True):
             errors[name] = float(v) if np.isfinite(v) else None
     except (np.linalg.LinAlgError, ValueError):  # pragma: no cover - defensive
         errors = {name: None for name in fam.param_names}
