@@ -141,7 +141,7 @@ class SensorModel:
     def has_raster(self) -> bool:
         return self.raster is not None
 
-    def without_raster(self) -> "SensorModel":
+    def without_raster(self) -> SensorModel:
         """The same model with the 1D curves only (to compare, or when a raster is not trusted)."""
         return SensorModel(self.yaw, self.pitch, self.noise, self.floor_counts, None, self.adc_max, self.meta,
                            None, self.pose_sigma_deg)
@@ -155,7 +155,7 @@ class SensorModel:
     def to_dict(self) -> dict:
         """The calibration file's JSON document."""
         axes = {}
-        for name, wid in zip(("yaw", "pitch"), self.out_of_range_deg):
+        for name, wid in zip(("yaw", "pitch"), self.out_of_range_deg, strict=True):
             c = self.axis(name)
             fitmeta = dict(self.meta.get("axes", {}).get(name, {}))
             axes[name] = {
@@ -197,7 +197,7 @@ class SensorModel:
         tmp.replace(path)
 
     @classmethod
-    def from_dict(cls, doc: Any, source: str | Path = "<calibration>") -> "SensorModel":
+    def from_dict(cls, doc: Any, source: str | Path = "<calibration>") -> SensorModel:
         """Rebuild from a calibration document; :class:`CalibrationFileError` naming ``source`` if unusable."""
         if not isinstance(doc, dict):
             raise CalibrationFileError(source, f"not a calibration file: top level is a JSON {type(doc).__name__}, expected an object")
@@ -257,7 +257,7 @@ class SensorModel:
             lines.append(
                 f"module {prov.get('module_id')}  distance {prov.get('distance_cm')} cm  date {prov.get('date')}"
             )
-        for name, wid in zip(("yaw", "pitch"), self.out_of_range_deg):
+        for name, wid in zip(("yaw", "pitch"), self.out_of_range_deg, strict=True):
             c = self.axis(name)
             fit = self.meta.get("axes", {}).get(name, {}).get("fit", {})
             ps = ", ".join(f"{k}={v:.4g}" for k, v in c.to_dict()["params"].items())

@@ -31,8 +31,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -165,7 +166,7 @@ class SensorModelSet:
         within its linear pieces' curvature at the triangle edges, and ~100 times faster."""
         dy, dp = np.broadcast_arrays(np.asarray(dyaw_deg, float), np.asarray(dpitch_deg, float))
         out = []
-        for k, (m, lv, pk) in enumerate(zip(self.models, self._levels, self.peaks_counts)):
+        for k, (m, lv, pk) in enumerate(zip(self.models, self._levels, self.peaks_counts, strict=True)):
             b = np.asarray(m.brightness_1d(dy, dp), float)
             if m.raster is not None:
                 b = np.clip(b + self._raster_table(k)(dy, dp), 0.0, m.adc_max)
@@ -236,7 +237,7 @@ class SensorModelSet:
         tmp.replace(path)
 
     @classmethod
-    def from_dict(cls, doc: Any, source: str | Path = "<calibration set>") -> "SensorModelSet":
+    def from_dict(cls, doc: Any, source: str | Path = "<calibration set>") -> SensorModelSet:
         """Rebuild from a set document; :class:`CalibrationFileError` naming ``source`` if unusable."""
         if not isinstance(doc, dict) or doc.get("kind") != SET_KIND:
             raise CalibrationFileError(source, f"not a calibration set: kind is "
@@ -267,7 +268,7 @@ class SensorModelSet:
         """A few readable lines describing the family."""
         lines = [f"model set: {len(self.models)} distances {', '.join(f'{d:g}' for d in self.distances_cm)} cm; "
                  f"reference {self.distances_cm[self.models.index(self.reference)]:g} cm"]
-        for d, m, pk in zip(self.distances_cm, self.models, self.peaks_counts):
+        for d, m, pk in zip(self.distances_cm, self.models, self.peaks_counts, strict=True):
             lines.append(f"  {d:5.1f} cm: peak {pk:7.1f} counts above floor, HWHM yaw {m.yaw.hwhm_deg:.1f} deg "
                          f"pitch {m.pitch.hwhm_deg:.1f} deg, {'raster' if m.raster is not None else '1D'}")
         lines.append(f"peak vs distance: fitted exponent {self.exponent():.2f} at {REFERENCE_CM:g} cm "
@@ -317,8 +318,8 @@ def fit_pose_sigma(offset_deg: ArrayLike, mean: ArrayLike, sigma_mean: ArrayLike
 
     cf, cb = shift(fw), shift(bw)
     b = abs(cf - cb)
-    key_f = {round(float(v), 4): i for i, v in zip(np.flatnonzero(fw), x[fw])}
-    pairs = [(key_f[round(float(v), 4)], i) for i, v in zip(np.flatnonzero(bw), x[bw]) if round(float(v), 4) in key_f]
+    key_f = {round(float(v), 4): i for i, v in zip(np.flatnonzero(fw), x[fw], strict=True)}
+    pairs = [(key_f[round(float(v), 4)], i) for i, v in zip(np.flatnonzero(bw), x[bw], strict=True) if round(float(v), 4) in key_f]
     slop = 0.0
     if len(pairs) >= 5:
         i_f, i_b = np.array(pairs).T
