@@ -56,6 +56,8 @@ class ResponseMap:
             raise ValueError(f"raster map needs at least 3 distinct poses, got {len(self.dyaw)}")
         gy, gp = raster_coords(self.dyaw, self.dpitch)  # where the raster's poses form a grid
         self._grid = _as_grid(gy, gp, self.residual)
+        self._interp: RegularGridInterpolator | LinearNDInterpolator
+        self._tri: Delaunay | None
         if self._grid is not None:
             ay, ap, g = self._grid
             self._interp = RegularGridInterpolator((ay, ap), g, method="linear", bounds_error=False, fill_value=np.nan)
@@ -81,6 +83,7 @@ class ResponseMap:
         if self._grid is not None:
             ay, ap, _ = self._grid
             return (dy >= ay[0]) & (dy <= ay[-1]) & (dp >= ap[0]) & (dp <= ap[-1])
+        assert self._tri is not None  # triangulated whenever the poses are not a grid
         return (self._tri.find_simplex(np.stack([dy.ravel(), dp.ravel()], axis=1)) >= 0).reshape(dy.shape)
 
     def __call__(self, dyaw: np.ndarray | float, dpitch: np.ndarray | float) -> np.ndarray:
@@ -131,7 +134,7 @@ def checkerboard_errors(dyaw: np.ndarray, dpitch: np.ndarray, residual: np.ndarr
     out = np.full(len(xy), np.nan)
     if len(xy) < 8:
         return out
-    d, _ = cKDTree(xy).query(xy, k=2)
+    d = np.asarray(cKDTree(xy).query(xy, k=2)[0])  # (N, 2): each point itself, then its nearest neighbour
     step = float(np.median(d[:, 1]))
     if not step > 0:
         return out
@@ -168,7 +171,8 @@ def _as_grid(dy: np.ndarray, dp: np.ndarray, values: np.ndarray) -> tuple[np.nda
     """If the points fill a rectangular grid exactly once per node, return (yaw axis, pitch axis, grid)."""
     if len(dy) < 4:
         return None
-    d, _ = cKDTree(np.stack([dy, dp], axis=1)).query(np.stack([dy, dp], axis=1), k=2)
+    pts = np.stack([dy, dp], axis=1)
+    d = np.asarray(cKDTree(pts).query(pts, k=2)[0])  # (N, 2): each point itself, then its nearest neighbour
     step = float(np.median(d[:, 1]))
     if not step > 0:
         return None
