@@ -38,9 +38,10 @@ import threading
 import time
 import traceback
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -205,7 +206,7 @@ class MockModule:
         self.preset = preset
         self.module_id = int(module_id)
         self._physics = physics or from_preset(preset, source, distance_cm, response_table, extra_sources)
-        self.seed = int(np.random.SeedSequence().entropy % 2**32) if seed is None else int(seed)
+        self.seed = int(np.random.SeedSequence().generate_state(1)[0]) if seed is None else int(seed)  # 32 bits
         self._path = None if path is None else parse_path(path, self.seed)
         adc_ss, servo_ss, fault_ss = np.random.SeedSequence(self.seed).spawn(3)
         self._adc_rng = np.random.default_rng(adc_ss)
@@ -239,11 +240,12 @@ class MockModule:
         self._cache: _Cached | None = None
         self._executing: Message | None = None  # the request being executed (for the duplicate cache)
         self._sweep: _SweepState | None = None
-        self._last_sweep: tuple[int, Sweep] | None = None  # (seq, request) of the last SWEEP started
+        self._last_sweep: tuple[int, Message] | None = None  # (seq, request) of the last SWEEP or LOCATE started
         self._hello_pending = False
         self.bytes_lost = 0  # output bytes written while no link was attached
         self.watchdog_resets = 0  # internal errors (the firmware thread rebooted instead of dying)
-        self._handlers: dict[int, Callable[[int, Message], None]] = {
+        # by message TYPE; each handler takes (seq, its own message class), hence Any for the message
+        self._handlers: dict[int, Callable[[int, Any], None]] = {
             HelloRequest.TYPE: self._on_hello_req,
             Ping.TYPE: self._on_ping,
             Move.TYPE: self._on_move,
@@ -261,7 +263,7 @@ class MockModule:
         self._handlers.update(self.onboard.handlers())
 
     # ---- lifecycle --------------------------------------------------------------------------------------
-    def start(self) -> "MockModule":
+    def start(self) -> MockModule:
         """Power up: start the firmware thread (boots, then serves). Idempotent."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="mock-firmware", daemon=True)
@@ -293,7 +295,7 @@ class MockModule:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
 
-    def __enter__(self) -> "MockModule":
+    def __enter__(self) -> MockModule:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -14,8 +14,9 @@ CPU cycle fields of LOCATE_STEP are 0 (the mock has no CPU to count).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,7 +28,6 @@ from protocol.messages import (
     Locate,
     LocateResult,
     LocateStep,
-    Message,
     ModelBegin,
     ModelChunk,
     ModelCommit,
@@ -58,13 +58,14 @@ class _Upload:
 class Onboard:
     """The MODEL_* and LOCATE handlers of one `MockModule` (``handlers()`` maps types to them)."""
 
-    def __init__(self, dev: "MockModule") -> None:
+    def __init__(self, dev: MockModule) -> None:
         self.dev = dev
         self.slots = [bytearray(b"\xff" * ob.MAX_IMAGE) for _ in range(2)]
         self.records: list[tuple[int, int, int] | None] = [None, None]  # (generation, size, crc32)
         self._upload: _Upload | None = None
 
-    def handlers(self) -> dict[int, Callable[[int, Message], None]]:
+    def handlers(self) -> dict[int, Callable[[int, Any], None]]:
+        """By message TYPE: each handler takes (seq, its own message class), hence Any for the message."""
         return {ModelBegin.TYPE: self._on_begin, ModelChunk.TYPE: self._on_chunk, ModelCommit.TYPE: self._on_commit,
                 ModelInfoRequest.TYPE: self._on_info, Locate.TYPE: self._on_locate}
 
