@@ -11,7 +11,7 @@ This is the observation model of the sequential (active) localizer, from a calib
   variance of ``mu`` over where the beacon may be relative to the detector: uniform over the cell
   (``cell_deg^2 / 12`` per axis) and the servo's pose uncertainty (``pose_sigma_deg``), propagated
   through the brightness gradient.
-* **Shape.** A Student-t with `TAIL_DF` = 6 degrees of freedom and that spread, censored at the ADC
+* **Shape.** A Student-t with `TAIL_DF` = 10 degrees of freedom and that spread, censored at the ADC
   rails: a mean of 0 (every sample at the ADC floor) has probability ``P(mean <= 0.5/n)``, a mean at
   ``adc_max`` ``P(mean >= adc_max - 0.5/n)``; mixed with a small uniform outlier probability, so one
   bad reading cannot zero a cell.
@@ -19,11 +19,12 @@ This is the observation model of the sequential (active) localizer, from a calib
 Why this is good enough: the noise of a mean of n >= 4 samples (the default is 8) is close to normal by
 the central-limit theorem, and near the rails, where it is not, the censoring takes the mass beyond
 them. The model error is not normal: it concentrates where the raster map interpolates the steep
-oblique anomalies. With a Gaussian, about 3 in 1000 simulated trials over the ``bench`` workspace ended
-confident and 3 or more cells off, carried away by one such reading, and the 90 % regions covered the
-truth in 84-90 % of trials; the t's heavier tails let a later reading overrule it (none in 600, and
-92 % coverage; ``bench/active.py`` measures it). The policy's gain (`seres_hil.localize.active`) keeps
-the Gaussian: it only ranks candidate poses.
+oblique anomalies and the flanks of the lobe. Measured on the simulated ``bench`` module (adaptive
+trials, 600-1000 per figure, standard error about 0.01), the 90 % regions covered the truth in
+0.87-0.90 of trials with a Gaussian, 0.91-0.93 with this t and 0.94-0.96 with 6 degrees of freedom; with
+an earlier, less accurate raster model a Gaussian also let one reading carry about 3 trials in 1000
+away, confident and 3 or more cells off. ``bench/active.py`` measures the coverage. The policy's gain
+(`seres_hil.localize.active`) keeps the Gaussian: it only ranks candidate poses.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ DEFAULT_POSE_SIGMA_DEG = 0.2
 #: Probability that a reading has nothing to do with the beacon (uniform over the ADC range).
 OUTLIER = 1e-3
 #: Degrees of freedom of the Student-t the update uses in place of the Gaussian (see the module docstring).
-TAIL_DF = 6.0
+TAIL_DF = 10.0
 
 
 def pose_sigma_of(model: Any) -> float:
