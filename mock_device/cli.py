@@ -22,11 +22,20 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
+from typing import NoReturn
 
 from .faults import FAULT_NAMES
-from .options import (MockOptions, OptionError, parse_faults, parse_float, parse_int, parse_path_option,
-                      parse_preset, parse_sources)
+from .options import (
+    MockOptions,
+    OptionError,
+    parse_faults,
+    parse_float,
+    parse_int,
+    parse_path_option,
+    parse_preset,
+    parse_sources,
+)
 from .physics import PRESETS
 
 PROG = "mock_device"
@@ -37,7 +46,7 @@ class _UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
+    def error(self, message: str) -> NoReturn:  # one line, no usage block
         raise _UsageError(message)
 
 

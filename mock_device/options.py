@@ -6,8 +6,8 @@ Every parse error is an ``OptionError`` whose message names the option and the v
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 from .device import MockModule
 from .faults import FAULT_NAMES, FaultSpec, FaultSpecError

@@ -158,15 +158,16 @@ def parse_path(text: str, seed: int = 0, name: str = "path") -> BeaconPath:
     if kind == "circle":
         if vals[0] < 0 or vals[1] <= 0:
             raise ValueError(f"{name}: circle needs RADIUS_DEG >= 0 and PERIOD_S > 0, got {text!r}")
-        return CirclePath(*vals, spec=spec)
+        cy, cp = (vals[2:] + [0.0, 0.0])[:2]  # the centre defaults to (0, 0)
+        return CirclePath(vals[0], vals[1], cy, cp, spec=spec)
     if kind == "line":
         if vals[4] <= 0:
             raise ValueError(f"{name}: line needs DURATION_S > 0, got {text!r}")
-        return LinePath(*vals, spec=spec)
+        return LinePath(vals[0], vals[1], vals[2], vals[3], vals[4], spec=spec)
     if kind == "walk":
         if vals[0] < 0:
             raise ValueError(f"{name}: walk needs DEG_PER_S >= 0, got {text!r}")
         return WalkPath(vals[0], seed=int(seed), spec=spec)
     if vals[4] < 0:
         raise ValueError(f"{name}: jump needs AT_S >= 0, got {text!r}")
-    return JumpPath(*vals, spec=spec)
+    return JumpPath(vals[0], vals[1], vals[2], vals[3], vals[4], spec=spec)

@@ -69,7 +69,7 @@ class LightPhysics:
     noise_floor_counts: float = 0.0
     noise_shot: float = 0.0  # counts of variance per count of signal
     anomalies: tuple[Anomaly, ...] = ()
-    table: "ResponseTable | None" = field(default=None, compare=False)
+    table: ResponseTable | None = field(default=None, compare=False)
     beacon_present: bool = True  # False (``source=none``): no beacon anywhere, the detector sees ambient light only
     extra_sources: tuple[tuple[float, float], ...] = ()  # more beacons (yaw, pitch) deg, as bright: light adds
 
