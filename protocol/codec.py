@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import binascii
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
 
 from cobs import cobs
 
@@ -68,7 +69,7 @@ def decode_body(cls: type[Message], body: bytes) -> Message:
             raise ValueError(f"{cls.__name__}: body length {len(body)} does not fit its layout")
         values = st.unpack_from(body)
         tail = struct.unpack_from(f"<{extra // item}{cls.TAIL_CODE}", body, st.size)
-        kwargs = dict(zip((n for n, _ in cls.LAYOUT), values))
+        kwargs = dict(zip((n for n, _ in cls.LAYOUT), values, strict=True))
         kwargs[cls.TAIL] = tuple(tail)
         return cls(**kwargs)
     if len(body) != st.size:

@@ -56,12 +56,13 @@ EXAMPLES: list[tuple[str, int, m.Message]] = [
 
 def build() -> dict:
     frames = []
+    good: dict[str, str] = {}  # example name -> its frame, hex
     for name, seq, msg in EXAMPLES:
         fields = {k: (list(v) if isinstance(v, tuple) else int(v)) for k, v in asdict(msg).items()}
-        frames.append({"name": name, "type": type(msg).__name__, "seq": seq, "fields": fields,
-                       "hex": encode(msg, seq).hex()})
-    good = {f["name"]: f["hex"] for f in frames}
-    flipped = bytearray.fromhex(good["move"]); flipped[5] ^= 0x10
+        good[name] = encode(msg, seq).hex()
+        frames.append({"name": name, "type": type(msg).__name__, "seq": seq, "fields": fields, "hex": good[name]})
+    flipped = bytearray.fromhex(good["move"])
+    flipped[5] ^= 0x10
     bad_version = encode(m.Ping(1), 3, version=2).hex()
     garbage = [
         {"name": "noise_then_frame", "hex": "ff13370a" + "00" + good["ping"],
@@ -79,6 +80,7 @@ def build() -> dict:
     ]
     # hand-built frames with a good CRC but an unknown type / a wrong body length
     from cobs import cobs
+
     from .codec import crc16
     for case, raw in (("unknown_type", bytes([1, 0x42, 7, 0])), ("bad_length", bytes([1, 0x03, 8, 0, 1, 2]))):
         raw += crc16(raw).to_bytes(2, "little")

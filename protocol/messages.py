@@ -14,9 +14,10 @@ from __future__ import annotations
 import binascii
 import functools
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import ClassVar, Iterable
+from typing import ClassVar
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 64  # bytes of body, excluding the 4-byte header and the 2-byte CRC
@@ -336,7 +337,7 @@ class Capabilities(Message):
     request_types_hi: int = 0
 
     @classmethod
-    def of(cls, types: "Iterable[int]") -> "Capabilities":
+    def of(cls, types: Iterable[int]) -> Capabilities:
         """The reply that lists request ``types`` (each 0x00..0x3F)."""
         lo = hi = 0
         for t in types:

@@ -89,7 +89,7 @@ class ModelImage:
         return head + np.ascontiguousarray(self.table, dtype=np.uint8).tobytes()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> "ModelImage":
+    def from_bytes(cls, data: bytes) -> ModelImage:
         if len(data) < HEADER.size:
             raise ValueError(f"model image: {len(data)} bytes is shorter than its {HEADER.size}-byte header")
         v = HEADER.unpack_from(data)
