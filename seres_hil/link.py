@@ -30,8 +30,9 @@ import random
 import select
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict
-from typing import Callable, TypeVar
+from typing import BinaryIO, TypeVar
 
 import numpy as np
 import serial
@@ -49,8 +50,8 @@ from .link_types import (
     LinkCounters,
     LinkError,
     ModuleBusy,
-    Pose,
     PortError,
+    Pose,
     Reading,
     ResetStorm,
     SweepAborted,
@@ -138,7 +139,7 @@ class Module(SweepMixin):
         self.capture = capture  # append every received byte to this file (replay with `seres-hil monitor`)
         self.on_busy = on_busy
         self.on_notice = on_notice
-        self._capture_fh = None
+        self._capture_fh: BinaryIO | None = None
         self.counters = LinkCounters()
         self.identity: Identity | None = None
         self.stale_sweep = False  # the handshake found the module running a sweep (and, with abort, ended it)
@@ -169,7 +170,7 @@ class Module(SweepMixin):
         self._clean_since = 0  # counters.anomalies() when the pose's MOVE began (or its boot was last proven)
 
     # -- lifecycle --------------------------------------------------------------------------------------
-    def open(self, handshake: bool = True) -> "Module":
+    def open(self, handshake: bool = True) -> Module:
         """Open the port and (by default) handshake; on any failure the port is closed again."""
         self._open_port()
         try:
@@ -199,7 +200,7 @@ class Module(SweepMixin):
             finally:
                 self._ser = None
 
-    def __enter__(self) -> "Module":
+    def __enter__(self) -> Module:
         return self if self.is_open else self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -322,7 +323,8 @@ class Module(SweepMixin):
             return data
         self._require_open()
         assert self._ser is not None
-        waiting = self._ser.in_waiting
+        # every pyserial port class defines in_waiting; SerialBase (serial_for_url's declared type) does not
+        waiting = self._ser.in_waiting  # type: ignore[attr-defined]
         return self._ser.read(waiting if waiting else 1)
 
     # -- reset detection ------------------------------------------------------------------------------------
