@@ -88,6 +88,7 @@ class ActivePolicy:
     grid: Grid = field(default_factory=fine_grid)
     prune_mass: float = 1e-3
     max_cells: int = 400
+    bin_sd: float = 0.5
 
     def __post_init__(self) -> None:
         self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)
@@ -97,7 +98,7 @@ class ActivePolicy:
         self.mu = np.asarray(self.model.brightness(dy, dp), dtype=float)  # (C, S) expected counts
         self.mu_none = far_field_counts(self.model)
         self.edges, centres = _bin_edges(self.model, self.samples, min(self.mu.min(), self.mu_none),
-                                         max(self.mu.max(), self.mu_none))
+                                         max(self.mu.max(), self.mu_none), self.bin_sd)
         M = len(centres)
         self.n_bins = M
         self.bin_of = np.clip(np.searchsorted(self.edges, self.mu) - 1, 0, M - 1).astype(np.uint16)
@@ -192,13 +193,13 @@ def _entropy(p: np.ndarray, axis: int) -> np.ndarray:
     return -(p * np.log(q)).sum(axis=axis)
 
 
-def _bin_edges(model: Any, n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Reading-bin edges half an n-sample std-dev wide from lo - 6 sd to hi + 6 sd (counts), and centres."""
+def _bin_edges(model: Any, n: int, lo: float, hi: float, width_sd: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Reading-bin edges ``width_sd`` n-sample std-devs wide from lo - 6 sd to hi + 6 sd (counts), and centres."""
     def sd(x: float) -> float:
         return float(np.sqrt(reading_variance(model, x, n)))
     edges = [lo - 6.0 * sd(lo)]
     stop = hi + 6.0 * sd(hi)
     while edges[-1] < stop:
-        edges.append(edges[-1] + max(0.5 * sd(edges[-1]), 1e-3))
+        edges.append(edges[-1] + max(width_sd * sd(edges[-1]), 1e-3))
     e = np.array(edges)
     return e, 0.5 * (e[1:] + e[:-1])

@@ -125,7 +125,10 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         cnt = np.asarray(cnt, float).ravel()
         sub = _new_belief(policy, idx.size)
         sub.log_cells, sub.log_none = bel.log_cells[idx], bel.log_none[idx]
-        sub.update(policy.model, rep, cnt, n)
+        table = None
+        if np.all(np.abs(rep - cmd) < 1e-9):  # reported at the commanded candidates: their mu is tabulated
+            table = policy.mu[choice].reshape((idx.size,) + grid.shape)
+        sub.update(policy.model, rep, cnt, n, mu=table)
         bel.log_cells[idx], bel.log_none[idx] = sub.log_cells, sub.log_none
         poses[idx, r], reported[idx, r], counts[idx, r], gains[idx, r] = cmd, rep, cnt, gain
         used[idx] += 1

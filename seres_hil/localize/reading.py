@@ -89,6 +89,13 @@ def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_
     ex = (...,) + (None, None)
     dy, dp = detector_offsets(pose[..., 0][ex], pose[..., 1][ex], yaw_deg, pitch_deg)
     mu = np.asarray(model.brightness(dy, dp), dtype=float)
+    return mu, variance_on_grid(model, mu, cell_deg, n, pose_sigma_deg, cell_spread)
+
+
+def variance_on_grid(model: Any, mu: np.ndarray, cell_deg: float, n: int, pose_sigma_deg: float | None = None,
+                     cell_spread: bool = True) -> np.ndarray:
+    """The variance (counts^2) of `expected_counts` from its expected counts ``mu`` (..., n_yaw, n_pitch)
+    on a regular grid of ``cell_deg`` cells: noise and model error, plus the position blur."""
     var = reading_variance(model, mu, n)
     ps = pose_sigma_of(model) if pose_sigma_deg is None else float(pose_sigma_deg)
     w = (cell_deg * cell_deg / 12.0 if cell_spread else 0.0) + ps * ps  # deg^2 of position spread
@@ -96,7 +103,7 @@ def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_
         var = var + w * (np.gradient(mu, axis=-2) / cell_deg) ** 2
     if mu.shape[-1] > 1:
         var = var + w * (np.gradient(mu, axis=-1) / cell_deg) ** 2
-    return mu, var
+    return var
 
 
 def log_likelihood(counts: ArrayLike, mu: ArrayLike, var: ArrayLike, n: int, adc_max: float,

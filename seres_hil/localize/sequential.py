@@ -34,6 +34,7 @@ from seres_hil.grid import Grid
 from seres_hil.localize.bayes import credible_region
 from seres_hil.localize.reading import (
     expected_counts,
+    variance_on_grid,
     far_field_counts,
     log_likelihood,
     reading_variance,
@@ -80,15 +81,20 @@ class Belief:
         """P(cell, beacon in view), (*T, n_yaw, n_pitch): sums to 1 - p_none."""
         return np.exp(self.log_cells)
 
-    def update(self, model: Any, pose_deg: ArrayLike, counts: ArrayLike, samples: int) -> None:
+    def update(self, model: Any, pose_deg: ArrayLike, counts: ArrayLike, samples: int,
+               mu: np.ndarray | None = None) -> None:
         """Bayes update with readings (mean of ``samples`` ADC samples, counts) at poses (degrees).
 
-        ``pose_deg`` is (*T, 2) and ``counts`` (*T,): one reading per trial. Raises ValueError for a NaN,
-        infinite or negative reading.
+        ``pose_deg`` is (*T, 2) and ``counts`` (*T,): one reading per trial. ``mu``: the expected counts
+        at those poses on the grid (*T, n_yaw, n_pitch) when the caller has them (a pose of the policy's
+        table), else computed. Raises ValueError for a NaN, infinite or negative reading.
         """
         c = check_readings(counts)
         g = self.grid
-        mu, var = expected_counts(model, pose_deg, g.yaw_deg, g.pitch_deg, g.cell_deg, samples)
+        if mu is None:
+            mu, var = expected_counts(model, pose_deg, g.yaw_deg, g.pitch_deg, g.cell_deg, samples)
+        else:
+            var = variance_on_grid(model, mu, g.cell_deg, samples)
         ex = (...,) + (None, None)
         adc_max = float(model.adc_max)
         self.log_cells = self.log_cells + log_likelihood(c[ex], mu, var, samples, adc_max)
