@@ -13,8 +13,8 @@ from __future__ import annotations
 import datetime as dt
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 from calibration.geometry import detector_offsets
 from protocol.messages import ConfigKey
@@ -47,7 +47,7 @@ def provenance(mod: Module, setup: RunSetup) -> dict:
         "firmware": ident.firmware if ident else None,
         "module_id": ident.module_id if ident else setup.module_id,
         "port": mod.port,
-        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "seed": setup.seed,
     }
 
@@ -262,6 +262,3 @@ class SweepRunner:
         self.done_indices.add(rec["index"])
         self._emit(rec)
 
-
-# The progress bar (a record subscriber) lives in seres_hil.progress: tqdm on a terminal, plain lines elsewhere.
-from .progress import SweepProgress as Progress  # noqa: E402  (re-exported for seres_hil.sweep)

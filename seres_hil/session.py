@@ -8,16 +8,16 @@ there is made exactly as one made by hand with ``seres-hil sweep`` + ``seres-hil
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from calibration import CalibrationResult, calibrate
 
 from .calibrate import read_sweep
 from .datafile import RecordWriter
 from .link import Module
-from .plans import SweepPlan
+from .plans import Axis, SweepPlan
 from .runner import RunSetup, SweepRunner
 
 Subscriber = Callable[[dict], None]
@@ -44,7 +44,7 @@ def calibrate_on_module(module: Module, out_dir: Path, setup: RunSetup | None = 
     setup = setup or RunSetup()
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    axes = ["yaw", "pitch"] + (["raster"] if raster else [])
+    axes: list[Axis] = ["yaw", "pitch", "raster"] if raster else ["yaw", "pitch"]
     for axis in axes:
         plan = SweepPlan(axis=axis, step=step_deg, reference=setup.beacon, samples=samples, settle_ms=settle_ms)
         path = out_dir / f"{axis}.jsonl"

@@ -18,13 +18,14 @@ import sys
 from pathlib import Path
 
 from .argtypes import add_baud, baud_of, pose, positive_float
-from .errors import guarded
 from .datafile import DataFileError, RecordWriter, check_fields, read_file, read_records
+from .errors import guarded
 from .link import LinkError, Module, ModuleBusy
 from .link_options import add_link_options, link_kwargs, policy_flags
 from .outputs import atomic_open, check_capture, check_outputs, wrote
 from .plans import SweepPlan
-from .runner import Progress, RunSetup, SweepRunner, seed_from_port
+from .progress import SweepProgress as Progress  # tqdm on a terminal, plain lines elsewhere
+from .runner import RunSetup, Subscriber, SweepRunner, seed_from_port
 from .sweep_resume import completing_stop, missing_stop, recorded_points, torn_start
 
 
@@ -203,7 +204,7 @@ def _run(a: argparse.Namespace) -> int:
             if not 0 <= plan.face < ident.dock_faces:
                 raise ValueError(f"--face {plan.face} does not exist; this module has faces 0..{ident.dock_faces - 1}")
             with RecordWriter(out_path, append=appending) as writer:
-                subs = [writer.write]
+                subs: list[Subscriber] = [writer.write]
                 if not a.no_progress and not a.json:
                     subs.append(Progress(plan.n_points - len(done)))
                 runner = SweepRunner(mod, plan, setup, subs, done_indices=set(done))
