@@ -16,6 +16,7 @@ import hashlib
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -178,6 +179,9 @@ def calibrate_main(argv: list[str]) -> int:
     return 0
 
 
+SLOW_FIT_S = 1.0  # a fit still running after this long is announced on stderr
+
+
 def _say(text: str) -> float:
     """A progress line on stderr (``seres-hil calibrate: TEXT``); returns the time now (monotonic, s)."""
     print(f"seres-hil calibrate: {text}", file=sys.stderr, flush=True)
@@ -219,7 +223,11 @@ def _calibrate(a: argparse.Namespace) -> dict:
     raster = PointSet.concat([s.points for s in g["raster"]]) if g["raster"] else None
     n_pts = f"yaw {len(pts['yaw'].dyaw)}, pitch {len(pts['pitch'].dyaw)}" + (
         f", raster {len(raster.dyaw)}" if raster is not None else "")
-    t0 = _say(f"fitting the model ({n_pts} points)...")
+    # said only if the fit takes a while: a fit refused at once stays a one-line error
+    slow = threading.Timer(SLOW_FIT_S, _say, [f"fitting the model ({n_pts} points)..."])
+    slow.daemon = True
+    t0 = time.monotonic()
+    slow.start()
     try:
         res = calibrate(pts["yaw"], pts["pitch"], raster, families=a.family, criterion=a.criterion,
                         floor_sigma_k=a.floor_sigma, provenance=provenance)
@@ -227,9 +235,11 @@ def _calibrate(a: argparse.Namespace) -> dict:
         first_cause = "; ".join(f"{s.path}: {s.incomplete}" for s in sweeps if s.incomplete)
         raise CalibrationError((f"{first_cause}; then the fit: " if first_cause else "")
                                + f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
+    finally:
+        slow.cancel()
     from .calibrate_set import pose_sigma_from_sweeps  # the pose uncertainty, from --both-directions sweeps
 
-    _say(f"fitted in {time.monotonic() - t0:.1f} s")
+    fit_s = time.monotonic() - t0
     pose = pose_sigma_from_sweeps(sweeps, res.model)
     if pose is not None:
         res.model.pose_sigma_deg = pose["pose_sigma_deg"]
@@ -250,7 +260,7 @@ def _calibrate(a: argparse.Namespace) -> dict:
     if a.report:
         from calibration import make_report
 
-        t0 = _say(f"drawing the report {a.report}...")
+        t0 = _say(f"fitted in {fit_s:.1f} s; drawing the report {a.report}...")
         with atomic_path(a.report) as tmp:
             make_report(res, tmp, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
                     f"{provenance['distance_cm']} cm, {provenance['date']}")

@@ -58,17 +58,29 @@ def test_trial_log_is_announced(made, tmp_path, capsys):
     assert "wrote" not in err and json.loads(out)["methods"]  # --json: one object, no chatter
 
 
-def test_calibrate_report_says_what_it_is_doing(made, tmp_path, capsys):
+def test_calibrate_report_says_what_it_is_doing(made, tmp_path, capsys, monkeypatch):
+    import re
+
+    from seres_hil import calibrate as cal
+
     rep = tmp_path / "r.png"
+    monkeypatch.setattr(cal, "SLOW_FIT_S", 0.0)  # as if the fit were slow: it is announced
     code, out, err = run(capsys, "calibrate", str(made / "yaw.jsonl"), str(made / "pitch.jsonl"),
                          "-o", str(tmp_path / "m.json"), "--report", str(rep))
     assert code == 0, err
     lines = err.splitlines()
     assert lines[0] == "seres-hil calibrate: fitting the model (yaw 21, pitch 21 points)..."
-    assert lines[1].startswith("seres-hil calibrate: fitted in ") and lines[1].endswith(" s")
-    assert lines[2] == f"seres-hil calibrate: drawing the report {rep}..."
-    assert lines[3].startswith("seres-hil calibrate: report drawn in ")
+    assert re.fullmatch(rf"seres-hil calibrate: fitted in \d+\.\d s; drawing the report {re.escape(str(rep))}\.\.\.",
+                        lines[1])
+    assert re.fullmatch(r"seres-hil calibrate: report drawn in \d+\.\d s", lines[2])
     assert out.splitlines()[-1] == f"wrote {rep} (report)"
+    # a fit refused at once stays a one-line error (the progress line waits SLOW_FIT_S)
+    monkeypatch.setattr(cal, "SLOW_FIT_S", 30.0)
+    short = tmp_path / "short.jsonl"
+    short.write_text("\n".join((made / "yaw.jsonl").read_text().splitlines()[:4]) + "\n")
+    code, out, err = run(capsys, "calibrate", str(short), str(made / "pitch.jsonl"), "-o", str(tmp_path / "n.json"),
+                         "--report", str(tmp_path / "n.png"))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "incomplete" in err, err
 
 
 # --------------------------------------------------------------------------------- evaluate's progress
