@@ -13,7 +13,8 @@ import json
 import os
 import statistics
 import sys
-from typing import TYPE_CHECKING, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 from . import __version__
 from .argtypes import add_baud, baud_of, join_negative_pairs, non_negative_float
@@ -46,7 +47,7 @@ def _port(args: argparse.Namespace) -> str:
     return port
 
 
-def _open(args: argparse.Namespace) -> "Module":
+def _open(args: argparse.Namespace) -> Module:
     from .link import Module
     from .link_options import link_kwargs
 

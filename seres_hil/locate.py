@@ -30,8 +30,9 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -197,8 +198,8 @@ def run_locate_cli(a: argparse.Namespace) -> int:
     log = Path(a.log) if a.log else None
     if log is not None and (log.is_dir() or not log.parent.is_dir()):
         raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))
-    appending = bool(log and log.exists() and log.stat().st_size)
-    if appending:
+    appending = log is not None and log.exists() and log.stat().st_size > 0
+    if log is not None and appending:
         read_file(log, kind="trials", tolerate_partial=True)  # refuse a wrong file before moving
     writer = None
     t0 = time.time()

@@ -22,8 +22,9 @@ import math
 import os
 import sys
 import uuid
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
@@ -70,8 +71,8 @@ def track_on_module(module: Module, model: Any, *, samples: int = 8, policy: str
 
     ``truth``: the in-process mock's ``truth`` method, for the simulation-only score (None on a real port).
     """
-    from .locate import adaptive_policy
     from .localize.track import Tracker, run_track
+    from .locate import adaptive_policy
 
     ident = module.identity
     pol = adaptive_policy(model, samples, ident.yaw_limits if ident else (-50.0, 50.0),

@@ -23,8 +23,9 @@ of alternating conditionals from the most probable pair), summarized as the one-
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from scipy.special import logsumexp
@@ -128,7 +129,7 @@ def _fine_index(coarse: Grid, fine: Grid) -> np.ndarray:
     return np.asarray(iy) * fine.n_pitch + np.asarray(ip)
 
 
-def _conditional(model: Any, mb: "MultiBelief", other_deg: np.ndarray, samples: int) -> np.ndarray:
+def _conditional(model: Any, mb: MultiBelief, other_deg: np.ndarray, samples: int) -> np.ndarray:
     """P(beacon A's fine cell | readings, beacon B at ``other_deg``) (n_yaw, n_pitch), uniform prior over
     the workspace."""
     from calibration.geometry import detector_offsets
@@ -158,13 +159,13 @@ def beacon_summaries(mb: MultiBelief, model: Any, samples: int, n: int) -> list[
     if n == 1:
         return [summarize(mb.fine.cells, 0.0, fine)]
     est = mb.best_pair_deg()
-    cells = [None, None]
+    cells: dict[int, np.ndarray] = {}  # beacon -> its conditional map, refined twice in turn
     for _ in range(2):
         for i in (0, 1):
             cells[i] = _conditional(model, mb, est[1 - i], samples)
             s = summarize(cells[i], 0.0, fine)
             est[i] = s["estimate_deg"]
-    return [summarize(c, 0.0, fine) for c in cells]
+    return [summarize(cells[i], 0.0, fine) for i in (0, 1)]
 
 
 @dataclass
@@ -201,7 +202,9 @@ def run_multi(policy: ActivePolicy, read: Callable[[np.ndarray], tuple[np.ndarra
         cmd = policy.candidates[c]
         rep, cnt = read(cmd)
         mb.update(policy.model, np.asarray(rep, float), float(cnt), n)
-        poses.append(cmd), reported.append(np.asarray(rep, float)), counts.append(float(cnt))
+        poses.append(cmd)
+        reported.append(np.asarray(rep, float))
+        counts.append(float(cnt))
         post = mb.model_posterior()
         k = int(np.argmax(post))
         done = False

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 import math
+from types import EllipsisType
 from typing import Any
 
 import numpy as np
@@ -134,6 +135,7 @@ class RangedBelief:
         pose = np.asarray(pose_deg, float)
         adc_max = float(model.adc_max)
         ex = (...,) + (None, None, None)
+        chunks: list[tuple[slice] | tuple[EllipsisType]]
         if self.log_cells.ndim == 3:
             chunks = [(Ellipsis,)]
         else:
@@ -165,7 +167,7 @@ def range_summary(range_mass: ArrayLike, ranges: np.ndarray, mass: float = 0.9) 
 
     lo = (1.0 - mass) / 2
     return {"range_cm": round(q(0.5), 2), "range_interval_cm": [round(q(lo), 2), round(q(1.0 - lo), 2)],
-            "range_posterior": [[round(float(r), 2), round(float(v), 6)] for r, v in zip(ranges, p)]}
+            "range_posterior": [[round(float(r), 2), round(float(v), 6)] for r, v in zip(ranges, p, strict=True)]}
 
 
 class RangedPolicy(ActivePolicy):

@@ -35,8 +35,9 @@ Where to look next (`choose_pose`)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -284,7 +285,8 @@ def track_rms(records: list[dict], truth_deg: np.ndarray) -> dict:
     """RMS error (degrees, yaw/pitch chart) of the estimates after the lock against truths (R, 2) at the
     readings' times; ``rms_deg`` None when never locked or nothing follows the lock."""
     k = locked_from(records)
-    out = {"lock_reading": None if k is None else k + 1, "rms_deg": None, "max_deg": None, "scored_readings": 0}
+    out: dict[str, Any] = {"lock_reading": None if k is None else k + 1, "rms_deg": None, "max_deg": None,
+                           "scored_readings": 0}
     if k is None or k + 1 >= len(records):
         return out
     est = np.array([r["estimate_deg"] for r in records[k + 1:]], float)
