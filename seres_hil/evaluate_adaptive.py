@@ -20,7 +20,8 @@ A not-found trial with a beacon counts as a miss in the error statistics (no cel
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 

@@ -32,9 +32,10 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, Sequence
+from typing import ClassVar
 
 import numpy as np
 
@@ -288,7 +289,7 @@ class Simulator:
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
-    def __enter__(self) -> "Simulator":
+    def __enter__(self) -> Simulator:
         self.start()
         return self
 
@@ -335,14 +336,14 @@ class Eim(pm.Message):
     b3: int = 1
 
     @classmethod
-    def from_readings(cls, readings: Sequence[Sequence[float]]) -> "Eim":
+    def from_readings(cls, readings: Sequence[Sequence[float]]) -> Eim:
         """``readings``: three (h_deg, k_deg, a_deg, b_deg)."""
         vals = [int(round(v * 100)) for r in readings for v in r]
         return cls(*vals)
 
     def readings_cdeg(self) -> list[tuple[int, int, int, int]]:
         v = [getattr(self, n) for n, _ in self.LAYOUT]
-        return [tuple(v[4 * i : 4 * i + 4]) for i in range(3)]  # type: ignore[misc]
+        return [tuple(v[4 * i : 4 * i + 4]) for i in range(3)]
 
 
 @dataclass(frozen=True)
@@ -385,7 +386,7 @@ class BayesModel(pm.Message):
 
     @classmethod
     def from_response(cls, response, width_yaw_deg: float, width_pitch_deg: float,
-                      noise_floor_counts: float, noise_shot: float) -> "BayesModel":
+                      noise_floor_counts: float, noise_shot: float) -> BayesModel:
         """``response(r2)``: expected counts at elliptical radius² r2 (r² = (dyaw/wy)² + (dpitch/wp)²)."""
         r2 = np.arange(BAYES_TABLE) / 8.0
         t = np.clip(np.rint(np.asarray(response(r2), dtype=float) * 16), 0, 1023 * 16).astype(int)
@@ -485,7 +486,7 @@ class RawClient:
     def close(self) -> None:
         self.ser.close()
 
-    def __enter__(self) -> "RawClient":
+    def __enter__(self) -> RawClient:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -662,15 +663,15 @@ def bayes_fixed_reference(bel: np.ndarray, model: BayesModel, yaw_cdeg: int, pit
     if pmax == 0:
         status = 1
     else:
-        t = u = 0
+        down = up = 0  # right / left shifts (the name t above is the model's table)
         qm = pmax
         while qm >= 65536:
             qm >>= 1
-            t += 1
+            down += 1
         while qm < 32768:
             qm <<= 1
-            u += 1
-        v = (p >> t) if t else (p << u)  # a power-of-two rescale: the peak lands in [2^15, 2^16)
+            up += 1
+        v = (p >> down) if down else (p << up)  # a power-of-two rescale: the peak lands in [2^15, 2^16)
         new = np.where(v == 0, 1, v)
     flat = new.ravel()
     c = int(np.argmax(flat))

@@ -34,10 +34,10 @@ from seres_hil.grid import Grid
 from seres_hil.localize.bayes import credible_region
 from seres_hil.localize.reading import (
     expected_counts,
-    variance_on_grid,
     far_field_counts,
     log_likelihood,
     reading_variance,
+    variance_on_grid,
 )
 from seres_hil.localize.validate import check_readings
 
