@@ -87,8 +87,9 @@ def tcp_mock():
 
 
 def test_silent_outages_longer_than_the_old_limit_are_survived_at_defaults(tmp_path, tcp_mock):
-    # 2.5 s of silence every 4 s: the old client gave up after about 1.2 s; the re-sends now wait longer
-    srv = tcp_mock(time_scale=0.2, outages=(4.0, 2.5))
+    # 2.5 s of silence every 4 s: the old client gave up after about 1.2 s; the re-sends now wait longer.
+    # Real time (time_scale 1): the raster lasts about 10 s, so it meets at least two outages on any host
+    srv = tcp_mock(time_scale=1.0, outages=(4.0, 2.5))
     out = tmp_path / "r.jsonl"
     r = cli("sweep", "--port", srv.url, *RASTER, "--out", str(out), "--json")
     assert r.returncode == 0, r.stderr
@@ -98,7 +99,7 @@ def test_silent_outages_longer_than_the_old_limit_are_survived_at_defaults(tmp_p
 
 
 def test_a_silence_longer_than_the_retries_is_ridden_out_within_reconnect_s(tmp_path, tcp_mock):
-    srv = tcp_mock(time_scale=0.2, outages=(4.0, 2.5))
+    srv = tcp_mock(time_scale=1.0, outages=(4.0, 2.5))  # a raster of about 10 s meets an outage on any host
     out = tmp_path / "r.jsonl"
     r = cli("sweep", "--port", srv.url, *RASTER, "--out", str(out), "--json", "--retries", "1")
     assert r.returncode == 0, r.stderr
