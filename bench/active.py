@@ -22,19 +22,24 @@ Keys and targets:
     evaluate_all_2000_s        wall time of `seres-hil evaluate --trials 2000 --methods all`,
                                calibration included (a subprocess)                                   <= 15
 Figures (no target): readings_mean_8, readings_p90_8, status fractions, policy_setup_s (building the
-tables for one model: about one second, once per process).
+tables for one model: about one second, once per process). BLAS runs on one thread (set here).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# "one core": BLAS threads would only contend with the process's own work on a 2-core host
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
