@@ -32,16 +32,17 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .argtypes import seed as seed_arg
 from .argtypes import semi_axes
-from .grid import Grid
 from .errors import guarded
+from .grid import Grid
 from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
 
 
@@ -120,28 +121,30 @@ def _localize_one(name: str, sim: Simulation, model: Any, grid: Grid, opts: dict
         opts = dict(opts)
         h, k, a, b, oor = ellipses_from_readings(poses, counts, model, oor_axes=opts.pop("oor_axes", None))
         if name == "eim":
-            res = eim_batch(h, k, a, b, **opts)
+            eres = eim_batch(h, k, a, b, **opts)
+            est, ok = eres.estimate_deg, eres.ok
         else:
-            res = eim_lsq_batch(h, k, a, b, out_of_range=oor, **opts)
-        est, ok = res.estimate_deg, res.ok
+            lres = eim_lsq_batch(h, k, a, b, out_of_range=oor, **opts)
+            est, ok = lres.estimate_deg, lres.ok
         cell = np.stack(grid.deg_to_cell(np.nan_to_num(est[:, 0]), np.nan_to_num(est[:, 1]), clip=False), axis=-1)
     else:
         fn = elfes_batch if name == "elfes" else bayes_batch
         kw: dict[str, Any] = {} if name == "elfes" else {"likelihood": name.split("-")[1]}
         if name == "bayes-forward":
             kw["samples"] = sim.samples  # the likelihood of a mean of n samples
-        res = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
-        cell = res.peak_cell
+        gres = fn(sim.poses_rep, sim.counts, model, grid=grid, **kw, **opts)
+        cell = gres.peak_cell
         est = np.stack(grid.cell_to_deg(cell[:, 0], cell[:, 1]), axis=-1)
-        ties = peak_ties(res.belief)
-        ok = (ties == 1) & res.seen  # a tied peak, or a map no reading lit, names no cell
-    one = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
+        ties = peak_ties(gres.belief)
+        seen = True if gres.seen is None else gres.seen  # None: not recorded (every trial counts as lit)
+        ok = np.asarray((ties == 1) & seen)  # a tied peak, or a map no reading lit, names no cell
+    one: dict[str, Any] = {"estimate": np.asarray(est, float), "cell": np.asarray(cell), "ok": ok}
     if name not in EIM_METHODS:
         one["ties"] = ties
     return one
 
 
-def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) -> dict[str, dict[str, float]]:
+def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) -> dict[str, dict[str, Any]]:
     """The summary statistics per method (see the module docstring)."""
     true_cell = np.stack(grid.deg_to_cell(sim.sources[:, 0], sim.sources[:, 1]), axis=-1)
     out = {}
@@ -199,7 +202,7 @@ def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, titl
     sc = None
     for ax in axes.ravel()[len(names):]:
         ax.set_visible(False)
-    for ax, name in zip(axes.ravel(), names):
+    for ax, name in zip(axes.ravel(), names, strict=False):  # the grid may have spare panels
         e = est[name]
         ok = e["ok"]
         sc = ax.scatter(sim.sources[ok, 0], sim.sources[ok, 1], c=np.clip(e["err_deg"][ok], 0, 20), s=7,
