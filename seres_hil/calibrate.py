@@ -208,11 +208,11 @@ def _calibrate(a: argparse.Namespace) -> dict:
         raise InputError(f"--floor-sigma must be >= 0, got {a.floor_sigma}")
     first = sweeps[0].start
     prov = first.get("provenance") or {}
-    provenance = {
+    provenance: dict[str, Any] = {
         "module_id": first.get("module_id"),
         "distance_cm": first.get("distance_cm"),
         "operator": first.get("operator"),
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "tool_version": __version__,
         "firmware": prov.get("firmware"),
         "protocol_version": prov.get("protocol_version"),
@@ -244,7 +244,7 @@ def _calibrate(a: argparse.Namespace) -> dict:
     if pose is not None:
         res.model.pose_sigma_deg = pose["pose_sigma_deg"]
         res.stats["pose"] = pose
-    hold = None
+    hold: dict[str, Any] | None = None
     if holdouts:
         hp = PointSet.concat([s.points for s in holdouts])
         hold = {"files": [str(s.path) for s in holdouts], "model": evaluate(res.model, hp),
