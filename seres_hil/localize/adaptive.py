@@ -126,9 +126,13 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         sub = _new_belief(policy, idx.size)
         sub.log_cells, sub.log_none = bel.log_cells[idx], bel.log_none[idx]
         table = None
-        if np.all(np.abs(rep - cmd) < 1e-9):  # reported at the commanded candidates: their mu is tabulated
-            table = policy.mu[choice].reshape((idx.size,) + grid.shape)
-        sub.update(policy.model, rep, cnt, n, mu=table)
+        tabulated = getattr(policy, "mu", None)  # a range-aware policy keeps no direction-only table
+        if tabulated is not None and np.all(np.abs(rep - cmd) < 1e-9):  # reported at the commanded candidates
+            table = tabulated[choice].reshape((idx.size,) + grid.shape)
+        if table is None:
+            sub.update(policy.model, rep, cnt, n)
+        else:
+            sub.update(policy.model, rep, cnt, n, mu=table)
         bel.log_cells[idx], bel.log_none[idx] = sub.log_cells, sub.log_none
         poses[idx, r], reported[idx, r], counts[idx, r], gains[idx, r] = cmd, rep, cnt, gain
         used[idx] += 1
