@@ -95,13 +95,14 @@ class ActivePolicy:
         g = self.grid
         dy, dp = detector_offsets(self.candidates[:, :1], self.candidates[:, 1:], g.yaw_deg.ravel()[None, :],
                                   g.pitch_deg.ravel()[None, :])
-        self.mu = np.asarray(self.model.brightness(dy, dp), dtype=float)  # (C, S) expected counts
+        mu = np.asarray(self.model.brightness(dy, dp), dtype=float)
+        self.mu: np.ndarray | None = mu  # (C, S) expected counts (a subclass may not keep it)
         self.mu_none = far_field_counts(self.model)
-        self.edges, centres = _bin_edges(self.model, self.samples, min(self.mu.min(), self.mu_none),
-                                         max(self.mu.max(), self.mu_none), self.bin_sd)
+        self.edges, centres = _bin_edges(self.model, self.samples, min(mu.min(), self.mu_none),
+                                         max(mu.max(), self.mu_none), self.bin_sd)
         M = len(centres)
         self.n_bins = M
-        self.bin_of = np.clip(np.searchsorted(self.edges, self.mu) - 1, 0, M - 1).astype(np.uint16)
+        self.bin_of = np.clip(np.searchsorted(self.edges, mu) - 1, 0, M - 1).astype(np.uint16)
         self.bin_none = int(np.clip(np.searchsorted(self.edges, self.mu_none) - 1, 0, M - 1))
         sd = np.sqrt(reading_variance(self.model, centres, self.samples))
         cdf = ndtr((self.edges[None, :] - centres[:, None]) / sd[:, None])  # (M, M+1)

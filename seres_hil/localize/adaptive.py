@@ -140,8 +140,8 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         area = region_area_deg2(cells, grid)
         pn = np.exp(sub.log_none)
         done = (area <= stop_deg ** 2) & (pn < FOUND_P_NONE)
-        for j in np.flatnonzero(done):
-            done[j] = single_mode(cells[j], grid)
+        for q in np.flatnonzero(done):
+            done[q] = single_mode(cells[q], grid)
         done |= pn >= NOT_FOUND_P_NONE
         if on_step is not None:
             for j, t in enumerate(idx):
@@ -159,10 +159,10 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
     final = bel.cells
     results = [summarize(final[t], float(np.exp(bel.log_none[t])), grid) for t in range(T)]
     if hasattr(policy, "extra_summary"):
-        for t, res in enumerate(results):
-            res.update(policy.extra_summary(bel, t))
-    for t, res in enumerate(results):
-        res["readings_used"] = int(used[t])
+        for k, res in enumerate(results):
+            res.update(policy.extra_summary(bel, k))
+    for k, res in enumerate(results):
+        res["readings_used"] = int(used[k])
     return AdaptiveRun(poses, reported, counts, gains, used, bel, results)
 
 

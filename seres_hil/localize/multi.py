@@ -109,6 +109,8 @@ class MultiBelief:
         S = self.l1.size
         singles, pairs = keep[keep < S], self.pairs[live[keep[keep >= S] - S]]
         mu = policy.mu  # (C, fine cells)
+        if mu is None:
+            raise ValueError("the two-beacon localizer needs a direction policy that keeps its expected counts")
         ff = policy.mu_none
         mu_h = np.concatenate([mu[:, fine_of[singles]], mu[:, fine_of[pairs[:, 0]]] + mu[:, fine_of[pairs[:, 1]]] - ff],
                               axis=1)
