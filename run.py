@@ -2,7 +2,8 @@
 """The two Quick-start commands, needing nothing but Python 3.11 and pip.
 
     python3 run.py demo [ARGS...]   # set up .venv, then `seres-hil demo ARGS` on the mock device
-    python3 run.py test [PYTEST ARGS...]   # set up .venv with the test extra and system packages, run pytest
+    python3 run.py test [PYTEST ARGS...]   # set up .venv with the test extra and system packages, run
+                                           # ruff (lint, format check) and mypy, then pytest
 
 `.ci/run` calls `python3 run.py test`. System packages (Debian: chromium for the browser tests; gcc-avr,
 avr-libc, simavr, libsimavr-dev for the firmware tests) are installed with apt-get when missing and the
@@ -21,6 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 PY = VENV / "bin" / "python"
+PACKAGES = ("protocol", "mock_device", "calibration", "seres_hil")  # what the lint and type gate covers
 DEBIAN_PACKAGES = {
     # binary or file that proves it is there -> Debian package
     "/usr/bin/chromium": "chromium",
@@ -99,6 +101,13 @@ def main(argv: list[str]) -> int:
         return subprocess.call([str(VENV / "bin" / "seres-hil"), "demo", *rest], cwd=ROOT)
     ensure_debian_packages()
     ensure_venv("test")
+    # the lint and type gate first (configured in pyproject.toml), so that pytest's summary stays the last line
+    for gate in (["ruff", "check", *PACKAGES], ["ruff", "format", "--check", *PACKAGES], ["mypy"]):
+        print("+", " ".join(gate), flush=True)
+        rc = subprocess.call([str(VENV / "bin" / gate[0]), *gate[1:]], cwd=ROOT)
+        if rc != 0:
+            print(f"{gate[0]} found problems (see above): fix them, then run the tests again", flush=True)
+            return rc
     rc = subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
     if rc == 5:
         print("pytest collected no tests: that is a failure", flush=True)

@@ -120,9 +120,7 @@ def rough_features(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, f
     return center, floor, peak, hwhm
 
 
-def fit_curve(
-    family: str, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, adc_max: float = ADC_MAX
-) -> CandidateFit:
+def fit_curve(family: str, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, adc_max: float = ADC_MAX) -> CandidateFit:
     """Weighted least-squares fit of one family (several starts; the best chi² wins)."""
     fam = get_family(family)
     center, floor, peak, hwhm = rough_features(x, y)
@@ -236,7 +234,10 @@ class CalibrationResult:
                 **af.fit_dict(),
                 "out_of_range_deg": m.out_of_range_deg[0 if name == "yaw" else 1],
                 "saturation_counts": af.curve.saturation_counts,
-                "candidates": {f: {k: c.to_dict()[k] for k in ("rms_counts", "aic", "bic", "chi2_per_dof")} for f, c in af.candidates.items()},
+                "candidates": {
+                    f: {k: c.to_dict()[k] for k in ("rms_counts", "aic", "bic", "chi2_per_dof")}
+                    for f, c in af.candidates.items()
+                },
             }
         return {
             "axes": axes,
@@ -295,7 +296,11 @@ def calibrate(
             a: {"fit": fits[a].fit_dict(), "candidates": {f: c.to_dict() for f, c in fits[a].candidates.items()}}
             for a in sets
         },
-        "fit_settings": {"criterion": criterion, "floor_sigma_k": floor_sigma_k, "families": list(families or FAMILIES)},
+        "fit_settings": {
+            "criterion": criterion,
+            "floor_sigma_k": floor_sigma_k,
+            "families": list(families or FAMILIES),
+        },
         "stats": stats,
         "provenance": dict(provenance or {}),
     }

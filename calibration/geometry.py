@@ -62,8 +62,10 @@ def flat_offsets(
     pose_yaw_deg: ArrayLike, pose_pitch_deg: ArrayLike, beacon_yaw_deg: ArrayLike, beacon_pitch_deg: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray]:
     """The paper's flat offsets ``beacon - pose`` (degrees): exact only near the detector axis."""
-    return (np.asarray(beacon_yaw_deg, float) - np.asarray(pose_yaw_deg, float),
-            np.asarray(beacon_pitch_deg, float) - np.asarray(pose_pitch_deg, float))
+    return (
+        np.asarray(beacon_yaw_deg, float) - np.asarray(pose_yaw_deg, float),
+        np.asarray(beacon_pitch_deg, float) - np.asarray(pose_pitch_deg, float),
+    )
 
 
 def raster_coords(dyaw_deg: ArrayLike, dpitch_deg: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -84,4 +86,3 @@ def raster_coords(dyaw_deg: ArrayLike, dpitch_deg: ArrayLike) -> tuple[np.ndarra
     gy = np.arcsin(np.clip(right, -1.0, 1.0))
     gp = np.arcsin(np.clip(up / np.sqrt(np.maximum(1.0 - right * right, 1e-300)), -1.0, 1.0))
     return np.degrees(gy), np.degrees(gp)
-

@@ -99,7 +99,9 @@ class SensorModel:
         with np.errstate(invalid="ignore", divide="ignore"):
             cy = np.where(r2 > 0, u * u / np.where(r2 > 0, r2, 1.0), 0.5)
         cp = 1.0 - cy
-        out = cy * (self.yaw.floor + self.yaw.signal_at(r * self._hy)) + cp * (self.pitch.floor + self.pitch.signal_at(r * self._hp))
+        out = cy * (self.yaw.floor + self.yaw.signal_at(r * self._hy)) + cp * (
+            self.pitch.floor + self.pitch.signal_at(r * self._hp)
+        )
         return np.clip(out, 0.0, self.adc_max)
 
     def brightness(self, dyaw_deg: np.ndarray | float, dpitch_deg: np.ndarray | float) -> np.ndarray:
@@ -143,8 +145,17 @@ class SensorModel:
 
     def without_raster(self) -> SensorModel:
         """The same model with the 1D curves only (to compare, or when a raster is not trusted)."""
-        return SensorModel(self.yaw, self.pitch, self.noise, self.floor_counts, None, self.adc_max, self.meta,
-                           None, self.pose_sigma_deg)
+        return SensorModel(
+            self.yaw,
+            self.pitch,
+            self.noise,
+            self.floor_counts,
+            None,
+            self.adc_max,
+            self.meta,
+            None,
+            self.pose_sigma_deg,
+        )
 
     def axis(self, name: str) -> AxisCurve:
         """The ``yaw`` or ``pitch`` curve."""
@@ -200,14 +211,23 @@ class SensorModel:
     def from_dict(cls, doc: Any, source: str | Path = "<calibration>") -> SensorModel:
         """Rebuild from a calibration document; :class:`CalibrationFileError` naming ``source`` if unusable."""
         if not isinstance(doc, dict):
-            raise CalibrationFileError(source, f"not a calibration file: top level is a JSON {type(doc).__name__}, expected an object")
+            raise CalibrationFileError(
+                source, f"not a calibration file: top level is a JSON {type(doc).__name__}, expected an object"
+            )
         if doc.get("record") is not None:
-            raise CalibrationFileError(source, f"not a calibration file: it is a data record (record={doc.get('record')!r}, kind={doc.get('kind')!r})")
+            raise CalibrationFileError(
+                source,
+                f"not a calibration file: it is a data record (record={doc.get('record')!r}, kind={doc.get('kind')!r})",
+            )
         if doc.get("kind") != KIND:
-            raise CalibrationFileError(source, f"not a calibration file: kind is {doc.get('kind')!r}, expected {KIND!r}")
+            raise CalibrationFileError(
+                source, f"not a calibration file: kind is {doc.get('kind')!r}, expected {KIND!r}"
+            )
         ver = doc.get("schema_version")
         if ver != SCHEMA_VERSION:
-            raise CalibrationFileError(source, f"unsupported calibration schema_version {ver!r} (this tool reads {SCHEMA_VERSION})")
+            raise CalibrationFileError(
+                source, f"unsupported calibration schema_version {ver!r} (this tool reads {SCHEMA_VERSION})"
+            )
         field = "?"
         try:
             field = "axes.yaw"
@@ -234,7 +254,10 @@ class SensorModel:
             raise CalibrationFileError(source, f"missing or unknown entry in field {field}: {e.args[0]}") from None
         except (TypeError, ValueError) as e:
             raise CalibrationFileError(source, f"bad field {field}: {e}") from None
-        for name, val in (("floor_counts", floor), *((f"axes.{a}.params", v) for a, c in (("yaw", yaw), ("pitch", pitch)) for v in c.params)):
+        for name, val in (
+            ("floor_counts", floor),
+            *((f"axes.{a}.params", v) for a, c in (("yaw", yaw), ("pitch", pitch)) for v in c.params),
+        ):
             if not math.isfinite(val):
                 raise CalibrationFileError(source, f"bad field {name}: not a finite number")
         _check_noise(noise, source)
@@ -261,15 +284,25 @@ class SensorModel:
             c = self.axis(name)
             fit = self.meta.get("axes", {}).get(name, {}).get("fit", {})
             ps = ", ".join(f"{k}={v:.4g}" for k, v in c.to_dict()["params"].items())
-            extra = f"  rms {fit['rms_counts']:.3f} counts  AIC {fit['aic']:.1f}  BIC {fit['bic']:.1f}" if "rms_counts" in fit else ""
+            extra = (
+                f"  rms {fit['rms_counts']:.3f} counts  AIC {fit['aic']:.1f}  BIC {fit['bic']:.1f}"
+                if "rms_counts" in fit
+                else ""
+            )
             lines.append(f"{name:5s} {c.family:8s} {ps}{extra}")
-            lines.append(f"      out of range beyond {wid:.2f} deg, saturation {c.saturation_counts:.1f} counts, HWHM {c.hwhm_deg:.2f} deg")
+            lines.append(
+                f"      out of range beyond {wid:.2f} deg, saturation {c.saturation_counts:.1f} counts, HWHM {c.hwhm_deg:.2f} deg"
+            )
         n = self.noise
         lines.append(f"noise sigma^2 = {n.s0_counts:.3f}^2 + {n.k_counts:.4f}*max(counts-{n.floor_counts:.2f},0)")
-        lines.append(f"floor (out of range at or below) {self.floor_counts:.2f} counts; saturation (0 deg at or above) {self.saturation_counts:.2f} counts")
+        lines.append(
+            f"floor (out of range at or below) {self.floor_counts:.2f} counts; saturation (0 deg at or above) {self.saturation_counts:.2f} counts"
+        )
         if self.raster is not None:
             e = self.raster.extent
-            lines.append(f"raster map: {len(self.raster)} points over yaw {e[0]:.1f}..{e[1]:.1f}, pitch {e[2]:.1f}..{e[3]:.1f} deg")
+            lines.append(
+                f"raster map: {len(self.raster)} points over yaw {e[0]:.1f}..{e[1]:.1f}, pitch {e[2]:.1f}..{e[3]:.1f} deg"
+            )
         else:
             lines.append("raster map: none (1D elliptical model everywhere)")
         st = self.meta.get("stats", {})
@@ -286,7 +319,9 @@ def _check_noise(noise: NoiseModel, source: str | Path) -> None:
         if not math.isfinite(val):
             raise CalibrationFileError(source, f"bad field noise.{name}: {val} is not a finite number")
         if name != "floor_counts" and val < 0:
-            raise CalibrationFileError(source, f"bad field noise.{name}: {val} is negative (a noise level is >= 0 counts)")
+            raise CalibrationFileError(
+                source, f"bad field noise.{name}: {val} is negative (a noise level is >= 0 counts)"
+            )
     for name in ("n_points", "dof"):
         if getattr(noise, name) < 0:
             raise CalibrationFileError(source, f"bad field noise.{name}: {getattr(noise, name)} is negative")
@@ -336,11 +371,14 @@ def load_model(path: str | Path) -> SensorModel:
             head = None
         if isinstance(head, dict) and "record" in head:
             raise CalibrationFileError(
-                path, f"not a calibration file: it is a JSON Lines data file (record={head.get('record')!r}, kind={head.get('kind')!r})"
+                path,
+                f"not a calibration file: it is a JSON Lines data file (record={head.get('record')!r}, kind={head.get('kind')!r})",
             ) from None
         if not text.strip():
             raise CalibrationFileError(path, "corrupt calibration file: empty") from None
-        raise CalibrationFileError(path, f"corrupt calibration file: invalid JSON at line {e.lineno} column {e.colno} ({e.msg})") from None
+        raise CalibrationFileError(
+            path, f"corrupt calibration file: invalid JSON at line {e.lineno} column {e.colno} ({e.msg})"
+        ) from None
     if isinstance(doc, dict) and doc.get("kind") == "seres-hil-calibration-set":  # several distances
         from .model_set import SensorModelSet
 

@@ -44,8 +44,11 @@ class ModelError:
         return np.interp(x, self.mu_counts, self.sd_counts)
 
     def to_dict(self) -> dict:
-        return {"formula": "sd interpolated linearly over brightness above the floor level, flat beyond",
-                "mu_above_floor_counts": list(self.mu_counts), "sd_counts": list(self.sd_counts)}
+        return {
+            "formula": "sd interpolated linearly over brightness above the floor level, flat beyond",
+            "mu_above_floor_counts": list(self.mu_counts),
+            "sd_counts": list(self.sd_counts),
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelError:
@@ -58,8 +61,7 @@ class ModelError:
         return cls(mu, sd)
 
 
-def fit_model_error(mean: ArrayLike, n: ArrayLike, errors: ArrayLike, sigma: ArrayLike,
-                    floor: float) -> ModelError:
+def fit_model_error(mean: ArrayLike, n: ArrayLike, errors: ArrayLike, sigma: ArrayLike, floor: float) -> ModelError:
     """Fit `ModelError` from held-out prediction errors (see the module docstring).
 
     Args:

@@ -80,12 +80,19 @@ class SensorModelSet:
         pose_sigma_deg: the pose uncertainty, degrees (None: not calibrated).
     """
 
-    def __init__(self, distances_cm: Sequence[float], models: Sequence[SensorModel],
-                 pose_sigma_deg: float | None = None, meta: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        distances_cm: Sequence[float],
+        models: Sequence[SensorModel],
+        pose_sigma_deg: float | None = None,
+        meta: dict[str, Any] | None = None,
+    ):
         d = np.asarray(distances_cm, float)
         if len(d) != len(models) or len(d) < 2:
-            raise ValueError(f"a model set needs at least two distances, one model each (got {len(d)} "
-                             f"distances, {len(models)} models)")
+            raise ValueError(
+                f"a model set needs at least two distances, one model each (got {len(d)} "
+                f"distances, {len(models)} models)"
+            )
         if not (np.all(np.isfinite(d)) and np.all(d > 0)):
             raise ValueError(f"distances must be positive cm, got {d.tolist()}")
         order = np.argsort(d)
@@ -106,7 +113,7 @@ class SensorModelSet:
         self.amp_coef = np.polyfit(x, y, deg)
         resid = y - np.polyval(self.amp_coef, x)
         dof = max(len(d) - deg - 1, 1)
-        self.amp_rel_sd = max(float(np.sqrt(np.sum(resid ** 2) / dof)) if len(d) > deg + 1 else 0.0, MIN_AMP_REL_SD)
+        self.amp_rel_sd = max(float(np.sqrt(np.sum(resid**2) / dof)) if len(d) > deg + 1 else 0.0, MIN_AMP_REL_SD)
         self.pose_sigma_deg = pose_sigma_deg if pose_sigma_deg is not None else self._models_pose_sigma()
 
     def _models_pose_sigma(self) -> float | None:
@@ -125,7 +132,9 @@ class SensorModelSet:
         if "_fingerprint" not in self.__dict__:
             import hashlib
 
-            self.__dict__["_fingerprint"] = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+            self.__dict__["_fingerprint"] = hashlib.sha256(
+                json.dumps(self.to_dict(), sort_keys=True).encode()
+            ).hexdigest()
         return self.__dict__["_fingerprint"]
 
     @property
@@ -191,13 +200,16 @@ class SensorModelSet:
             tabs[k] = table
         return tabs[k]
 
-    def brightness(self, dyaw_deg: ArrayLike, dpitch_deg: ArrayLike, distance_cm: ArrayLike | None = None) -> np.ndarray:
+    def brightness(
+        self, dyaw_deg: ArrayLike, dpitch_deg: ArrayLike, distance_cm: ArrayLike | None = None
+    ) -> np.ndarray:
         """Expected counts at detector offsets (degrees) for a beacon at ``distance_cm`` (broadcast against the
         offsets); without a distance, the reference model's."""
         if distance_cm is None:
             return self.reference.brightness(dyaw_deg, dpitch_deg)
-        dy, dp, r = np.broadcast_arrays(np.asarray(dyaw_deg, float), np.asarray(dpitch_deg, float),
-                                        np.asarray(distance_cm, float))
+        dy, dp, r = np.broadcast_arrays(
+            np.asarray(dyaw_deg, float), np.asarray(dpitch_deg, float), np.asarray(distance_cm, float)
+        )
         S = self.shapes(dy, dp)  # (K, ...)
         W, level, A = self.weights(r.ravel())
         shape = np.einsum("nk,kn->n", W, S.reshape(len(self.models), -1))
@@ -240,12 +252,16 @@ class SensorModelSet:
     def from_dict(cls, doc: Any, source: str | Path = "<calibration set>") -> SensorModelSet:
         """Rebuild from a set document; :class:`CalibrationFileError` naming ``source`` if unusable."""
         if not isinstance(doc, dict) or doc.get("kind") != SET_KIND:
-            raise CalibrationFileError(source, f"not a calibration set: kind is "
-                                       f"{doc.get('kind') if isinstance(doc, dict) else None!r}, expected {SET_KIND!r}")
+            raise CalibrationFileError(
+                source,
+                f"not a calibration set: kind is "
+                f"{doc.get('kind') if isinstance(doc, dict) else None!r}, expected {SET_KIND!r}",
+            )
         ver = doc.get("schema_version")
         if ver != SET_SCHEMA_VERSION:
-            raise CalibrationFileError(source, f"unsupported calibration set schema_version {ver!r} "
-                                       f"(this tool reads {SET_SCHEMA_VERSION})")
+            raise CalibrationFileError(
+                source, f"unsupported calibration set schema_version {ver!r} (this tool reads {SET_SCHEMA_VERSION})"
+            )
         dists, docs = doc.get("distances_cm"), doc.get("models")
         if not isinstance(dists, list) or not isinstance(docs, list) or len(dists) != len(docs):
             raise CalibrationFileError(source, "bad field distances_cm/models: need two lists of the same length")
@@ -259,28 +275,39 @@ class SensorModelSet:
         try:
             if psig is not None and not (isinstance(psig, (int, float)) and math.isfinite(psig) and psig >= 0):
                 raise ValueError(f"bad field pose_sigma_deg: {psig!r} must be a finite number >= 0 degrees")
-            return cls([float(v) for v in dists], models, None if psig is None else float(psig),
-                       {k: doc[k] for k in ("provenance", "stats") if k in doc})
+            return cls(
+                [float(v) for v in dists],
+                models,
+                None if psig is None else float(psig),
+                {k: doc[k] for k in ("provenance", "stats") if k in doc},
+            )
         except (TypeError, ValueError) as e:
             raise CalibrationFileError(source, str(e)) from None
 
     def summary(self) -> str:
         """A few readable lines describing the family."""
-        lines = [f"model set: {len(self.models)} distances {', '.join(f'{d:g}' for d in self.distances_cm)} cm; "
-                 f"reference {self.distances_cm[self.models.index(self.reference)]:g} cm"]
+        lines = [
+            f"model set: {len(self.models)} distances {', '.join(f'{d:g}' for d in self.distances_cm)} cm; "
+            f"reference {self.distances_cm[self.models.index(self.reference)]:g} cm"
+        ]
         for d, m, pk in zip(self.distances_cm, self.models, self.peaks_counts, strict=True):
-            lines.append(f"  {d:5.1f} cm: peak {pk:7.1f} counts above floor, HWHM yaw {m.yaw.hwhm_deg:.1f} deg "
-                         f"pitch {m.pitch.hwhm_deg:.1f} deg, {'raster' if m.raster is not None else '1D'}")
-        lines.append(f"peak vs distance: fitted exponent {self.exponent():.2f} at {REFERENCE_CM:g} cm "
-                     f"(inverse square: -2), fit rel. sd {self.amp_rel_sd:.3f}")
+            lines.append(
+                f"  {d:5.1f} cm: peak {pk:7.1f} counts above floor, HWHM yaw {m.yaw.hwhm_deg:.1f} deg "
+                f"pitch {m.pitch.hwhm_deg:.1f} deg, {'raster' if m.raster is not None else '1D'}"
+            )
+        lines.append(
+            f"peak vs distance: fitted exponent {self.exponent():.2f} at {REFERENCE_CM:g} cm "
+            f"(inverse square: -2), fit rel. sd {self.amp_rel_sd:.3f}"
+        )
         ps = "not calibrated" if self.pose_sigma_deg is None else f"{self.pose_sigma_deg:.3f} deg"
         lines.append(f"pose uncertainty: {ps}")
         return "\n".join(lines)
 
 
 # -- pose uncertainty from sweeps in both directions ------------------------------------------------------
-def fit_pose_sigma(offset_deg: ArrayLike, mean: ArrayLike, sigma_mean: ArrayLike, direction: ArrayLike,
-                   curve: Any) -> dict[str, float] | None:
+def fit_pose_sigma(
+    offset_deg: ArrayLike, mean: ArrayLike, sigma_mean: ArrayLike, direction: ArrayLike, curve: Any
+) -> dict[str, float] | None:
     """The servo's pose uncertainty from one axis swept forward and back (the sweep's ``both_directions``).
 
     A hobby servo reports the pulse it commands; the shaft lags it by half the backlash on the side it
@@ -312,14 +339,22 @@ def fit_pose_sigma(offset_deg: ArrayLike, mean: ArrayLike, sigma_mean: ArrayLike
         return None
 
     def shift(m: np.ndarray) -> float:
-        r = minimize_scalar(lambda c: float(np.sum(((y[m] - curve(x[m] + c)) / s[m]) ** 2)),
-                            bounds=(-3.0, 3.0), method="bounded", options={"xatol": 1e-4})
+        r = minimize_scalar(
+            lambda c: float(np.sum(((y[m] - curve(x[m] + c)) / s[m]) ** 2)),
+            bounds=(-3.0, 3.0),
+            method="bounded",
+            options={"xatol": 1e-4},
+        )
         return float(r.x)
 
     cf, cb = shift(fw), shift(bw)
     b = abs(cf - cb)
     key_f = {round(float(v), 4): i for i, v in zip(np.flatnonzero(fw), x[fw], strict=True)}
-    pairs = [(key_f[round(float(v), 4)], i) for i, v in zip(np.flatnonzero(bw), x[bw], strict=True) if round(float(v), 4) in key_f]
+    pairs = [
+        (key_f[round(float(v), 4)], i)
+        for i, v in zip(np.flatnonzero(bw), x[bw], strict=True)
+        if round(float(v), 4) in key_f
+    ]
     slop = 0.0
     if len(pairs) >= 5:
         i_f, i_b = np.array(pairs).T
@@ -328,7 +363,7 @@ def fit_pose_sigma(offset_deg: ArrayLike, mean: ArrayLike, sigma_mean: ArrayLike
         h = 1e-3
         slope = (curve(x[i_f] + h) - curve(x[i_f] - h)) / (2 * h)
         excess = (rf - rb) ** 2 - s[i_f] ** 2 - s[i_b] ** 2
-        g2 = 2.0 * slope ** 2
+        g2 = 2.0 * slope**2
         den = float(np.sum(g2 * g2))
         if den > 0:
             slop = math.sqrt(max(float(np.sum(g2 * excess)) / den, 0.0))

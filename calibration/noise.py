@@ -49,8 +49,13 @@ class NoiseModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> NoiseModel:
-        return cls(float(d["s0_counts"]), float(d["k_counts"]), float(d["floor_counts"]),
-                   int(d.get("n_points", 0)), int(d.get("dof", 0)))
+        return cls(
+            float(d["s0_counts"]),
+            float(d["k_counts"]),
+            float(d["floor_counts"]),
+            int(d.get("n_points", 0)),
+            int(d.get("dof", 0)),
+        )
 
 
 def fit_noise(points: PointSet, floor_counts: float, adc_max: int = 1023, iterations: int = 4) -> NoiseModel:
@@ -83,7 +88,9 @@ def fit_noise(points: PointSet, floor_counts: float, adc_max: int = 1023, iterat
     if clean.sum() >= 5:
         s0sq, k = solve(clean)
         use = clean
-    return NoiseModel(float(np.sqrt(s0sq)), float(k), float(floor_counts), int(use.sum()), int((points.n[use] - 1).sum()))
+    return NoiseModel(
+        float(np.sqrt(s0sq)), float(k), float(floor_counts), int(use.sum()), int((points.n[use] - 1).sum())
+    )
 
 
 def shrunk_sigma(points: PointSet, noise: NoiseModel, prior_dof: float = 8.0) -> np.ndarray:

@@ -70,11 +70,15 @@ class PointSet:
         """Join several point sets (e.g. repeated sweeps of one axis)."""
         if len(sets) == 1:
             return sets[0]
-        return cls(*(np.concatenate([getattr(s, f) for s in sets]) for f in ("dyaw", "dpitch", "mean", "var", "n", "rail")))
+        return cls(
+            *(np.concatenate([getattr(s, f) for s in sets]) for f in ("dyaw", "dpitch", "mean", "var", "n", "rail"))
+        )
 
     def subset(self, mask: np.ndarray) -> PointSet:
         """The points where ``mask`` is True (or at the given indices)."""
-        return PointSet(self.dyaw[mask], self.dpitch[mask], self.mean[mask], self.var[mask], self.n[mask], self.rail[mask])
+        return PointSet(
+            self.dyaw[mask], self.dpitch[mask], self.mean[mask], self.var[mask], self.n[mask], self.rail[mask]
+        )
 
     def sample_sse(self, predicted: np.ndarray) -> np.ndarray:
         """Per point, the sum over its readings of (reading - predicted)² (counts²)."""

@@ -47,8 +47,10 @@ class ResponseMap:
         inv = inv.ravel()
         if len(first) < len(key):
             w = np.bincount(inv, weights=n)
+
             def avg(v: np.ndarray) -> np.ndarray:
                 return np.bincount(inv, weights=v * n) / w
+
             dyaw, dpitch, residual, mean = avg(dyaw), avg(dpitch), avg(residual), avg(np.nan_to_num(mean, nan=0.0))
             n = w.astype(int)
         self.dyaw, self.dpitch, self.residual, self.mean, self.n = dyaw, dpitch, residual, mean, n
@@ -66,7 +68,9 @@ class ResponseMap:
             try:
                 self._tri = Delaunay(np.stack([gy, gp], axis=1))
             except QhullError as e:
-                raise ValueError(f"raster poses do not span an area (all on a line?): {str(e).splitlines()[0]}") from None
+                raise ValueError(
+                    f"raster poses do not span an area (all on a line?): {str(e).splitlines()[0]}"
+                ) from None
             self._interp = LinearNDInterpolator(self._tri, self.residual, fill_value=np.nan)
 
     @property
@@ -117,7 +121,9 @@ class ResponseMap:
 
     @classmethod
     def from_dict(cls, d: dict) -> ResponseMap:
-        return cls(d["yaw_offset_deg"], d["pitch_offset_deg"], d["residual_counts"], d.get("mean_counts"), d.get("n_samples"))
+        return cls(
+            d["yaw_offset_deg"], d["pitch_offset_deg"], d["residual_counts"], d.get("mean_counts"), d.get("n_samples")
+        )
 
 
 def checkerboard_errors(dyaw: np.ndarray, dpitch: np.ndarray, residual: np.ndarray) -> np.ndarray:

@@ -56,10 +56,22 @@ def report_figure(result: CalibrationResult, holdout: PointSet | None = None, ti
         xs = np.linspace(af.x.min(), af.x.max(), 600)
         for fam, cand in af.candidates.items():
             chosen = fam == af.chosen
-            ax.plot(xs, cand.curve(xs), color=_COLORS.get(fam), lw=2.4 if chosen else 1.0, alpha=1.0 if chosen else 0.8,
-                    label=f"{fam}{' (chosen)' if chosen else ''}: rms {cand.rms_counts:.2f}, AIC {cand.aic:.0f}")
+            ax.plot(
+                xs,
+                cand.curve(xs),
+                color=_COLORS.get(fam),
+                lw=2.4 if chosen else 1.0,
+                alpha=1.0 if chosen else 0.8,
+                label=f"{fam}{' (chosen)' if chosen else ''}: rms {cand.rms_counts:.2f}, AIC {cand.aic:.0f}",
+            )
         ax.axhline(model.floor_counts, color="0.4", ls=":", lw=1, label=f"out of range <= {model.floor_counts:.1f}")
-        ax.axhline(af.curve.saturation_counts, color="0.4", ls="--", lw=1, label=f"saturation >= {af.curve.saturation_counts:.1f}")
+        ax.axhline(
+            af.curve.saturation_counts,
+            color="0.4",
+            ls="--",
+            lw=1,
+            label=f"saturation >= {af.curve.saturation_counts:.1f}",
+        )
         w = model.out_of_range_deg[col]
         for s in (-1, 1):
             ax.axvline(af.curve.center_deg + s * w, color="tab:purple", lw=0.8, ls="-.")
@@ -74,7 +86,9 @@ def report_figure(result: CalibrationResult, holdout: PointSet | None = None, ti
             chosen = fam == af.chosen
             res = af.y - cand.curve(af.x)
             if chosen:
-                rx.errorbar(af.x, res, yerr=af.sigma, fmt="o", ms=3, color=_COLORS.get(fam), lw=0.8, label=f"{fam} (chosen)")
+                rx.errorbar(
+                    af.x, res, yerr=af.sigma, fmt="o", ms=3, color=_COLORS.get(fam), lw=0.8, label=f"{fam} (chosen)"
+                )
             else:
                 rx.plot(af.x, res, "-", color=_COLORS.get(fam), lw=0.9, alpha=0.7, label=fam)
         rx.axhline(0, color="k", lw=0.6)
@@ -91,7 +105,9 @@ def report_figure(result: CalibrationResult, holdout: PointSet | None = None, ti
     rep = allp.n >= 2
     nx.plot(allp.mean[rep], np.sqrt(allp.var[rep]), ".", ms=2, color="0.5", label="sample σ of repeats")
     cs = np.linspace(0, max(float(allp.mean.max()), 1.0), 300)
-    nx.plot(cs, model.sigma(cs), "r-", lw=2, label=f"model: s0={result.noise.s0_counts:.2f}, k={result.noise.k_counts:.4f}")
+    nx.plot(
+        cs, model.sigma(cs), "r-", lw=2, label=f"model: s0={result.noise.s0_counts:.2f}, k={result.noise.k_counts:.4f}"
+    )
     nx.set_xlabel("mean reading (counts)")
     nx.set_ylabel("σ of one reading (counts)")
     nx.set_title("noise model")
@@ -110,7 +126,9 @@ def report_figure(result: CalibrationResult, holdout: PointSet | None = None, ti
     lines.append(f"floor {model.floor_counts:.2f}  saturation {model.saturation_counts:.1f} counts")
     lines.append(f"out-of-range widths a={model.out_of_range_deg[0]:.2f}°  b={model.out_of_range_deg[1]:.2f}°")
     if st.get("raster_1d_rms_counts") is not None:
-        lines.append(f"raster: 1D-only rms {st['raster_1d_rms_counts']:.2f}, map CV rms {st.get('raster_cv_rms_counts') or float('nan'):.2f}")
+        lines.append(
+            f"raster: 1D-only rms {st['raster_1d_rms_counts']:.2f}, map CV rms {st.get('raster_cv_rms_counts') or float('nan'):.2f}"
+        )
     tx.text(0.0, 1.0, "\n".join(lines), family="monospace", fontsize=9, va="top")
 
     if has_raster:
@@ -156,4 +174,9 @@ def _raster_row(fig, gs, result: CalibrationResult, holdout: PointSet | None) ->
             a.plot([s * 10, s * 10], [-50, 50], color="0.6", lw=0.5)
     if holdout is not None and len(holdout):
         ev = evaluate(model, holdout)
-        fig.text(0.70, 0.005, f"held-out: rms per reading {ev['rms_counts']:.2f} counts = {ev['ratio']:.2f} × model σ", fontsize=9)
+        fig.text(
+            0.70,
+            0.005,
+            f"held-out: rms per reading {ev['rms_counts']:.2f} counts = {ev['ratio']:.2f} × model σ",
+            fontsize=9,
+        )

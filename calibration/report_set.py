@@ -18,7 +18,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def make_set_report(model_set: Any, results: dict[float, Any] | None, path: str | Path, title: str | None = None) -> Path:
+def make_set_report(
+    model_set: Any, results: dict[float, Any] | None, path: str | Path, title: str | None = None
+) -> Path:
     """Write the report PNG; ``results`` maps distance (cm) to its `CalibrationResult` (for the data points),
     or None for the curves alone."""
     path = Path(path)
@@ -42,8 +44,12 @@ def make_set_report(model_set: Any, results: dict[float, Any] | None, path: str 
     d = model_set.distances_cm
     r = np.exp(np.linspace(np.log(d[0] / 1.3), np.log(d[-1] * 1.3), 200))
     ax.loglog(d, model_set.peaks_counts, "ko", label="measured peak above floor")
-    ax.loglog(r, model_set.amplitude(r), "b-", label=f"fit: exponent {model_set.exponent():.2f} at 30 cm, "
-              f"rel. sd {model_set.amp_rel_sd:.3f}")
+    ax.loglog(
+        r,
+        model_set.amplitude(r),
+        "b-",
+        label=f"fit: exponent {model_set.exponent():.2f} at 30 cm, rel. sd {model_set.amp_rel_sd:.3f}",
+    )
     ref = float(model_set.amplitude(30.0))
     ax.loglog(r, ref * (30.0 / r) ** 2, "0.5", ls=":", label="inverse square through the 30 cm fit")
     ax.set_xlabel("distance, cm")

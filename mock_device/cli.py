@@ -52,25 +52,50 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p = _Parser(
-        prog=prog, allow_abbrev=False,
+        prog=prog,
+        allow_abbrev=False,
         description="Emulated CONRO SeReS module speaking protocol v1 on a pty, a TCP port or mock://.",
     )
     p.add_argument("--preset", default="bench", help=f"physics and servo preset: {', '.join(PRESETS)} (default bench)")
-    p.add_argument("--source", default="0,0", metavar="YAW,PITCH", help="beacon direction, degrees (default 0,0); "
-                   "Y1,P1;Y2,P2 for two beacons (their light adds); none for no beacon")
-    p.add_argument("--path", metavar="KIND:ARGS", help="move the beacon on the virtual clock: circle:R,PERIOD[,CY,CP] | "
-                   "line:Y0,P0,Y1,P1,DURATION | walk:DEG_PER_S | jump:Y0,P0,Y1,P1,AT (degrees, seconds)")
+    p.add_argument(
+        "--source",
+        default="0,0",
+        metavar="YAW,PITCH",
+        help="beacon direction, degrees (default 0,0); "
+        "Y1,P1;Y2,P2 for two beacons (their light adds); none for no beacon",
+    )
+    p.add_argument(
+        "--path",
+        metavar="KIND:ARGS",
+        help="move the beacon on the virtual clock: circle:R,PERIOD[,CY,CP] | "
+        "line:Y0,P0,Y1,P1,DURATION | walk:DEG_PER_S | jump:Y0,P0,Y1,P1,AT (degrees, seconds)",
+    )
     p.add_argument("--distance", default="30", metavar="CM", help="beacon distance, cm (default 30)")
-    p.add_argument("--response-table", metavar="FILE.csv",
-                   help="measured response: columns yaw_offset_deg,pitch_offset_deg,brightness_fraction")
+    p.add_argument(
+        "--response-table",
+        metavar="FILE.csv",
+        help="measured response: columns yaw_offset_deg,pitch_offset_deg,brightness_fraction",
+    )
     p.add_argument("--seed", metavar="N", help="seed for noise, servo slop and faults (default random, reported)")
     p.add_argument("--module-id", default="1", metavar="N", help="module id reported in HELLO, 0..65535")
-    p.add_argument("--time-scale", default="1", metavar="X",
-                   help="real seconds per simulated second: 1 real time, 0.1 ten times faster, 0 instant")
-    p.add_argument("--baud", default="0", metavar="N",
-                   help="emulate the output wire time at N baud, 10 bits per byte, real time (0 = off)")
-    p.add_argument("--faults", default="", metavar="SPEC",
-                   help=f"fault injection, e.g. drop=0.05,garbage=0.1,delay=20; names: {', '.join(FAULT_NAMES)}")
+    p.add_argument(
+        "--time-scale",
+        default="1",
+        metavar="X",
+        help="real seconds per simulated second: 1 real time, 0.1 ten times faster, 0 instant",
+    )
+    p.add_argument(
+        "--baud",
+        default="0",
+        metavar="N",
+        help="emulate the output wire time at N baud, 10 bits per byte, real time (0 = off)",
+    )
+    p.add_argument(
+        "--faults",
+        default="",
+        metavar="SPEC",
+        help=f"fault injection, e.g. drop=0.05,garbage=0.1,delay=20; names: {', '.join(FAULT_NAMES)}",
+    )
     p.add_argument("--tcp", metavar="PORT", help="serve on 127.0.0.1:PORT instead of a pty (0 = any free port)")
     p.add_argument("--link", metavar="PATH", help="keep a symlink PATH -> the current pty (survives disconnects)")
     p.add_argument("--describe", action="store_true", help="print the simulated truth and exit")
@@ -130,10 +155,10 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     return _serve(device, args, prog)
 
 
-
 def seres_hil_main(argv: list[str] | None = None) -> int:
     """``seres-hil mock ARGS``: the same as ``python -m mock_device ARGS``, under that name."""
     return main(argv, prog="seres-hil mock")
+
 
 def _join_negative_values(argv: list[str]) -> list[str]:
     """``--source -30,25`` -> ``--source=-30,25`` (argparse would take ``-30,25`` for an option)."""
@@ -189,12 +214,14 @@ def _serve(device, args: argparse.Namespace, prog: str) -> int:
         device.stop()
         restore()
         what = "--link " if isinstance(e, LinkPathError) else "cannot serve: "
-        print(f"{prog}: error: {what}{e.strerror if isinstance(e, OSError) and e.strerror else e}",
-              file=sys.stderr)
+        print(f"{prog}: error: {what}{e.strerror if isinstance(e, OSError) and e.strerror else e}", file=sys.stderr)
         return 2
     if args.seed is None:  # drawn at random: say which, so the run can be repeated (stdout carries the port)
-        print(f"{prog}: random seed {device.seed} (pass --seed {device.seed} to repeat this run)",
-              file=sys.stderr, flush=True)
+        print(
+            f"{prog}: random seed {device.seed} (pass --seed {device.seed} to repeat this run)",
+            file=sys.stderr,
+            flush=True,
+        )
     try:
         while not stopping:
             time.sleep(0.1)

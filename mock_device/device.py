@@ -110,7 +110,9 @@ TX_BUFFER_BYTES = 256  # UART transmit buffer (see wire.py)
 MAX_ABORTS = 4  # different ABORTs noted during one sweep (SPEC §2.3)
 DROPPED = frozenset({"cobs", "short", "oversize", "crc"})  # decoder errors dropped silently (SPEC §5)
 BUSY_OK = frozenset({HelloRequest.TYPE, Ping.TYPE, StatusRequest.TYPE, Abort.TYPE, CapabilitiesRequest.TYPE})
-CAPABILITIES = Capabilities.of((*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE, *ONBOARD_TYPES))  # what this mock implements
+CAPABILITIES = Capabilities.of(
+    (*CORE_REQUEST_TYPES, CapabilitiesRequest.TYPE, *ONBOARD_TYPES)
+)  # what this mock implements
 OPTIONAL_TYPES = range(0x10, 0x20)  # on-board computation, SPEC §9: NOT_SUPPORTED here
 
 
@@ -372,8 +374,9 @@ class MockModule:
         """Move the beacon to (yaw, pitch), degrees (it stops following its path, if any). Takes effect for
         the next ADC conversion."""
         self._path = None
-        self._physics = dataclasses.replace(self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg),
-                                            beacon_present=True)
+        self._physics = dataclasses.replace(
+            self._physics, source_yaw=float(yaw_deg), source_pitch=float(pitch_deg), beacon_present=True
+        )
 
     def set_distance(self, distance_cm: float) -> None:
         """Move the beacon to ``distance_cm`` (cm, > 0) along its direction: the operator's hand between the
@@ -390,7 +393,9 @@ class MockModule:
         return {  # the beacon(s) at virtual time time_s (uptime_ms on the module's own clock)
             "time_s": now,
             "uptime_ms": self._uptime_ms() if self.boot_count else 0,
-            "sources_deg": [[ph.source_yaw, ph.source_pitch], *map(list, ph.extra_sources)] if ph.beacon_present else [],
+            "sources_deg": [[ph.source_yaw, ph.source_pitch], *map(list, ph.extra_sources)]
+            if ph.beacon_present
+            else [],
             "path": self._path.describe() if self._path is not None else None,
             "source_yaw_deg": ph.source_yaw,
             "source_pitch_deg": ph.source_pitch,

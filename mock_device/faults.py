@@ -144,8 +144,10 @@ class FaultInjector:
         # fast paths for the usual case, no faults: nothing to draw, no event to count down to.
         # `corrupting`: on_rx and on_tx may change frames (when False the module need not call them)
         self.corrupting = spec.drop > 0 or spec.flip > 0 or spec.dup > 0 or spec.garbage > 0
-        self._counting = any(v is not None for v in (spec.reset_after, spec.disconnect_after,
-                                                      spec.reset_after_tx, spec.disconnect_after_tx))
+        self._counting = any(
+            v is not None
+            for v in (spec.reset_after, spec.disconnect_after, spec.reset_after_tx, spec.disconnect_after_tx)
+        )
         self.counts: dict[str, int] = {
             "drop_rx": 0, "drop_tx": 0, "flip_rx": 0, "flip_tx": 0, "dup_rx": 0, "dup_tx": 0,
             "garbage": 0, "delayed": 0, "resets": 0, "disconnects": 0,

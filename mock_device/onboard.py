@@ -66,8 +66,13 @@ class Onboard:
 
     def handlers(self) -> dict[int, Callable[[int, Any], None]]:
         """By message TYPE: each handler takes (seq, its own message class), hence Any for the message."""
-        return {ModelBegin.TYPE: self._on_begin, ModelChunk.TYPE: self._on_chunk, ModelCommit.TYPE: self._on_commit,
-                ModelInfoRequest.TYPE: self._on_info, Locate.TYPE: self._on_locate}
+        return {
+            ModelBegin.TYPE: self._on_begin,
+            ModelChunk.TYPE: self._on_chunk,
+            ModelCommit.TYPE: self._on_commit,
+            ModelInfoRequest.TYPE: self._on_info,
+            Locate.TYPE: self._on_locate,
+        }
 
     # -- the store --------------------------------------------------------------------------------------
     def active(self) -> int | None:
@@ -187,9 +192,21 @@ class Onboard:
                 bel = ob.update(img, vt, bel, ry, rp, ob.b16_of(total, n))
                 readings += 1
                 pi, pj, pq, nq = ob.summary(bel)
-                d._send(LocateStep(reading=readings, candidate=cand, yaw_cdeg=ry, pitch_cdeg=rp, sum=total,
-                                   peak_i=pi, peak_j=pj, peak_q16=pq, none_q16=nq,
-                                   gain_mnats=ob.gain_mnats(scores[cand])), seq)
+                d._send(
+                    LocateStep(
+                        reading=readings,
+                        candidate=cand,
+                        yaw_cdeg=ry,
+                        pitch_cdeg=rp,
+                        sum=total,
+                        peak_i=pi,
+                        peak_j=pj,
+                        peak_q16=pq,
+                        none_q16=nq,
+                        gain_mnats=ob.gain_mnats(scores[cand]),
+                    ),
+                    seq,
+                )
                 sweep.sent += 1
                 if nq >= ob.NONE_STOP_Q16 or pq >= msg.threshold_q16:
                     break
@@ -200,8 +217,12 @@ class Onboard:
                 status = 1
             elif pq >= msg.threshold_q16:
                 status = 0
-            d._send(LocateResult(status=status, readings=readings, peak_i=pi, peak_j=pj, peak_q16=pq,
-                                 none_q16=nq, model_crc32=crc), seq)
+            d._send(
+                LocateResult(
+                    status=status, readings=readings, peak_i=pi, peak_j=pj, peak_q16=pq, none_q16=nq, model_crc32=crc
+                ),
+                seq,
+            )
             if sweep.aborts:
                 sweep.stopping = True
                 d._move_to(0, 0, 0, busy=True)

@@ -69,7 +69,9 @@ def parse_source(text: str, name: str = "source") -> tuple[float, float] | None:
     return yaw, pitch
 
 
-def parse_sources(text: str, name: str = "source") -> tuple[tuple[float, float] | None, tuple[tuple[float, float], ...]]:
+def parse_sources(
+    text: str, name: str = "source"
+) -> tuple[tuple[float, float] | None, tuple[tuple[float, float], ...]]:
     """``"Y1,P1;Y2,P2;..."`` degrees -> (first beacon, the others); ``"none"`` -> (None, ())."""
     parts = text.split(";")
     if len(parts) > 1 and any(p.strip().lower() == "none" for p in parts):

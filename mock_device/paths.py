@@ -142,9 +142,12 @@ def parse_path(text: str, seed: int = 0, name: str = "path") -> BeaconPath:
     Raises ValueError naming ``name`` and the value at fault, in one line."""
     kind, _, rest = text.strip().partition(":")
     nargs = {"circle": (2, 4), "line": (5, 5), "walk": (1, 1), "jump": (5, 5)}
-    forms = {"circle": "circle:RADIUS_DEG,PERIOD_S[,CENTRE_YAW,CENTRE_PITCH]",
-             "line": "line:YAW0,PITCH0,YAW1,PITCH1,DURATION_S", "walk": "walk:DEG_PER_S",
-             "jump": "jump:YAW0,PITCH0,YAW1,PITCH1,AT_S"}
+    forms = {
+        "circle": "circle:RADIUS_DEG,PERIOD_S[,CENTRE_YAW,CENTRE_PITCH]",
+        "line": "line:YAW0,PITCH0,YAW1,PITCH1,DURATION_S",
+        "walk": "walk:DEG_PER_S",
+        "jump": "jump:YAW0,PITCH0,YAW1,PITCH1,AT_S",
+    }
     if kind not in nargs:
         raise ValueError(f"{name}: unknown path {text!r}; expected one of {'; '.join(forms.values())}")
     try:

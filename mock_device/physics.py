@@ -140,8 +140,10 @@ class LightPhysics:
 
 
 def detector_frame_offsets(
-    pose_yaw: np.ndarray | float, pose_pitch: np.ndarray | float,
-    src_yaw: np.ndarray | float, src_pitch: np.ndarray | float,
+    pose_yaw: np.ndarray | float,
+    pose_pitch: np.ndarray | float,
+    src_yaw: np.ndarray | float,
+    src_pitch: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Resolve the angle between the detector axis and the source into (yaw, pitch) components, degrees.
 
@@ -263,5 +265,6 @@ def from_preset(
     if source is None:
         return LightPhysics(distance_cm=distance_cm, beacon_present=False, **kw)
     extra = tuple((float(y), float(p)) for y, p in extra_sources)
-    return LightPhysics(source_yaw=float(source[0]), source_pitch=float(source[1]), distance_cm=distance_cm,
-                        extra_sources=extra, **kw)
+    return LightPhysics(
+        source_yaw=float(source[0]), source_pitch=float(source[1]), distance_cm=distance_cm, extra_sources=extra, **kw
+    )

@@ -120,7 +120,7 @@ class PtyServer:
             deadline = None
             while view:
                 try:
-                    view = view[os.write(fd, view):]
+                    view = view[os.write(fd, view) :]
                 except BlockingIOError:
                     if deadline is None:
                         deadline = time.monotonic() + self.write_timeout_s
@@ -223,8 +223,10 @@ class PtyServer:
             raise LinkPathError(f"{link}: no such directory {link.parent}")
         if link.is_symlink():
             if link.exists():
-                raise LinkPathError(f"{link}: is a symlink to {os.readlink(link)}, which exists (another mock's "
-                                    "port?); not replacing it")
+                raise LinkPathError(
+                    f"{link}: is a symlink to {os.readlink(link)}, which exists (another mock's "
+                    "port?); not replacing it"
+                )
         elif link.exists():
             kind = "a directory" if link.is_dir() else "a file"
             raise LinkPathError(f"{link}: exists and is {kind}, not a symlink; not replacing it")

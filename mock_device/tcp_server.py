@@ -21,8 +21,14 @@ from .device import MockModule
 class TcpServer:
     """A TCP transport for one module, listening on ``host:port`` (port 0 picks a free one)."""
 
-    def __init__(self, device: MockModule, port: int = 0, host: str = "127.0.0.1", write_timeout_s: float = 0.5,
-                 outages: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        device: MockModule,
+        port: int = 0,
+        host: str = "127.0.0.1",
+        write_timeout_s: float = 0.5,
+        outages: tuple[float, float] | None = None,
+    ) -> None:
         """``outages=(every_s, for_s)``: a silent link for ``for_s`` real seconds in every ``every_s`` (the
         first one ``every_s - for_s`` after the first client connected): bytes both ways are lost, the
         connection stays up, as with a cable that loses contact. For testing hosts; the module notices nothing."""

@@ -155,7 +155,9 @@ class Decoder:
             self._overflow = True
             self._buf.clear()
 
-    def _error(self, reason: str, detail: str, raw: bytes = b"", type_: int | None = None, seq: int | None = None) -> FrameError:
+    def _error(
+        self, reason: str, detail: str, raw: bytes = b"", type_: int | None = None, seq: int | None = None
+    ) -> FrameError:
         self.counts[reason] += 1
         return FrameError(reason, detail, raw, type_, seq)
 
@@ -167,7 +169,7 @@ class Decoder:
         if len(raw) < HEADER.size + CRC.size:
             return self._error("short", f"{len(raw)} bytes is shorter than header and CRC", raw)
         (crc,) = CRC.unpack_from(raw, len(raw) - CRC.size)
-        if binascii.crc_hqx(raw[:-CRC.size], 0xFFFF) != crc:  # crc16(), inlined
+        if binascii.crc_hqx(raw[: -CRC.size], 0xFFFF) != crc:  # crc16(), inlined
             return self._error("crc", f"CRC mismatch (got 0x{crc:04X})", raw)
         version, type_, seq = HEADER.unpack_from(raw)
         if version != PROTOCOL_VERSION:

@@ -65,12 +65,13 @@ def build() -> dict:
     flipped[5] ^= 0x10
     bad_version = encode(m.Ping(1), 3, version=2).hex()
     garbage = [
-        {"name": "noise_then_frame", "hex": "ff13370a" + "00" + good["ping"],
-         "expect": ["error:cobs", "Ping"]},
-        {"name": "crc_flip_then_frame", "hex": flipped.hex() + good["pong"],
-         "expect": ["error:crc", "Pong"]},
-        {"name": "truncated_then_frame", "hex": good["status"][:20] + "00" + good["ack"],
-         "expect": ["error:cobs", "Ack"]},
+        {"name": "noise_then_frame", "hex": "ff13370a" + "00" + good["ping"], "expect": ["error:cobs", "Ping"]},
+        {"name": "crc_flip_then_frame", "hex": flipped.hex() + good["pong"], "expect": ["error:crc", "Pong"]},
+        {
+            "name": "truncated_then_frame",
+            "hex": good["status"][:20] + "00" + good["ack"],
+            "expect": ["error:cobs", "Ack"],
+        },
         {"name": "short_frame", "hex": "020100" + good["abort"], "expect": ["error:short", "Abort"]},
         {"name": "oversize_run", "hex": "01" * 200 + "00" + good["done"], "expect": ["error:oversize", "Done"]},
         {"name": "empty_runs_ignored", "hex": "000000" + good["moved"] + "00", "expect": ["Moved"]},
@@ -82,6 +83,7 @@ def build() -> dict:
     from cobs import cobs
 
     from .codec import crc16
+
     for case, raw in (("unknown_type", bytes([1, 0x42, 7, 0])), ("bad_length", bytes([1, 0x03, 8, 0, 1, 2]))):
         raw += crc16(raw).to_bytes(2, "little")
         next(g for g in garbage if g["name"] == case)["hex"] = (cobs.encode(raw) + b"\x00").hex()

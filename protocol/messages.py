@@ -476,16 +476,38 @@ MESSAGES: tuple[type[Message], ...] = (
 )  # fmt: skip
 # Optional messages this package can encode and decode (SPEC.md §9). Not in the schema hash: adding one
 # does not change the handshake, and a host learns whether a module has them from CAPABILITIES.
-OPTIONAL_MESSAGES: tuple[type[Message], ...] = (CapabilitiesRequest, Capabilities, ModelBegin, ModelChunk,
-                                                ModelCommit, ModelInfoRequest, ModelInfo, Locate,
-                                                LocateStep, LocateResult)
+OPTIONAL_MESSAGES: tuple[type[Message], ...] = (
+    CapabilitiesRequest,
+    Capabilities,
+    ModelBegin,
+    ModelChunk,
+    ModelCommit,
+    ModelInfoRequest,
+    ModelInfo,
+    Locate,
+    LocateStep,
+    LocateResult,
+)
 BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES + OPTIONAL_MESSAGES}
 CORE_REQUEST_TYPES: tuple[int, ...] = tuple(m.TYPE for m in MESSAGES if m.TYPE < 0x80)
 
 # Requests that may be re-sent after a timeout without changing the outcome (SPEC.md §7).
 IDEMPOTENT: frozenset[type[Message]] = frozenset(
-    {HelloRequest, Ping, Move, Read, StatusRequest, ConfigGet, ConfigSet, Abort, CapabilitiesRequest,
-     ModelBegin, ModelChunk, ModelCommit, ModelInfoRequest}
+    {
+        HelloRequest,
+        Ping,
+        Move,
+        Read,
+        StatusRequest,
+        ConfigGet,
+        ConfigSet,
+        Abort,
+        CapabilitiesRequest,
+        ModelBegin,
+        ModelChunk,
+        ModelCommit,
+        ModelInfoRequest,
+    }
 )
 
 

@@ -46,9 +46,11 @@ def workspace_pose(text: str) -> tuple[float, float]:
     return y, p
 
 
-def _number(convert: Callable[[str], float], ok: Callable[[float], bool], expected: str, must: str,
-            doc: str) -> Callable[[str], float]:
+def _number(
+    convert: Callable[[str], float], ok: Callable[[float], bool], expected: str, must: str, doc: str
+) -> Callable[[str], float]:
     """An argparse type: ``convert`` the text, then require ``ok`` (messages: "expected ..." / "must be ...")."""
+
     def parse(text: str) -> float:
         try:
             v = convert(text)
@@ -62,18 +64,35 @@ def _number(convert: Callable[[str], float], ok: Callable[[float], bool], expect
     return parse
 
 
-seed = _number(int, lambda v: v >= 0, "an integer ≥ 0", "≥ 0",
-               "A random seed: an integer ≥ 0 (numpy's generators take no negative seed).")
-tcp_port = _number(int, lambda v: 0 <= v <= 65535, "a port number 0..65535", "0..65535",
-                   "A TCP port number, 0..65535 (0 = any free port).")
-positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a number", "a finite number > 0",
-                         "A finite number > 0.")
-non_negative_float = _number(float, lambda v: math.isfinite(v) and v >= 0, "a number", "a finite number ≥ 0",
-                             "A finite number ≥ 0.")
+seed = _number(
+    int,
+    lambda v: v >= 0,
+    "an integer ≥ 0",
+    "≥ 0",
+    "A random seed: an integer ≥ 0 (numpy's generators take no negative seed).",
+)
+tcp_port = _number(
+    int,
+    lambda v: 0 <= v <= 65535,
+    "a port number 0..65535",
+    "0..65535",
+    "A TCP port number, 0..65535 (0 = any free port).",
+)
+positive_float = _number(
+    float, lambda v: math.isfinite(v) and v > 0, "a number", "a finite number > 0", "A finite number > 0."
+)
+non_negative_float = _number(
+    float, lambda v: math.isfinite(v) and v >= 0, "a number", "a finite number ≥ 0", "A finite number ≥ 0."
+)
 
 
-baud_rate = _number(int, lambda v: 50 <= v <= 4_000_000, "a baud rate such as 38400", "50..4000000",
-                    "A serial baud rate, 50..4000000 (ignored by ptys, sockets and mock://).")
+baud_rate = _number(
+    int,
+    lambda v: 50 <= v <= 4_000_000,
+    "a baud rate such as 38400",
+    "50..4000000",
+    "A serial baud rate, 50..4000000 (ignored by ptys, sockets and mock://).",
+)
 
 
 DEFAULT_BAUD = 115200
@@ -81,9 +100,13 @@ DEFAULT_BAUD = 115200
 
 def add_baud(ap: argparse.ArgumentParser) -> None:
     """``--baud`` for a command that opens a port; read it with :func:`baud_of`."""
-    ap.add_argument("--baud", type=baud_rate, default=None,
-                    help=f"serial baud rate (default $SERES_BAUD, else {DEFAULT_BAUD}; the reference firmware "
-                    "talks at 38400; ptys and URLs ignore it)")
+    ap.add_argument(
+        "--baud",
+        type=baud_rate,
+        default=None,
+        help=f"serial baud rate (default $SERES_BAUD, else {DEFAULT_BAUD}; the reference firmware "
+        "talks at 38400; ptys and URLs ignore it)",
+    )
 
 
 def baud_of(args: argparse.Namespace) -> int:

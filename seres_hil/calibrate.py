@@ -48,7 +48,6 @@ class Sweep:
     warnings: list[str] = field(default_factory=list)
     incomplete: str | None = None  # "incomplete: 19/101 points, no stop record" when it is
 
-
     def provenance(self) -> dict[str, Any]:
         prov = self.start.get("provenance") or {}
         return {
@@ -135,7 +134,8 @@ def _check_consistent(sweeps: list[Sweep]) -> list[str]:
 
 def build_calibrate_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil calibrate", allow_abbrev=False,
+        prog="seres-hil calibrate",
+        allow_abbrev=False,
         description="Fit the detector's sensor model from sweep files: a yaw sweep and a pitch sweep (required) "
         "and optionally a 2D raster. Writes the calibration JSON and a PNG report.",
         epilog="Exit codes: 0 ok, 2 bad input. Example: seres-hil calibrate yaw.jsonl pitch.jsonl raster.jsonl "
@@ -144,15 +144,30 @@ def build_calibrate_parser() -> argparse.ArgumentParser:
     ap.add_argument("sweeps", nargs="+", metavar="SWEEP", help="sweep data files (JSONL); the axis is read from each")
     ap.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
     ap.add_argument("--report", help="PNG report to write")
-    ap.add_argument("--force", action="store_true",
-                    help="replace an existing -o/--report file (an input file is never replaced)")
-    ap.add_argument("--holdout", action="append", default=[], metavar="SWEEP",
-                    help="held-out sweep(s) to score the model on (not used in the fit); repeatable")
-    ap.add_argument("--family", action="append", choices=sorted(FAMILIES), default=None,
-                    help="curve families to try (repeatable; default all)")
+    ap.add_argument(
+        "--force", action="store_true", help="replace an existing -o/--report file (an input file is never replaced)"
+    )
+    ap.add_argument(
+        "--holdout",
+        action="append",
+        default=[],
+        metavar="SWEEP",
+        help="held-out sweep(s) to score the model on (not used in the fit); repeatable",
+    )
+    ap.add_argument(
+        "--family",
+        action="append",
+        choices=sorted(FAMILIES),
+        default=None,
+        help="curve families to try (repeatable; default all)",
+    )
     ap.add_argument("--criterion", choices=("aic", "bic"), default="aic", help="model choice per axis (default aic)")
-    ap.add_argument("--floor-sigma", type=float, default=2.0,
-                    help="out-of-range threshold: noise σ above the fitted floor (default 2)")
+    ap.add_argument(
+        "--floor-sigma",
+        type=float,
+        default=2.0,
+        help="out-of-range threshold: noise σ above the fitted floor (default 2)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return ap
 
@@ -189,8 +204,11 @@ def _say(text: str) -> float:
 
 
 def _calibrate(a: argparse.Namespace) -> dict:
-    check_outputs([("-o", a.output)] + ([("--report", a.report)] if a.report else []),
-                  inputs=[*a.sweeps, *a.holdout], force=a.force)
+    check_outputs(
+        [("-o", a.output)] + ([("--report", a.report)] if a.report else []),
+        inputs=[*a.sweeps, *a.holdout],
+        force=a.force,
+    )
     sweeps = [read_sweep(p) for p in a.sweeps]
     holdouts = [read_sweep(p) for p in a.holdout]
     warnings = [w for s in sweeps + holdouts for w in s.warnings]
@@ -222,19 +240,28 @@ def _calibrate(a: argparse.Namespace) -> dict:
     pts = {ax: PointSet.concat([s.points for s in g[ax]]) for ax in ("yaw", "pitch")}
     raster = PointSet.concat([s.points for s in g["raster"]]) if g["raster"] else None
     n_pts = f"yaw {len(pts['yaw'].dyaw)}, pitch {len(pts['pitch'].dyaw)}" + (
-        f", raster {len(raster.dyaw)}" if raster is not None else "")
+        f", raster {len(raster.dyaw)}" if raster is not None else ""
+    )
     # said only if the fit takes a while: a fit refused at once stays a one-line error
     slow = threading.Timer(SLOW_FIT_S, _say, [f"fitting the model ({n_pts} points)..."])
     slow.daemon = True
     t0 = time.monotonic()
     slow.start()
     try:
-        res = calibrate(pts["yaw"], pts["pitch"], raster, families=a.family, criterion=a.criterion,
-                        floor_sigma_k=a.floor_sigma, provenance=provenance)
+        res = calibrate(
+            pts["yaw"],
+            pts["pitch"],
+            raster,
+            families=a.family,
+            criterion=a.criterion,
+            floor_sigma_k=a.floor_sigma,
+            provenance=provenance,
+        )
     except CalibrationError as e:  # an incomplete file is the likelier cause: say that first
         first_cause = "; ".join(f"{s.path}: {s.incomplete}" for s in sweeps if s.incomplete)
-        raise CalibrationError((f"{first_cause}; then the fit: " if first_cause else "")
-                               + f"{', '.join(str(s.path) for s in sweeps)}: {e}") from None
+        raise CalibrationError(
+            (f"{first_cause}; then the fit: " if first_cause else "") + f"{', '.join(str(s.path) for s in sweeps)}: {e}"
+        ) from None
     finally:
         slow.cancel()
     from .calibrate_set import pose_sigma_from_sweeps  # the pose uncertainty, from --both-directions sweeps
@@ -247,11 +274,17 @@ def _calibrate(a: argparse.Namespace) -> dict:
     hold: dict[str, Any] | None = None
     if holdouts:
         hp = PointSet.concat([s.points for s in holdouts])
-        hold = {"files": [str(s.path) for s in holdouts], "model": evaluate(res.model, hp),
-                "model_1d": evaluate(res.model_1d, hp)}
+        hold = {
+            "files": [str(s.path) for s in holdouts],
+            "model": evaluate(res.model, hp),
+            "model_1d": evaluate(res.model_1d, hp),
+        }
         obl = oblique_mask(hp.dyaw, hp.dpitch)
         if obl.any():
-            hold["oblique"] = {"model": evaluate(res.model, hp.subset(obl)), "model_1d": evaluate(res.model_1d, hp.subset(obl))}
+            hold["oblique"] = {
+                "model": evaluate(res.model, hp.subset(obl)),
+                "model_1d": evaluate(res.model_1d, hp.subset(obl)),
+            }
         res.stats["holdout"] = hold
     else:
         hp = None
@@ -262,21 +295,34 @@ def _calibrate(a: argparse.Namespace) -> dict:
 
         t0 = _say(f"fitted in {fit_s:.1f} s; drawing the report {a.report}...")
         with atomic_path(a.report) as tmp:
-            make_report(res, tmp, holdout=hp, title=f"SeReS calibration: module {provenance['module_id']}, "
-                    f"{provenance['distance_cm']} cm, {provenance['date']}")
+            make_report(
+                res,
+                tmp,
+                holdout=hp,
+                title=f"SeReS calibration: module {provenance['module_id']}, "
+                f"{provenance['distance_cm']} cm, {provenance['date']}",
+            )
         _say(f"report drawn in {time.monotonic() - t0:.1f} s")
     from .records import record_calibration
 
     record_calibration(res, sweeps + holdouts, a.output, a.report, provenance.get("operator"))
     summary = res.summary_dict()
     summary["holdout"] = hold
-    out = {"ok": True, "output": str(a.output), "report": a.report, **summary,
-           "sweeps": provenance["sweeps"], "warnings": warnings}
+    out = {
+        "ok": True,
+        "output": str(a.output),
+        "report": a.report,
+        **summary,
+        "sweeps": provenance["sweeps"],
+        "warnings": warnings,
+    }
     text = [res.model.summary()]
     if hold:
         m, m1 = hold["model"], hold["model_1d"]
-        text.append(f"held-out: rms {m['rms_counts']:.3f} counts per reading ({m['ratio']:.2f} x model sigma); "
-                    f"1D-only {m1['rms_counts']:.3f}")
+        text.append(
+            f"held-out: rms {m['rms_counts']:.3f} counts per reading ({m['ratio']:.2f} x model sigma); "
+            f"1D-only {m1['rms_counts']:.3f}"
+        )
     out["_text"] = "\n".join(text)
     out["_warnings_text"] = warnings
     out["_wrote"] = [(a.output, "calibration"), *([(a.report, "report")] if a.report else [])]
@@ -284,8 +330,12 @@ def _calibrate(a: argparse.Namespace) -> dict:
 
 
 def build_show_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="seres-hil calibration show", allow_abbrev=False, description="Print a calibration file's summary.",
-                                 epilog="Exit codes: 0 ok, 2 bad file.")
+    ap = argparse.ArgumentParser(
+        prog="seres-hil calibration show",
+        allow_abbrev=False,
+        description="Print a calibration file's summary.",
+        epilog="Exit codes: 0 ok, 2 bad file.",
+    )
     ap.add_argument("model", help="calibration file (JSON)")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return ap
@@ -314,8 +364,11 @@ def show_main(argv: list[str]) -> int:
 def calibration_main(argv: list[str]) -> int:
     """``seres-hil calibration SUBCOMMAND ...``; the only subcommand is ``show``."""
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: seres-hil calibration show MODEL.json [--json]\n\n"
-              "Inspect a calibration file written by `seres-hil calibrate`.", file=sys.stdout if argv else sys.stderr)
+        print(
+            "usage: seres-hil calibration show MODEL.json [--json]\n\n"
+            "Inspect a calibration file written by `seres-hil calibrate`.",
+            file=sys.stdout if argv else sys.stderr,
+        )
         return 0 if argv else 2
     if argv[0] != "show":
         print(f"seres-hil calibration: unknown subcommand {argv[0]!r} (expected 'show')", file=sys.stderr)

@@ -33,8 +33,14 @@ from calibration.points import mean_sigma
 from . import __version__
 from .datafile import read_records
 
-__all__ = ["pose_sigma_from_sweeps", "calibrate_distances", "calibrate_set_on_mock", "guided_sweeps",
-           "distances_arg", "out_for_distance"]
+__all__ = [
+    "pose_sigma_from_sweeps",
+    "calibrate_distances",
+    "calibrate_set_on_mock",
+    "guided_sweeps",
+    "distances_arg",
+    "out_for_distance",
+]
 
 
 def distances_arg(text: str) -> list[float]:
@@ -64,8 +70,12 @@ def pose_sigma_from_sweeps(sweeps: Sequence[Any], model: Any) -> dict[str, Any] 
         recs = [r for r in read_records(sw.path, kind="sweep", tolerate_partial=True) if r.get("record") == "point"]
         if not recs or not any(r.get("direction", 1) < 0 for r in recs):
             continue
-        pts = PointSet.from_samples([r["yaw_offset"] for r in recs], [r["pitch_offset"] for r in recs],
-                                    [r["samples"] for r in recs], model.adc_max)
+        pts = PointSet.from_samples(
+            [r["yaw_offset"] for r in recs],
+            [r["pitch_offset"] for r in recs],
+            [r["samples"] for r in recs],
+            model.adc_max,
+        )
         x = pts.dyaw if sw.axis == "yaw" else pts.dpitch
         sig = mean_sigma(shrunk_sigma(pts, model.noise), pts.n)
         got = fit_pose_sigma(x, pts.mean, sig, [r.get("direction", 1) for r in recs], model.axis(sw.axis))
@@ -98,44 +108,73 @@ def calibrate_distances(a: argparse.Namespace, sweeps: list[Any], holdouts: list
         missing = [ax for ax in ("yaw", "pitch") if not g[ax]]
         if missing:
             have = ", ".join(f"{s.path} ({s.axis})" for s in by_d[d])
-            raise InputError(f"at {d:g} cm: need a yaw sweep and a pitch sweep; missing {' and '.join(missing)} (got {have})")
+            raise InputError(
+                f"at {d:g} cm: need a yaw sweep and a pitch sweep; missing {' and '.join(missing)} (got {have})"
+            )
         res = _fit_one(d, g, a.family, a.criterion, a.floor_sigma)
         results[d] = res
         models.append(res.model)
         stats[f"{d:g}"] = res.summary_dict()
     first = sweeps[0].start
-    prov = {"module_id": first.get("module_id"), "operator": first.get("operator"),
-            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "tool_version": __version__,
-            "sweeps": [s.provenance() | {"distance_cm": s.start.get("distance_cm")} for s in sweeps]}
+    prov = {
+        "module_id": first.get("module_id"),
+        "operator": first.get("operator"),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "tool_version": __version__,
+        "sweeps": [s.provenance() | {"distance_cm": s.start.get("distance_cm")} for s in sweeps],
+    }
     pose = _combined_pose(models)
-    mset = SensorModelSet(sorted(by_d), models, pose["pose_sigma_deg"] if pose else None,
-                          {"provenance": prov, "stats": {"pose": pose}})
+    mset = SensorModelSet(
+        sorted(by_d), models, pose["pose_sigma_deg"] if pose else None, {"provenance": prov, "stats": {"pose": pose}}
+    )
     with atomic_path(a.output) as tmp:
         mset.save(tmp)
     if a.report:
         from calibration.report_set import make_set_report
 
         with atomic_path(a.report) as tmp:
-            make_set_report(mset, results, tmp, title=f"SeReS calibration set: module {prov['module_id']}, "
-                            f"{', '.join(f'{d:g}' for d in mset.distances_cm)} cm, {prov['date']}")
+            make_set_report(
+                mset,
+                results,
+                tmp,
+                title=f"SeReS calibration set: module {prov['module_id']}, "
+                f"{', '.join(f'{d:g}' for d in mset.distances_cm)} cm, {prov['date']}",
+            )
     doc = mset.to_dict()
-    out = {"ok": True, "output": str(a.output), "report": a.report, "kind": doc["kind"],
-           "distances_cm": doc["distances_cm"], "amplitude_fit": doc["amplitude_fit"],
-           "pose_sigma_deg": mset.pose_sigma_deg, "pose": pose, "per_distance": stats,
-           "sweeps": prov["sweeps"], "warnings": warnings}
+    out = {
+        "ok": True,
+        "output": str(a.output),
+        "report": a.report,
+        "kind": doc["kind"],
+        "distances_cm": doc["distances_cm"],
+        "amplitude_fit": doc["amplitude_fit"],
+        "pose_sigma_deg": mset.pose_sigma_deg,
+        "pose": pose,
+        "per_distance": stats,
+        "sweeps": prov["sweeps"],
+        "warnings": warnings,
+    }
     out["_text"] = mset.summary()
     out["_warnings_text"] = warnings
     out["_wrote"] = [(a.output, "calibration set"), *([(a.report, "report")] if a.report else [])]
     return out
 
 
-def _fit_one(d: float, g: dict[str, list[Any]], families: Any = None, criterion: str = "aic",
-             floor_sigma: float = 2.0) -> Any:
+def _fit_one(
+    d: float, g: dict[str, list[Any]], families: Any = None, criterion: str = "aic", floor_sigma: float = 2.0
+) -> Any:
     pts = {ax: PointSet.concat([s.points for s in g[ax]]) for ax in ("yaw", "pitch")}
     raster = PointSet.concat([s.points for s in g["raster"]]) if g["raster"] else None
     try:
-        res = calibrate(pts["yaw"], pts["pitch"], raster, families=families, criterion=criterion,
-                        floor_sigma_k=floor_sigma, provenance={"distance_cm": d})
+        res = calibrate(
+            pts["yaw"],
+            pts["pitch"],
+            raster,
+            families=families,
+            criterion=criterion,
+            floor_sigma_k=floor_sigma,
+            provenance={"distance_cm": d},
+        )
     except CalibrationError as e:
         raise CalibrationError(f"at {d:g} cm ({', '.join(str(s.path) for v in g.values() for s in v)}): {e}") from None
     pose = pose_sigma_from_sweeps([s for v in g.values() for s in v], res.model)
@@ -187,8 +226,9 @@ def mock_distance_hand(port: str) -> tuple[str, Callable[[float], None] | None, 
     return register_instance(f"sweep-distances-{id(dev)}", dev), dev.set_distance, dev
 
 
-def guided_sweeps(a: argparse.Namespace, run_one: Callable[[argparse.Namespace], int],
-                  ask: Callable[[str], str] | None = None) -> int:
+def guided_sweeps(
+    a: argparse.Namespace, run_one: Callable[[argparse.Namespace], int], ask: Callable[[str], str] | None = None
+) -> int:
     """``seres-hil sweep --distances D1,D2,...``: the sweep once per distance into its own file.
 
     Before each distance the operator is asked to move the beacon there (Enter to go on, ``q`` to stop);
@@ -213,11 +253,14 @@ def guided_sweeps(a: argparse.Namespace, run_one: Callable[[argparse.Namespace],
             else:
                 b = a.beacon
                 try:
-                    got = ask(f"Move the beacon to {d:g} cm along ({b[0]:g}°, {b[1]:g}°), then press Enter "
-                              "(q to stop): ")
+                    got = ask(
+                        f"Move the beacon to {d:g} cm along ({b[0]:g}°, {b[1]:g}°), then press Enter (q to stop): "
+                    )
                 except EOFError:
-                    raise ValueError(f"no operator answer before the {d:g} cm sweep (stdin closed); "
-                                     f"{', '.join(outs[:dists.index(d)]) or 'no file'} kept") from None
+                    raise ValueError(
+                        f"no operator answer before the {d:g} cm sweep (stdin closed); "
+                        f"{', '.join(outs[: dists.index(d)]) or 'no file'} kept"
+                    ) from None
                 if got.strip().lower() == "q":
                     print("seres-hil sweep: stopped by the operator", file=sys.stderr)
                     return 1
@@ -235,9 +278,15 @@ def guided_sweeps(a: argparse.Namespace, run_one: Callable[[argparse.Namespace],
 
 
 # -- the bench session on a mock -------------------------------------------------------------------------------
-def calibrate_set_on_mock(preset: str, distances: Sequence[float], seed: int, raster: bool = False,
-                          both_directions: bool = True, samples: int = 8,
-                          progress: Callable[[str], None] | None = None) -> SensorModelSet:
+def calibrate_set_on_mock(
+    preset: str,
+    distances: Sequence[float],
+    seed: int,
+    raster: bool = False,
+    both_directions: bool = True,
+    samples: int = 8,
+    progress: Callable[[str], None] | None = None,
+) -> SensorModelSet:
     """Sweep an in-process mock at every distance (yaw and pitch, both directions; the raster if asked),
     moving its beacon with ``set_distance``, and fit the set, as `calibrate_distances` does from files."""
     from .calibrate import _group, read_sweep
@@ -259,8 +308,9 @@ def calibrate_set_on_mock(preset: str, distances: Sequence[float], seed: int, ra
                 files = []
                 axes: list[Axis] = ["yaw", "pitch", "raster"] if raster else ["yaw", "pitch"]
                 for axis in axes:
-                    plan = SweepPlan(axis=axis, samples=samples, settle_ms=0,
-                                     both_directions=both_directions and axis != "raster")
+                    plan = SweepPlan(
+                        axis=axis, samples=samples, settle_ms=0, both_directions=both_directions and axis != "raster"
+                    )
                     path = Path(tmp) / f"{axis}-{d:g}.jsonl"
                     status = run_sweep(mod, plan, path, setup)
                     if status != "complete":
@@ -275,5 +325,9 @@ def calibrate_set_on_mock(preset: str, distances: Sequence[float], seed: int, ra
         unregister_instance(url.split("instance=")[-1])
         if dev is not None:
             dev.stop()
-    return SensorModelSet(list(distances), models, pose["pose_sigma_deg"] if pose else None,
-                          {"stats": {"pose": pose}, "provenance": {"mock": preset, "seed": seed}})
+    return SensorModelSet(
+        list(distances),
+        models,
+        pose["pose_sigma_deg"] if pose else None,
+        {"stats": {"pose": pose}, "provenance": {"mock": preset, "seed": seed}},
+    )

@@ -29,8 +29,24 @@ CREATE TABLE IF NOT EXISTS measurements (
 CREATE INDEX IF NOT EXISTS measurements_run ON measurements (run_id);
 """
 
-COLUMNS = ("id", "kind", "status", "outcome", "started", "finished", "operator", "station", "module_id",
-           "firmware", "schema_hash", "tool_version", "model_sha256", "path", "n_measurements", "n_fail")
+COLUMNS = (
+    "id",
+    "kind",
+    "status",
+    "outcome",
+    "started",
+    "finished",
+    "operator",
+    "station",
+    "module_id",
+    "firmware",
+    "schema_hash",
+    "tool_version",
+    "model_sha256",
+    "path",
+    "n_measurements",
+    "n_fail",
+)
 
 
 class CatalogError(ValueError):
@@ -41,10 +57,24 @@ def _row(rec: dict[str, Any], path: Path | str) -> tuple:
     mod = rec.get("module") or {}
     ms = rec.get("measurements") or []
     model = rec.get("model") or {}
-    return (rec["id"], rec.get("kind"), rec.get("status"), rec.get("outcome"), rec.get("started"),
-            rec.get("finished"), rec.get("operator"), rec.get("station"), mod.get("id"), mod.get("firmware"),
-            mod.get("schema_hash"), rec.get("tool_version"), model.get("sha256"), str(path), len(ms),
-            sum(1 for m in ms if m.get("outcome") == "FAIL"))
+    return (
+        rec["id"],
+        rec.get("kind"),
+        rec.get("status"),
+        rec.get("outcome"),
+        rec.get("started"),
+        rec.get("finished"),
+        rec.get("operator"),
+        rec.get("station"),
+        mod.get("id"),
+        mod.get("firmware"),
+        mod.get("schema_hash"),
+        rec.get("tool_version"),
+        model.get("sha256"),
+        str(path),
+        len(ms),
+        sum(1 for m in ms if m.get("outcome") == "FAIL"),
+    )
 
 
 class Catalog:
@@ -54,8 +84,10 @@ class Catalog:
         self.dir = Path(ddir)
         self.path = self.dir / CATALOG_NAME
         if not create and not self.path.exists():
-            raise CatalogError(f"{self.path}: no catalog (no runs recorded in {self.dir} yet; "
-                               "or rebuild it with `seres-hil runs reindex`)")
+            raise CatalogError(
+                f"{self.path}: no catalog (no runs recorded in {self.dir} yet; "
+                "or rebuild it with `seres-hil runs reindex`)"
+            )
         try:
             if create:
                 self.dir.mkdir(parents=True, exist_ok=True)
@@ -66,8 +98,10 @@ class Catalog:
                 self.db.execute("INSERT INTO meta VALUES ('version', ?)", (str(CATALOG_VERSION),))
                 self.db.commit()
             elif v[0] != str(CATALOG_VERSION):
-                raise CatalogError(f"{self.path}: catalog version {v[0]}, this tool writes {CATALOG_VERSION}; "
-                                   "rebuild it with `seres-hil runs reindex`")
+                raise CatalogError(
+                    f"{self.path}: catalog version {v[0]}, this tool writes {CATALOG_VERSION}; "
+                    "rebuild it with `seres-hil runs reindex`"
+                )
         except sqlite3.Error as e:
             raise CatalogError(f"{self.path}: {e}; rebuild it with `seres-hil runs reindex`") from None
         except OSError as e:
@@ -86,9 +120,13 @@ class Catalog:
     def _insert(self, rec: dict[str, Any], path: Path | str) -> None:
         self.db.execute(f"INSERT OR REPLACE INTO runs VALUES ({','.join('?' * len(COLUMNS))})", _row(rec, path))
         self.db.execute("DELETE FROM measurements WHERE run_id = ?", (rec["id"],))
-        self.db.executemany("INSERT INTO measurements VALUES (?,?,?,?,?,?)",
-                            [(rec["id"], m.get("name"), m.get("unit"), m.get("value"), m.get("outcome"),
-                              m.get("phase")) for m in rec.get("measurements") or []])
+        self.db.executemany(
+            "INSERT INTO measurements VALUES (?,?,?,?,?,?)",
+            [
+                (rec["id"], m.get("name"), m.get("unit"), m.get("value"), m.get("outcome"), m.get("phase"))
+                for m in rec.get("measurements") or []
+            ],
+        )
 
     def upsert(self, rec: dict[str, Any], path: Path | str) -> None:
         """Index (or re-index) one record read from ``path``."""
@@ -121,8 +159,9 @@ class Catalog:
 
     # -- reading ------------------------------------------------------------------------------------------
     @staticmethod
-    def _filter(module: int | None, outcome: str | None, since: str | None, kind: str | None,
-                limit: int | None) -> tuple[str, list]:
+    def _filter(
+        module: int | None, outcome: str | None, since: str | None, kind: str | None, limit: int | None
+    ) -> tuple[str, list]:
         where, args = [], []
         for col, val in (("module_id", module), ("outcome", outcome), ("kind", kind)):
             if val is not None:
@@ -140,25 +179,45 @@ class Catalog:
         except sqlite3.Error as e:
             raise CatalogError(f"{self.path}: {e}; rebuild it with `seres-hil runs reindex`") from None
 
-    def runs(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
-             kind: str | None = None, limit: int | None = None) -> list[dict[str, Any]]:
+    def runs(
+        self,
+        module: int | None = None,
+        outcome: str | None = None,
+        since: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+    ) -> list[dict[str, Any]]:
         """Catalog rows, newest first, filtered by module id, outcome, start date (ISO prefix) and kind."""
         tail, args = self._filter(module, outcome, since, kind, limit)
-        return [dict(zip(COLUMNS, r, strict=True)) for r in self._query(f"SELECT {','.join(COLUMNS)} FROM runs{tail}", args)]
+        return [
+            dict(zip(COLUMNS, r, strict=True)) for r in self._query(f"SELECT {','.join(COLUMNS)} FROM runs{tail}", args)
+        ]
 
-    def lines(self, module: int | None = None, outcome: str | None = None, since: str | None = None,
-              kind: str | None = None, limit: int | None = None) -> list[str]:
+    def lines(
+        self,
+        module: int | None = None,
+        outcome: str | None = None,
+        since: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+    ) -> list[str]:
         """The same rows as :meth:`runs`, as the text lines of ``runs list`` (formatted by SQLite: fast)."""
         tail, args = self._filter(module, outcome, since, kind, limit)
-        sql = ("SELECT printf('%-36s %-11s %-19s %6s %-10s %-10s %-9s %s', id, coalesce(kind, ''), "
-               "substr(coalesce(started, ''), 1, 19), coalesce(module_id, ''), substr(coalesce(operator, ''), 1, 10), "
-               "substr(coalesce(station, ''), 1, 10), coalesce(status, ''), coalesce(outcome, '—')) FROM runs" + tail)
+        sql = (
+            "SELECT printf('%-36s %-11s %-19s %6s %-10s %-10s %-9s %s', id, coalesce(kind, ''), "
+            "substr(coalesce(started, ''), 1, 19), coalesce(module_id, ''), substr(coalesce(operator, ''), 1, 10), "
+            "substr(coalesce(station, ''), 1, 10), coalesce(status, ''), coalesce(outcome, '—')) FROM runs" + tail
+        )
         return [r[0] for r in self._query(sql, args)]
 
     def find(self, ref: str) -> dict[str, Any]:
         """The run whose id is ``ref`` or starts with it (unique prefix). :class:`CatalogError` otherwise."""
-        rows = [dict(zip(COLUMNS, r, strict=True)) for r in self.db.execute(
-            f"SELECT {','.join(COLUMNS)} FROM runs WHERE id >= ? AND id < ? LIMIT 3", (ref, ref + "\uffff"))]
+        rows = [
+            dict(zip(COLUMNS, r, strict=True))
+            for r in self.db.execute(
+                f"SELECT {','.join(COLUMNS)} FROM runs WHERE id >= ? AND id < ? LIMIT 3", (ref, ref + "\uffff")
+            )
+        ]
         exact = [r for r in rows if r["id"] == ref]
         if exact:
             return exact[0]

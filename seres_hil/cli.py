@@ -54,8 +54,13 @@ def _open(args: argparse.Namespace) -> Module:
     check_capture(args.capture)
     # hello, status and abort work on a module still running a stale sweep (abort is how to end one)
     on_busy = "ignore" if args.command in ("hello", "status", "abort") and not args.take_over else None
-    return Module(_port(args), baudrate=baud_of(args), capture=args.capture, **link_kwargs(args, on_busy),
-                  on_notice=lambda line: print(f"seres-hil {args.command}: {line}", file=sys.stderr)).open()
+    return Module(
+        _port(args),
+        baudrate=baud_of(args),
+        capture=args.capture,
+        **link_kwargs(args, on_busy),
+        on_notice=lambda line: print(f"seres-hil {args.command}: {line}", file=sys.stderr),
+    ).open()
 
 
 # --- commands -----------------------------------------------------------------------------------------
@@ -63,8 +68,15 @@ def cmd_ports(args: argparse.Namespace) -> int:
     from .link import available_ports
 
     ports = available_ports()
-    _emit(args, {"ports": ports}, lambda: "\n".join(ports) if ports else "no serial ports found "
-          "(pseudo-terminals such as the mock's /dev/pts/N are not listed)")
+    _emit(
+        args,
+        {"ports": ports},
+        lambda: (
+            "\n".join(ports)
+            if ports
+            else "no serial ports found (pseudo-terminals such as the mock's /dev/pts/N are not listed)"
+        ),
+    )
     return EXIT_OK
 
 
@@ -93,9 +105,14 @@ def cmd_ping(args: argparse.Namespace) -> int:
             "retries": mod.counters.retries,
             "port": mod.port,
         }
-        _emit(args, stats, lambda: (
-            f"{stats['count']} pings to {mod.port}: min {stats['rtt_min_us']:.0f} µs, median "
-            f"{stats['rtt_median_us']:.0f} µs, p99 {stats['rtt_p99_us']:.0f} µs, max {stats['rtt_max_us']:.0f} µs"))
+        _emit(
+            args,
+            stats,
+            lambda: (
+                f"{stats['count']} pings to {mod.port}: min {stats['rtt_min_us']:.0f} µs, median "
+                f"{stats['rtt_median_us']:.0f} µs, p99 {stats['rtt_p99_us']:.0f} µs, max {stats['rtt_max_us']:.0f} µs"
+            ),
+        )
     return EXIT_OK
 
 
@@ -107,8 +124,11 @@ def cmd_move(args: argparse.Namespace) -> int:
             raise CliError(str(e)) from None
         pose = mod.move(args.yaw, args.pitch)
         d = {"commanded": [args.yaw, args.pitch], "reported": [pose.yaw, pose.pitch]}
-        _emit(args, d, f"moved to yaw {pose.yaw:+.2f}°, pitch {pose.pitch:+.2f}° "
-                       f"(commanded {args.yaw:+.2f}°, {args.pitch:+.2f}°)")
+        _emit(
+            args,
+            d,
+            f"moved to yaw {pose.yaw:+.2f}°, pitch {pose.pitch:+.2f}° (commanded {args.yaw:+.2f}°, {args.pitch:+.2f}°)",
+        )
     return EXIT_OK
 
 
@@ -118,10 +138,24 @@ def cmd_read(args: argparse.Namespace) -> int:
             r = mod.read(args.n, face=args.face)
         except ValueError as e:
             raise CliError(str(e)) from None
-        d = {"face": r.face, "count": r.count, "mean": r.mean, "std": r.std, "min": r.min, "max": r.max,
-             "device_time_ms": r.device_time_ms, "samples": list(r.samples) if r.samples else None}
-        _emit(args, d, lambda: (f"face {r.face}: {r.count} samples, mean {r.mean:.2f} counts, std {r.std:.2f}, "
-                                f"min {r.min}, max {r.max}" + (f"\n{list(r.samples)}" if r.samples else "")))
+        d = {
+            "face": r.face,
+            "count": r.count,
+            "mean": r.mean,
+            "std": r.std,
+            "min": r.min,
+            "max": r.max,
+            "device_time_ms": r.device_time_ms,
+            "samples": list(r.samples) if r.samples else None,
+        }
+        _emit(
+            args,
+            d,
+            lambda: (
+                f"face {r.face}: {r.count} samples, mean {r.mean:.2f} counts, std {r.std:.2f}, "
+                f"min {r.min}, max {r.max}" + (f"\n{list(r.samples)}" if r.samples else "")
+            ),
+        )
     return EXIT_OK
 
 
@@ -148,21 +182,33 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 # Commands whose argument parsing lives in their own module: name -> (module, function, help). The
 # function takes the raw argv after the command name and returns the exit code.
 DELEGATED: dict[str, tuple[str, str, str]] = {
-    "mock": ("mock_device.cli", "seres_hil_main", "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)"),
+    "mock": (
+        "mock_device.cli",
+        "seres_hil_main",
+        "run the mock SeReS module on a pty or TCP (see `seres-hil mock --help`)",
+    ),
     "sweep": ("seres_hil.sweep", "main", "run a calibration sweep (1D yaw/pitch or a 2D raster)"),
     "calibrate": ("seres_hil.calibrate", "calibrate_main", "fit a sensor model from sweep files"),
     "calibration": ("seres_hil.calibrate", "calibration_main", "inspect a calibration file (show)"),
     "export": ("seres_hil.sweep", "export_main", "convert a JSONL data file to CSV"),
     "trial": ("seres_hil.trials", "trial_main", "run a localization trial on a module"),
     "locate": ("seres_hil.locate", "locate_main", "find the beacon with readings chosen by expected information gain"),
-    "track": ("seres_hil.track", "track_main", "follow a moving beacon, one reading at a time (see `seres-hil track --help`)"),
+    "track": (
+        "seres_hil.track",
+        "track_main",
+        "follow a moving beacon, one reading at a time (see `seres-hil track --help`)",
+    ),
     "trials": ("seres_hil.trials", "trials_main", "tables of logged trials (trials table LOG)"),
     "evaluate": ("seres_hil.evaluate", "main", "Monte Carlo evaluation of the localizers"),
     "ui": ("seres_hil.ui.app", "ui_main", "serve the browser dashboard"),
     "demo": ("seres_hil.demo", "main", "the one-command demo on the mock device"),
     "sim": ("seres_hil.sim", "main", "run the reference firmware on a simulated ATmega128"),
     "model": ("seres_hil.model_cmd", "main", "the calibrated model on the module: model upload|info (SPEC §9.1)"),
-    "procedure": ("seres_hil.procedure.cli", "main", "the bench session as one procedure with limits and a test record"),
+    "procedure": (
+        "seres_hil.procedure.cli",
+        "main",
+        "the bench session as one procedure with limits and a test record",
+    ),
     "runs": ("seres_hil.runs", "main", "browse the run catalog: runs list|show|compare|export|reindex"),
 }
 
@@ -179,7 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     from .link_options import add_link_options
 
     parser = argparse.ArgumentParser(
-        prog="seres-hil", allow_abbrev=False,
+        prog="seres-hil",
+        allow_abbrev=False,
         description="Hardware-in-the-loop tool for the SeReS module's IR docking detector: talk to a module "
         "(real or mock), sweep and calibrate its sensor model, localize a beacon, and watch it all in a browser.",
         epilog="Start with `seres-hil demo`. Ports: a device path (/dev/ttyUSB0) or a URL: socket://HOST:PORT, "
@@ -214,7 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     add("abort", cmd_abort, "stop any sweep and park the servos")
     sp = add("monitor", cmd_monitor, "decode and print frames from a capture file or a live port")
     sp.add_argument("capture", nargs="?", help="capture file of raw bytes (omit to listen on --port)")
-    sp.add_argument("--duration", type=non_negative_float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)")
+    sp.add_argument(
+        "--duration", type=non_negative_float, default=0.0, help="stop listening after S seconds (0 = until Ctrl-C)"
+    )
     sp.add_argument("--send-hello", action="store_true", help="send HELLO_REQ first so a live port says something")
     for name, (_, _, help_) in DELEGATED.items():
         sub.add_parser(name, help=help_, add_help=False, allow_abbrev=False)
@@ -238,8 +287,7 @@ def _main(argv: Sequence[str] | None) -> int:
             print("interrupted", file=sys.stderr)
             return EXIT_FAIL
         except RecursionError:  # a backstop: the readers name the file where they can
-            print(f"seres-hil {argv[0]}: an input is nested too deeply to read (deeply nested JSON?)",
-                  file=sys.stderr)
+            print(f"seres-hil {argv[0]}: an input is nested too deeply to read (deeply nested JSON?)", file=sys.stderr)
             return EXIT_ERROR
     from .link import LinkError
 

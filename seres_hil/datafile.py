@@ -53,8 +53,9 @@ def read_file(path: str | Path, kind: str | None = None, tolerate_partial: bool 
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
         what = describe_file(p)
-        raise DataFileError(f"{p}: is {what}, not a JSON Lines data file" if what
-                            else f"{p}: not UTF-8 text (byte {e.start})") from None
+        raise DataFileError(
+            f"{p}: is {what}, not a JSON Lines data file" if what else f"{p}: not UTF-8 text (byte {e.start})"
+        ) from None
     lines = text.split("\n")
     ends_clean = lines[-1] == ""
     if ends_clean:
@@ -80,8 +81,9 @@ def read_file(path: str | Path, kind: str | None = None, tolerate_partial: bool 
         if not isinstance(rec, dict) or not isinstance(rec.get("record"), str):
             if not out.records:
                 _refuse_other_kind(p, text)
-            raise DataFileError(f"{p}:{i}: not a record (a JSON object with a 'record' field)"
-                                f"{_recover_hint(p, i, len(lines))}")
+            raise DataFileError(
+                f"{p}:{i}: not a record (a JSON object with a 'record' field){_recover_hint(p, i, len(lines))}"
+            )
         out.records.append(rec)
     if not out.records:
         raise DataFileError(f"{p}: empty file, no start record")
@@ -103,8 +105,9 @@ def _refuse_other_kind(p: Path, text: str) -> None:
         doc = None
     if isinstance(doc, dict) and isinstance(doc.get("kind"), str):
         if doc["kind"] == "seres-hil.calibration":
-            raise DataFileError(f"{p}: is a calibration file (a model written by `seres-hil calibrate -o`), "
-                                "not a JSON Lines data file")
+            raise DataFileError(
+                f"{p}: is a calibration file (a model written by `seres-hil calibrate -o`), not a JSON Lines data file"
+            )
         raise DataFileError(f"{p}: is a {doc['kind']!r} JSON document, not a JSON Lines data file")
     what = describe_file(p)
     if what and "JSON Lines" not in what and what != "a text file":
@@ -115,8 +118,10 @@ def _recover_hint(p: Path, lineno: int, n_lines: int) -> str:
     """For a damaged *last* line: how to get the file going again (the rest of it is intact)."""
     if lineno != n_lines or lineno == 1:
         return ""
-    return (f"; the lines before it are intact: delete line {lineno} (sed -i '{lineno}d' {shlex.quote(str(p))}) "
-            "and run again; `seres-hil sweep --resume` measures that point anew")
+    return (
+        f"; the lines before it are intact: delete line {lineno} (sed -i '{lineno}d' {shlex.quote(str(p))}) "
+        "and run again; `seres-hil sweep --resume` measures that point anew"
+    )
 
 
 def check_fields(path: str | Path, records: Iterable[dict], record: str, types: dict[str, type | tuple]) -> None:

@@ -42,29 +42,48 @@ DEFAULT_SEED = 1
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil demo", allow_abbrev=False,
+        prog="seres-hil demo",
+        allow_abbrev=False,
         description="One command: a mock module, a calibration (yaw + pitch sweeps and the fit), a trial with "
         "every method, and the dashboard to watch and play with it.",
         epilog="Examples: seres-hil demo  (then open the printed URL);  seres-hil demo --headless --json "
         "--seed 3  (what CI runs).",
     )
-    ap.add_argument("--source", type=workspace_pose, help="beacon direction YAW,PITCH, degrees (default: drawn from "
-                    "--seed), e.g. --source -20,10")
-    ap.add_argument("--seed", type=seed_arg, default=DEFAULT_SEED,
-                    help=f"seed of the mock's noise and of the drawn beacon (default {DEFAULT_SEED}: a first run is "
-                    "reproducible)")
+    ap.add_argument(
+        "--source",
+        type=workspace_pose,
+        help="beacon direction YAW,PITCH, degrees (default: drawn from --seed), e.g. --source -20,10",
+    )
+    ap.add_argument(
+        "--seed",
+        type=seed_arg,
+        default=DEFAULT_SEED,
+        help=f"seed of the mock's noise and of the drawn beacon (default {DEFAULT_SEED}: a first run is reproducible)",
+    )
     ap.add_argument("--preset", default="bench", choices=("bench", "ideal"), help="mock preset (default bench)")
-    ap.add_argument("--noise", default="preset", choices=("preset", "none", "half", "double"),
-                    help="the preset's noise, scaled (default preset)")
+    ap.add_argument(
+        "--noise",
+        default="preset",
+        choices=("preset", "none", "half", "double"),
+        help="the preset's noise, scaled (default preset)",
+    )
     ap.add_argument("--step", type=float, default=1.0, help="calibration sweep step, degrees (default 1)")
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per point (default 8)")
     ap.add_argument("--max-readings", type=int, default=12, help="most readings of the adaptive trial (default 12)")
-    ap.add_argument("--raster", action=argparse.BooleanOptionalAction, default=True,
-                    help="also sweep the 24 × 24 raster (2D map) before the fit (default; --no-raster is faster, but "
-                    "the model then knows nothing of the detector's response off the two axes, such as the bench "
-                    "preset's side lobes, and the adaptive trial can be confidently wrong)")
-    ap.add_argument("--time-scale", type=float, default=0.0,
-                    help="mock's real seconds per virtual second (default 0: instant; 1 = real servo speed)")
+    ap.add_argument(
+        "--raster",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also sweep the 24 × 24 raster (2D map) before the fit (default; --no-raster is faster, but "
+        "the model then knows nothing of the detector's response off the two axes, such as the bench "
+        "preset's side lobes, and the adaptive trial can be confidently wrong)",
+    )
+    ap.add_argument(
+        "--time-scale",
+        type=float,
+        default=0.0,
+        help="mock's real seconds per virtual second (default 0: instant; 1 = real servo speed)",
+    )
     ap.add_argument("--headless", action="store_true", help="do not serve the dashboard; print results and exit")
     ap.add_argument("--json", action="store_true", help="print the results as one JSON object")
     ap.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
@@ -79,21 +98,43 @@ def calibration_summary(session: Any) -> dict:
     if cal is None:
         return {}
     s = cal.summary_dict()
-    axes = {a: {"model": d["model"], "rms_counts": d["rms_counts"], "chi2_per_dof": d["chi2_per_dof"],
-                "out_of_range_deg": d["out_of_range_deg"], "n_points": d["n_points"]} for a, d in s["axes"].items()}
-    return {"axes": axes, "floor_counts": s["floor_counts"], "saturation_counts": s["saturation_counts"],
-            "raster_points": (s.get("raster") or {}).get("n_points"), "fit_s": s.get("stats", {}).get("fit_s"),
-            "points": {a: len(v) for a, v in session.cal_points.items() if v}}
+    axes = {
+        a: {
+            "model": d["model"],
+            "rms_counts": d["rms_counts"],
+            "chi2_per_dof": d["chi2_per_dof"],
+            "out_of_range_deg": d["out_of_range_deg"],
+            "n_points": d["n_points"],
+        }
+        for a, d in s["axes"].items()
+    }
+    return {
+        "axes": axes,
+        "floor_counts": s["floor_counts"],
+        "saturation_counts": s["saturation_counts"],
+        "raster_points": (s.get("raster") or {}).get("n_points"),
+        "fit_s": s.get("stats", {}).get("fit_s"),
+        "points": {a: len(v) for a, v in session.cal_points.items() if v},
+    }
 
 
 def adaptive_summary(live: Any) -> dict:
     """The adaptive trial (a ``LiveLocate``) for the demo's output: the result and one line per step."""
     res = {k: v for k, v in live.result.items() if k != "steps"}
     res["note"] = live.note
-    res["steps"] = [{"reading": st["reading"], "pose": [round(float(v), 2) for v in st["pose"]],
-                     "counts": round(float(st["counts"]), 2), "expected_gain_nats": round(st["expected_gain_nats"], 3),
-                     "status": st["posterior"]["status"], "area_deg2": st["posterior"]["credible90"]["area_deg2"],
-                     "p_none": st["posterior"]["p_none"], "why": st["why"]} for st in live.steps]
+    res["steps"] = [
+        {
+            "reading": st["reading"],
+            "pose": [round(float(v), 2) for v in st["pose"]],
+            "counts": round(float(st["counts"]), 2),
+            "expected_gain_nats": round(st["expected_gain_nats"], 3),
+            "status": st["posterior"]["status"],
+            "area_deg2": st["posterior"]["credible90"]["area_deg2"],
+            "p_none": st["posterior"]["p_none"],
+            "why": st["why"],
+        }
+        for st in live.steps
+    ]
     return res
 
 
@@ -109,11 +150,15 @@ def _row(name: str, status: str, est: Any, d: dict) -> str:
 
 def _text(out: dict) -> str:
     t = out["truth"]
-    lines = [f"mock's truth: beacon at ({t['yaw_deg']:+.1f}°, {t['pitch_deg']:+.1f}°) = cell {tuple(t['cell'])} "
-             f"(seed {out['seed']})"]
+    lines = [
+        f"mock's truth: beacon at ({t['yaw_deg']:+.1f}°, {t['pitch_deg']:+.1f}°) = cell {tuple(t['cell'])} "
+        f"(seed {out['seed']})"
+    ]
     for a, d in out["calibration"].get("axes", {}).items():
-        lines.append(f"calibration {a:5s}: {d['model']}, rms {d['rms_counts']:.2f} counts, χ²/dof "
-                     f"{d['chi2_per_dof']:.2f}, out of range at {d['out_of_range_deg']:.1f}°")
+        lines.append(
+            f"calibration {a:5s}: {d['model']}, rms {d['rms_counts']:.2f} counts, χ²/dof "
+            f"{d['chi2_per_dof']:.2f}, out of range at {d['out_of_range_deg']:.1f}°"
+        )
     header = f"{'method':14s} {'status':12s} {'estimate':>18s} {'error':>8s} {'cells':>5s}  verdict"
     lines.append(f"paper's plan: {len(out['plan'])} fixed readings at " + ", ".join(_deg(p) for p in out["plan"]))
     lines.append(header)
@@ -122,14 +167,20 @@ def _text(out: dict) -> str:
     ad = out["adaptive"]
     lines.append("adaptive plan: each pose chosen for its expected information gain, one reading at a time")
     for st in ad["steps"]:
-        lines.append(f"  {st['reading']:2d}. pose {_deg(st['pose'])}: {st['counts']:7.2f} counts, expected gain "
-                     f"{st['expected_gain_nats']:.2f} nats -> {st['status']}, 90% region {st['area_deg2']:.0f} deg²")
+        lines.append(
+            f"  {st['reading']:2d}. pose {_deg(st['pose'])}: {st['counts']:7.2f} counts, expected gain "
+            f"{st['expected_gain_nats']:.2f} nats -> {st['status']}, 90% region {st['area_deg2']:.0f} deg²"
+        )
     lines.append(header)
-    lines.append(_row("adaptive", ad["status"], ad.get("estimate_deg"), ad)
-                 + f"  ({ad['readings_used']} readings, 90% region {ad['credible90']['area_deg2']:.1f} deg²)")
+    lines.append(
+        _row("adaptive", ad["status"], ad.get("estimate_deg"), ad)
+        + f"  ({ad['readings_used']} readings, 90% region {ad['credible90']['area_deg2']:.1f} deg²)"
+    )
     paper = ", ".join(f"{m} {v}" for m, v in out["verdicts"]["paper"].items())
-    lines.append(f"verdicts: paper's plan ({len(out['plan'])} readings): {paper}; adaptive "
-                 f"({ad['readings_used']} readings): {out['verdicts']['adaptive']}")
+    lines.append(
+        f"verdicts: paper's plan ({len(out['plan'])} readings): {paper}; adaptive "
+        f"({ad['readings_used']} readings): {out['verdicts']['adaptive']}"
+    )
     if ad.get("note"):
         lines.append(f"note: {ad['note']}")
     lines.append(f"took {out['timing_s']['total']:.2f} s")
@@ -204,8 +255,11 @@ def main(argv: list[str]) -> int:
         if dash is not None:
             dash.truth_text.value = f"{truth_deg[0]:g}, {truth_deg[1]:g}"  # type: ignore[misc]  # viser, as above
         t0 = time.perf_counter()
-        session.run_sync(lambda: session.start_trial(list(METHOD_NAMES), "paper", min(a.samples, 28),
-                                                     f"{truth_deg[0]}, {truth_deg[1]}"))
+        session.run_sync(
+            lambda: session.start_trial(
+                list(METHOD_NAMES), "paper", min(a.samples, 28), f"{truth_deg[0]}, {truth_deg[1]}"
+            )
+        )
         timing["trial"] = time.perf_counter() - t0
         if not session.history:
             raise RuntimeError(f"the trial did not complete ({session.last_status})")
@@ -218,8 +272,9 @@ def main(argv: list[str]) -> int:
             session.run_sync(lambda: dash.locate.start())
         else:
             locator = Locator(session)
-            session.run_sync(lambda: locator.start(min(a.samples, 28), a.max_readings,
-                                                   truth_text=f"{truth_deg[0]}, {truth_deg[1]}"))
+            session.run_sync(
+                lambda: locator.start(min(a.samples, 28), a.max_readings, truth_text=f"{truth_deg[0]}, {truth_deg[1]}")
+            )
         timing["adaptive"] = time.perf_counter() - t0
         if locator.live is None or locator.live.result is None:
             raise RuntimeError(f"the adaptive trial did not complete ({session.last_status})")
@@ -239,15 +294,21 @@ def main(argv: list[str]) -> int:
         "port": url,
         "preset": a.preset,
         "noise": a.noise,
-        "truth": {"source": "mock's truth (the demo made the mock; the host never sees it)",
-                  "yaw_deg": truth_deg[0], "pitch_deg": truth_deg[1], "cell": rec["truth_cell"]},
+        "truth": {
+            "source": "mock's truth (the demo made the mock; the host never sees it)",
+            "yaw_deg": truth_deg[0],
+            "pitch_deg": truth_deg[1],
+            "cell": rec["truth_cell"],
+        },
         "calibration": calibration_summary(session),
         "plan": rec["plan"],
         "readings": [{"pose": r["pose"], "mean": r["mean"]} for r in rec["readings"]],
         "methods": rec["methods"],
         "adaptive": adaptive_summary(locator.live),
-        "verdicts": {"paper": {m: d.get("verdict") for m, d in rec["methods"].items()},
-                     "adaptive": locator.live.result.get("verdict")},
+        "verdicts": {
+            "paper": {m: d.get("verdict") for m, d in rec["methods"].items()},
+            "adaptive": locator.live.result.get("verdict"),
+        },
         "link": session.module.counters.to_dict() if session.module else None,
         "timing_s": {k: round(v, 3) for k, v in timing.items()},
     }

@@ -66,8 +66,15 @@ class Simulation:
     samples: int = 1  # ADC samples averaged into each reading
 
 
-def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int, rng: np.random.Generator,
-             slop_deg: float, quant_deg: float) -> Simulation:
+def simulate(
+    physics: Any,
+    poses: np.ndarray,
+    sources: np.ndarray,
+    samples: int,
+    rng: np.random.Generator,
+    slop_deg: float,
+    quant_deg: float,
+) -> Simulation:
     """Readings of T trials of an R-pose plan, all at once. Degrees in; mean ADC counts out."""
     from mock_device.physics import ADC_MAX, detector_frame_offsets
 
@@ -85,10 +92,15 @@ def simulate(physics: Any, poses: np.ndarray, sources: np.ndarray, samples: int,
 LOCALIZE_CHUNK = 250  # trials per batched call when a progress tick is asked for (same results, any size)
 
 
-def localize_all(sim: Simulation, model: Any, methods: list[str], grid: Grid,
-                 options: dict[str, dict] | None = None,
-                 progress: Callable[[str], None] | None = None,
-                 tick: Callable[[str, int], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
+def localize_all(
+    sim: Simulation,
+    model: Any,
+    methods: list[str],
+    grid: Grid,
+    options: dict[str, dict] | None = None,
+    progress: Callable[[str], None] | None = None,
+    tick: Callable[[str, int], None] | None = None,
+) -> dict[str, dict[str, np.ndarray]]:
     """Run each method over every trial. Returns per method: estimate (T,2) deg, cell (T,2), ok (T,).
 
     ``progress`` gets a short line per method; ``tick(method, n)`` (for a progress bar) is called after each
@@ -176,13 +188,19 @@ def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) ->
 
 def _all_trials(err_deg: np.ndarray, err_cells: np.ndarray) -> dict[str, float | None]:
     """The ``*_all`` statistics: misses are infinite errors; a quantile that lands on one is None."""
+
     def q(v, pct):
         x = float(np.percentile(np.minimum(v, 1e300), pct))  # interpolating towards a miss is a miss too
         return x if x < 1e299 else None
 
-    return {"median_deg_all": q(err_deg, 50), "p90_deg_all": q(err_deg, 90),
-            "median_cells_all": q(err_cells, 50), "p90_cells_all": q(err_cells, 90),
-            "within_1_cell_all": float((err_cells <= 1).mean()), "within_2_cells_all": float((err_cells <= 2).mean())}
+    return {
+        "median_deg_all": q(err_deg, 50),
+        "p90_deg_all": q(err_deg, 90),
+        "median_cells_all": q(err_cells, 50),
+        "p90_cells_all": q(err_cells, 90),
+        "within_1_cell_all": float((err_cells <= 1).mean()),
+        "within_2_cells_all": float((err_cells <= 2).mean()),
+    }
 
 
 def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, title: str) -> None:
@@ -197,16 +215,24 @@ def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, titl
     names = list(est)
     cols = min(3, len(names))
     rows = -(-len(names) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols + 1.4, 4.2 * rows + 1.0), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(4.2 * cols + 1.4, 4.2 * rows + 1.0), squeeze=False, layout="constrained"
+    )
     sc = None
-    for ax in axes.ravel()[len(names):]:
+    for ax in axes.ravel()[len(names) :]:
         ax.set_visible(False)
     for ax, name in zip(axes.ravel(), names, strict=False):  # the grid may have spare panels
         e = est[name]
         ok = e["ok"]
-        sc = ax.scatter(sim.sources[ok, 0], sim.sources[ok, 1], c=np.clip(e["err_deg"][ok], 0, 20), s=7,
-                        cmap="viridis", vmin=0, vmax=20)
+        sc = ax.scatter(
+            sim.sources[ok, 0],
+            sim.sources[ok, 1],
+            c=np.clip(e["err_deg"][ok], 0, 20),
+            s=7,
+            cmap="viridis",
+            vmin=0,
+            vmax=20,
+        )
         if (~ok).any():
             ax.scatter(sim.sources[~ok, 0], sim.sources[~ok, 1], marker="x", c="red", s=10, lw=0.8)
         poses = e.get("poses_shown", sim.poses_cmd)
@@ -220,10 +246,20 @@ def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, titl
         ax.set_xlabel("beacon yaw (deg)")
         ax.set_ylabel("beacon pitch (deg)")
         ax.set_aspect("equal")
-    handles = [Line2D([], [], ls="", marker="o", mfc="tab:green", mec="none", ms=5, label="beacon (colour: error, deg)"),
-               Line2D([], [], ls="", marker="x", c="red", ms=6, label="no estimate (insufficient / not-found)"),
-               Line2D([], [], ls="", marker="^", mfc="w", mec="k", ms=8,
-                      label="sample poses (adaptive: the first one; the rest are chosen per trial)")]
+    handles = [
+        Line2D([], [], ls="", marker="o", mfc="tab:green", mec="none", ms=5, label="beacon (colour: error, deg)"),
+        Line2D([], [], ls="", marker="x", c="red", ms=6, label="no estimate (insufficient / not-found)"),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="^",
+            mfc="w",
+            mec="k",
+            ms=8,
+            label="sample poses (adaptive: the first one; the rest are chosen per trial)",
+        ),
+    ]
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     if sc is not None:
         fig.colorbar(sc, ax=axes, label="error (deg, clipped at 20)", shrink=0.85)
@@ -232,8 +268,13 @@ def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, titl
     plt.close(fig)
 
 
-def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster: bool,
-                      subscribers: list[Callable[[dict], None]] | None = None) -> Any:
+def calibrate_on_mock(
+    preset: str,
+    response_table: str | None,
+    seed: int,
+    raster: bool,
+    subscribers: list[Callable[[dict], None]] | None = None,
+) -> Any:
     """Sweep the in-process mock and fit a model, exactly as a bench user would (``subscribers`` get every
     sweep record, e.g. a progress display)."""
     from .link import Module
@@ -246,12 +287,26 @@ def calibrate_on_mock(preset: str, response_table: str | None, seed: int, raster
         return calibrate_on_module(mod, Path(d), raster=raster, subscribers=subscribers).result.model
 
 
-def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: list[str] | None = None,
-             plan: str = "paper", samples: int = 8, model: Any = None, response_table: str | None = None,
-             raster: bool = False, source_range: float = 50.0, options: dict[str, dict] | None = None,
-             plot_path: str | None = None, progress: Callable[[str], None] | None = None,
-             adaptive: bool = False, max_readings: int = 12, stop_deg: float = 4.2, beacons: int = 1,
-             bars: bool = False) -> dict:
+def evaluate(
+    preset: str = "bench",
+    trials: int = 500,
+    seed: int = 0,
+    methods: list[str] | None = None,
+    plan: str = "paper",
+    samples: int = 8,
+    model: Any = None,
+    response_table: str | None = None,
+    raster: bool = False,
+    source_range: float = 50.0,
+    options: dict[str, dict] | None = None,
+    plot_path: str | None = None,
+    progress: Callable[[str], None] | None = None,
+    adaptive: bool = False,
+    max_readings: int = 12,
+    stop_deg: float = 4.2,
+    beacons: int = 1,
+    bars: bool = False,
+) -> dict:
     """Programmatic ``seres-hil evaluate``. Returns the JSON-ready result (see ``--json``).
 
     ``adaptive`` adds the sequential localizer (``locate``) on the same beacons; ``beacons=0`` simulates
@@ -267,11 +322,12 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
         physics = from_preset(preset, source=None, response_table=response_table)
     say = progress or (lambda _text: None)
     if model is None:
-        say(f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''}, "
-            "then the fit)")
+        say(
+            f"calibrating on a simulated {preset} module (yaw and pitch sweeps{', raster' if raster else ''}, "
+            "then the fit)"
+        )
         t0 = time.monotonic()
-        model = calibrate_on_mock(preset, response_table, seed + 1000, raster,
-                                  [_SweepBars()] if bars else None)
+        model = calibrate_on_mock(preset, response_table, seed + 1000, raster, [_SweepBars()] if bars else None)
         say(f"model calibrated in {time.monotonic() - t0:.1f} s")
     say(f"simulating {trials} trials")
     rng = np.random.default_rng(seed)
@@ -279,8 +335,9 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
     poses = np.array(load_plan(plan, grid), float)
     sim = simulate(physics, poses, sources, samples, rng, *servo_error_deg(preset))
     loc_bar = _bar(len(methods) * trials, "localize", "trial") if bars and methods else None
-    est = localize_all(sim, model, methods, grid, options, None if loc_bar else progress,
-                       tick=_tick(loc_bar) if loc_bar else None)
+    est = localize_all(
+        sim, model, methods, grid, options, None if loc_bar else progress, tick=_tick(loc_bar) if loc_bar else None
+    )
     if loc_bar is not None:
         loc_bar.set_postfix_str(", ".join(methods))
         loc_bar.close()
@@ -293,21 +350,49 @@ def evaluate(preset: str = "bench", trials: int = 500, seed: int = 0, methods: l
 
         say(f"adaptive: {trials} sequential trials, at most {max_readings} readings each")
         ad_bar = _bar(trials * max_readings, "adaptive", "pose") if bars else None
-        res = run_adaptive_trials(model, physics, sources if beacons else None, trials, samples, rng,
-                                  *servo_error_deg(preset), max_readings=max_readings, stop_deg=stop_deg,
-                                  on_progress=_moving_total(ad_bar) if ad_bar else None)
+        res = run_adaptive_trials(
+            model,
+            physics,
+            sources if beacons else None,
+            trials,
+            samples,
+            rng,
+            *servo_error_deg(preset),
+            max_readings=max_readings,
+            stop_deg=stop_deg,
+            on_progress=_moving_total(ad_bar) if ad_bar else None,
+        )
         if ad_bar is not None:
             ad_bar.close()
-        stats["adaptive"] = {**score_adaptive(res, sources if beacons else None, grid), "plan": "adaptive",
-                             "max_readings": max_readings, "stop_deg": stop_deg}
+        stats["adaptive"] = {
+            **score_adaptive(res, sources if beacons else None, grid),
+            "plan": "adaptive",
+            "max_readings": max_readings,
+            "stop_deg": stop_deg,
+        }
         res["poses_shown"] = res["poses"][:1, 0]
         res["plan_label"] = f"adaptive, <= {max_readings} readings"
         est["adaptive"] = res
         say("adaptive: done")
     if plot_path and beacons:
-        plot(sim, est, plot_path, f"{preset}: {trials} beacons uniform over ±{source_range:g}°, {samples} samples per reading")
-    return {"preset": preset, "trials": trials, "seed": seed, "plan": plan, "samples": samples, "beacons": beacons,
-            "source_range_deg": source_range, "methods": stats, "_sim": sim, "_est": est}
+        plot(
+            sim,
+            est,
+            plot_path,
+            f"{preset}: {trials} beacons uniform over ±{source_range:g}°, {samples} samples per reading",
+        )
+    return {
+        "preset": preset,
+        "trials": trials,
+        "seed": seed,
+        "plan": plan,
+        "samples": samples,
+        "beacons": beacons,
+        "source_range_deg": source_range,
+        "methods": stats,
+        "_sim": sim,
+        "_est": est,
+    }
 
 
 def _bar(total: int, desc: str, unit: str) -> Any:
@@ -318,9 +403,11 @@ def _bar(total: int, desc: str, unit: str) -> Any:
 
 def _tick(b: Any) -> Callable[[str, int], None]:
     """A `localize_all` tick that moves bar ``b`` and names the method in its postfix."""
+
     def tick(name: str, n: int) -> None:
         b.set_postfix_str(name, refresh=False)
         b.update(n)
+
     return tick
 
 
@@ -332,6 +419,7 @@ def _moving_total(b: Any) -> Callable[[int, int], None]:
         b.total = at_most
         b.update(done - last[0])
         last[0] = done
+
     return on_progress
 
 
@@ -353,16 +441,19 @@ class _SweepBars:
 def score_no_beacon(est: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
     """With no beacon in view: the fraction of trials in which each fixed-plan method names no cell (a
     grid method always names one: its not_found_rate is 0)."""
-    return {name: {"trials": int(len(e["ok"])), "not_found_rate": float(1.0 - np.mean(e["ok"]))}
-            for name, e in est.items()}
+    return {
+        name: {"trials": int(len(e["ok"])), "not_found_rate": float(1.0 - np.mean(e["ok"]))} for name, e in est.items()
+    }
 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(
-        prog="seres-hil evaluate", allow_abbrev=False,
+        prog="seres-hil evaluate",
+        allow_abbrev=False,
         description="Monte Carlo evaluation of the localizers on the simulated module: calibrate, then run N "
         "trials with random beacon directions, batched.",
-        epilog="Example: seres-hil evaluate --preset bench --trials 1000 --plot errors.png --json")
+        epilog="Example: seres-hil evaluate --preset bench --trials 1000 --plot errors.png --json",
+    )
     ap.add_argument("--preset", default="bench", choices=("ideal", "bench"), help="mock physics (default bench)")
     ap.add_argument("--response-table", help="measured response table CSV for the mock")
     ap.add_argument("--model", help="calibration file to use instead of calibrating on the mock")
@@ -370,29 +461,61 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--trials", type=int, default=500, help="number of trials (default 500)")
     ap.add_argument("--seed", type=seed_arg, default=0, help="random seed (default 0)")
     ap.add_argument("--methods", default="all", help="comma list of methods, or all")
-    ap.add_argument("--plan", default="paper",
-                    help="paper, a JSON plan file, or adaptive: the sequential localizer of `seres-hil locate` "
-                    "(with the paper plan's bayes-forward beside it, unless --methods names others)")
+    ap.add_argument(
+        "--plan",
+        default="paper",
+        help="paper, a JSON plan file, or adaptive: the sequential localizer of `seres-hil locate` "
+        "(with the paper plan's bayes-forward beside it, unless --methods names others)",
+    )
     ap.add_argument("--max-readings", type=int, default=12, help="adaptive: most readings per trial (default 12)")
-    ap.add_argument("--stop-deg", type=float, default=4.2, help="adaptive: stop at a 90%% region of D² deg² (default 4.2)")
-    ap.add_argument("--beacons", type=int, default=1, choices=(0, 1, 2),
-                    help="beacons in view: 1 (default) or 0 (nothing to find: every method should say so); 2: two "
-                    "beacons at least 25 deg apart for the one-or-two localizer (locate --max-beacons 2), beside one")
+    ap.add_argument(
+        "--stop-deg", type=float, default=4.2, help="adaptive: stop at a 90%% region of D² deg² (default 4.2)"
+    )
+    ap.add_argument(
+        "--beacons",
+        type=int,
+        default=1,
+        choices=(0, 1, 2),
+        help="beacons in view: 1 (default) or 0 (nothing to find: every method should say so); 2: two "
+        "beacons at least 25 deg apart for the one-or-two localizer (locate --max-beacons 2), beside one",
+    )
     ap.add_argument("--samples", type=int, default=8, help="samples per pose (default 8)")
     ap.add_argument("--source-range", type=float, default=50.0, help="beacons uniform in ±DEG (default 50)")
-    ap.add_argument("--oor", type=semi_axes, default=None, metavar="A,B",
-                    help="EIM out-of-range semi-axes, degrees, for eim and eim-lsq (default: the model's)")
-    ap.add_argument("--eim-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="an option of eim, repeatable: " + ", ".join(OPTION_KINDS["eim"]))
-    ap.add_argument("--eim-lsq-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="an option of eim-lsq, repeatable: " + ", ".join(OPTION_KINDS["eim-lsq"]))
+    ap.add_argument(
+        "--oor",
+        type=semi_axes,
+        default=None,
+        metavar="A,B",
+        help="EIM out-of-range semi-axes, degrees, for eim and eim-lsq (default: the model's)",
+    )
+    ap.add_argument(
+        "--eim-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of eim, repeatable: " + ", ".join(OPTION_KINDS["eim"]),
+    )
+    ap.add_argument(
+        "--eim-lsq-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of eim-lsq, repeatable: " + ", ".join(OPTION_KINDS["eim-lsq"]),
+    )
     ap.add_argument("--plot", help="write the error-vs-position plot to this PNG")
-    ap.add_argument("--distance-range", metavar="NEAR,FAR",
-                    help="beacons at any range: each trial's distance uniform over NEAR..FAR cm; runs the range-aware "
-                    "adaptive localizer beside the 30 cm model on the same beacons (seres_hil/evaluate_range.py)")
-    ap.add_argument("--models-at", default="20,30,45,60", metavar="D1,D2,...",
-                    help="with --distance-range: the calibration distances of the model set, cm (default 20,30,45,60; "
-                    "--model SET instead uses a set file)")
+    ap.add_argument(
+        "--distance-range",
+        metavar="NEAR,FAR",
+        help="beacons at any range: each trial's distance uniform over NEAR..FAR cm; runs the range-aware "
+        "adaptive localizer beside the 30 cm model on the same beacons (seres_hil/evaluate_range.py)",
+    )
+    ap.add_argument(
+        "--models-at",
+        default="20,30,45,60",
+        metavar="D1,D2,...",
+        help="with --distance-range: the calibration distances of the model set, cm (default 20,30,45,60; "
+        "--model SET instead uses a set file)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     a = ap.parse_args(argv)
@@ -436,11 +559,26 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
         fixed = ["bayes-forward"]  # the paper plan's best fixed method, for comparison
     methods = expand_methods(",".join(fixed)) if fixed else []
     plan = "paper" if a.plan == "adaptive" else a.plan
-    res = evaluate(a.preset, a.trials, a.seed, methods, plan, a.samples, model,
-                   a.response_table, a.raster, a.source_range, options=options, plot_path=a.plot,
-                   progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True),
-                   adaptive=adaptive, max_readings=a.max_readings, stop_deg=a.stop_deg, beacons=a.beacons,
-                   bars=not a.quiet)
+    res = evaluate(
+        a.preset,
+        a.trials,
+        a.seed,
+        methods,
+        plan,
+        a.samples,
+        model,
+        a.response_table,
+        a.raster,
+        a.source_range,
+        options=options,
+        plot_path=a.plot,
+        progress=None if a.quiet else lambda text: print(f"evaluate: {text}", file=sys.stderr, flush=True),
+        adaptive=adaptive,
+        max_readings=a.max_readings,
+        stop_deg=a.stop_deg,
+        beacons=a.beacons,
+        bars=not a.quiet,
+    )
     if a.plot and a.beacons:
         from .outputs import wrote
 
@@ -457,10 +595,26 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
 
 #: The options ``--eim-option`` / ``--eim-lsq-option`` accept, with the kind of value each takes.
 OPTION_KINDS: dict[str, dict[str, str]] = {
-    "eim": {"solver": "closed|companion|newton", "rounds": "int|none", "min_intersections": "int",
-            "point_tol": "float", "n_starts": "int", "deflate": "bool", "max_iter": "int", "oor_axes": "A,B"},
-    "eim-lsq": {"geometry": "detector|flat", "oor_mode": "ellipse|outside", "min_samples": "int", "n_best": "int",
-                "max_iter": "int", "x0": "YAW,PITCH", "bounds_deg": "Y0,Y1,P0,P1", "oor_axes": "A,B"},
+    "eim": {
+        "solver": "closed|companion|newton",
+        "rounds": "int|none",
+        "min_intersections": "int",
+        "point_tol": "float",
+        "n_starts": "int",
+        "deflate": "bool",
+        "max_iter": "int",
+        "oor_axes": "A,B",
+    },
+    "eim-lsq": {
+        "geometry": "detector|flat",
+        "oor_mode": "ellipse|outside",
+        "min_samples": "int",
+        "n_best": "int",
+        "max_iter": "int",
+        "x0": "YAW,PITCH",
+        "bounds_deg": "Y0,Y1,P0,P1",
+        "oor_axes": "A,B",
+    },
 }
 
 
@@ -503,24 +657,36 @@ def parse_options(method: str, pairs: list[str]) -> dict[str, Any]:
 
 
 def format_table(res: dict) -> str:
-    lines = [f"{res['preset']}: {res['trials']} trials, plan {res['plan']}, {res['samples']} samples per pose",
-             f"{'method':14s} {'median°':>8s} {'p90°':>7s} {'med cells':>9s} {'≤1 cell':>8s} {'≤2 cells':>8s} "
-             f"{'insuff.':>8s}"]
+    lines = [
+        f"{res['preset']}: {res['trials']} trials, plan {res['plan']}, {res['samples']} samples per pose",
+        f"{'method':14s} {'median°':>8s} {'p90°':>7s} {'med cells':>9s} {'≤1 cell':>8s} {'≤2 cells':>8s} "
+        f"{'insuff.':>8s}",
+    ]
     for n, s in res["methods"].items():
+
         def f(v, fmt):
             return format(v, fmt) if v is not None else "—"
+
         if "median_deg" not in s:  # no beacon: what each method said
-            lines.append(f"{n:14s} not-found in {s['not_found_rate']:.0%} of {s['trials']} trials with no beacon in view")
+            lines.append(
+                f"{n:14s} not-found in {s['not_found_rate']:.0%} of {s['trials']} trials with no beacon in view"
+            )
             continue
         note = ""
         if n == "adaptive":
-            note = (f"  readings mean {s['readings_mean']:.1f} (p90 {s['readings_p90']:.0f}), p90 {f(s['p90_cells'], '.0f')} "
-                    f"cells, 90% region covers the truth in {s['credible90_coverage']:.0%}")
+            note = (
+                f"  readings mean {s['readings_mean']:.1f} (p90 {s['readings_p90']:.0f}), p90 {f(s['p90_cells'], '.0f')} "
+                f"cells, 90% region covers the truth in {s['credible90_coverage']:.0%}"
+            )
         if "median_deg_all" in s:  # EIM over all trials, an insufficient one a miss
-            note = (f"  all trials: median {f(s['median_deg_all'], '.1f')}°, p90 {f(s['p90_cells_all'], '.0f')} cells, "
-                    f"≤1 cell {s['within_1_cell_all']:.2f}, ≤2 cells {s['within_2_cells_all']:.2f}")
+            note = (
+                f"  all trials: median {f(s['median_deg_all'], '.1f')}°, p90 {f(s['p90_cells_all'], '.0f')} cells, "
+                f"≤1 cell {s['within_1_cell_all']:.2f}, ≤2 cells {s['within_2_cells_all']:.2f}"
+            )
         if "peak_ties_median" in s:
             note = f"  peak ties: median {s['peak_ties_median']:.0f} cells, {s['tied_fraction']:.0%} of trials tied"
-        lines.append(f"{n:14s} {f(s['median_deg'], '8.1f')} {f(s['p90_deg'], '7.1f')} {f(s['median_cells'], '9.1f')} "
-                     f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}{note}")
+        lines.append(
+            f"{n:14s} {f(s['median_deg'], '8.1f')} {f(s['p90_deg'], '7.1f')} {f(s['median_cells'], '9.1f')} "
+            f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}{note}"
+        )
     return "\n".join(lines)

@@ -30,8 +30,9 @@ from .grid import Grid
 __all__ = ["simulated_reader", "run_adaptive_trials", "score_adaptive"]
 
 
-def simulated_reader(physics: Any, sources: np.ndarray | None, samples: int, rng: np.random.Generator,
-                     slop_deg: float, quant_deg: float) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+def simulated_reader(
+    physics: Any, sources: np.ndarray | None, samples: int, rng: np.random.Generator, slop_deg: float, quant_deg: float
+) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """A ``read(trial_indices, poses)`` callback for `run_adaptive` that simulates the mock's physics.
 
     Args:
@@ -59,10 +60,20 @@ def simulated_reader(physics: Any, sources: np.ndarray | None, samples: int, rng
     return read
 
 
-def run_adaptive_trials(model: Any, physics: Any, sources: np.ndarray | None, trials: int, samples: int,
-                        rng: np.random.Generator, slop_deg: float, quant_deg: float, *,
-                        max_readings: int = 12, stop_deg: float = 4.2,
-                        on_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def run_adaptive_trials(
+    model: Any,
+    physics: Any,
+    sources: np.ndarray | None,
+    trials: int,
+    samples: int,
+    rng: np.random.Generator,
+    slop_deg: float,
+    quant_deg: float,
+    *,
+    max_readings: int = 12,
+    stop_deg: float = 4.2,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
     """Run T adaptive trials on simulated readings. Returns per trial: ``estimate`` (T, 2) degrees (NaN
     when not-found), ``cell`` (T, 2), ``ok`` (T,) a cell was named, ``readings`` (T,), ``covered`` (T,) the
     truth's fine cell lies in the 90 % region, ``status`` (T,) strings, ``poses`` (T, R, 2) commanded.
@@ -72,8 +83,14 @@ def run_adaptive_trials(model: Any, physics: Any, sources: np.ndarray | None, tr
     from .localize.bayes import credible_region
 
     policy = ActivePolicy(model, samples)
-    run = run_adaptive(policy, simulated_reader(physics, sources, samples, rng, slop_deg, quant_deg), trials,
-                       max_readings=max_readings, stop_deg=stop_deg, on_progress=on_progress)
+    run = run_adaptive(
+        policy,
+        simulated_reader(physics, sources, samples, rng, slop_deg, quant_deg),
+        trials,
+        max_readings=max_readings,
+        stop_deg=stop_deg,
+        on_progress=on_progress,
+    )
     status = np.array([r["status"] for r in run.results])
     ok = status != "not-found"
     est = np.array([r["estimate_deg"] if r["estimate_deg"] else [np.nan, np.nan] for r in run.results], float)
@@ -85,8 +102,15 @@ def run_adaptive_trials(model: Any, physics: Any, sources: np.ndarray | None, tr
         cells = run.belief.cells
         masks, _ = credible_region(cells / cells.sum(axis=(-2, -1), keepdims=True), 0.9)
         covered = masks[np.arange(trials), fy, fp] & ok
-    return {"estimate": est, "cell": cell, "ok": ok, "readings": run.readings_used, "covered": covered,
-            "status": status, "poses": run.poses}
+    return {
+        "estimate": est,
+        "cell": cell,
+        "ok": ok,
+        "readings": run.readings_used,
+        "covered": covered,
+        "status": status,
+        "poses": run.poses,
+    }
 
 
 def score_adaptive(res: dict[str, Any], sources: np.ndarray | None, grid: Grid) -> dict[str, Any]:
@@ -112,11 +136,16 @@ def score_adaptive(res: dict[str, Any], sources: np.ndarray | None, grid: Grid) 
         v = float(np.percentile(x, q))
         return v if np.isfinite(v) and v < 10**6 else None
 
-    out.update({
-        "median_deg": pct(err_deg, 50), "p90_deg": pct(err_deg, 90),
-        "median_cells": pct(err_cells, 50), "p90_cells": pct(err_cells, 90),
-        "within_1_cell": float(np.mean(err_cells <= 1)), "within_2_cells": float(np.mean(err_cells <= 2)),
-        "credible90_coverage": float(np.mean(res["covered"])),
-        "insufficient": float(np.mean(~ok)),
-    })
+    out.update(
+        {
+            "median_deg": pct(err_deg, 50),
+            "p90_deg": pct(err_deg, 90),
+            "median_cells": pct(err_cells, 50),
+            "p90_cells": pct(err_cells, 90),
+            "within_1_cell": float(np.mean(err_cells <= 1)),
+            "within_2_cells": float(np.mean(err_cells <= 2)),
+            "credible90_coverage": float(np.mean(res["covered"])),
+            "insufficient": float(np.mean(~ok)),
+        }
+    )
     return out

@@ -41,8 +41,7 @@ class ServoSim:
     play of ``backlash_deg`` and lands with a normal ``slop_deg`` error; the reported pose is the command
     quantized to ``quantum_deg``. Degrees."""
 
-    def __init__(self, trials: int, backlash_deg: float, slop_deg: float, quantum_deg: float,
-                 rng: np.random.Generator):
+    def __init__(self, trials: int, backlash_deg: float, slop_deg: float, quantum_deg: float, rng: np.random.Generator):
         self.out = np.zeros((trials, 2))  # shaft position without slop
         self.prev = np.zeros((trials, 2))  # last command
         self.b, self.s, self.q, self.rng = backlash_deg, slop_deg, quantum_deg, rng
@@ -57,8 +56,9 @@ class ServoSim:
         return np.round(cmd / self.q) * self.q, true
 
 
-def ranged_reader(physics: Any, sources: np.ndarray, distances: np.ndarray, samples: int,
-                  rng: np.random.Generator, servo: ServoSim) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+def ranged_reader(
+    physics: Any, sources: np.ndarray, distances: np.ndarray, samples: int, rng: np.random.Generator, servo: ServoSim
+) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """A ``read(trial_indices, poses)`` callback for `run_adaptive`: the mock's physics at each trial's
     beacon direction and distance (cm), its servo from `ServoSim`."""
     from mock_device.physics import ADC_MAX, detector_frame_offsets
@@ -66,8 +66,12 @@ def ranged_reader(physics: Any, sources: np.ndarray, distances: np.ndarray, samp
     def read(idx: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rep, true = servo.move(idx, np.asarray(poses, float))
         dy, dp = detector_frame_offsets(true[:, 0], true[:, 1], sources[idx, 0], sources[idx, 1])
-        frac = np.array([float(dataclasses.replace(physics, distance_cm=float(distances[t])).fraction(a, b))
-                         for t, a, b in zip(idx, dy, dp, strict=True)])
+        frac = np.array(
+            [
+                float(dataclasses.replace(physics, distance_cm=float(distances[t])).fraction(a, b))
+                for t, a, b in zip(idx, dy, dp, strict=True)
+            ]
+        )
         mean = physics.ambient_counts + ADC_MAX * frac
         sig = physics.noise_sigma(mean - physics.ambient_counts)
         x = mean[:, None] + sig[:, None] * rng.standard_normal((len(idx), samples))
@@ -80,8 +84,14 @@ def _direction_scores(est: np.ndarray, cell: np.ndarray, ok: np.ndarray, sources
     from .evaluate_adaptive import score_adaptive
 
     n = len(sources)
-    res = {"estimate": est, "cell": cell, "ok": ok, "readings": np.zeros(n), "covered": np.zeros(n, bool),
-           "status": np.where(ok, "localized", "not-found")}
+    res = {
+        "estimate": est,
+        "cell": cell,
+        "ok": ok,
+        "readings": np.zeros(n),
+        "covered": np.zeros(n, bool),
+        "status": np.where(ok, "localized", "not-found"),
+    }
     out = score_adaptive(res, sources, grid)
     for k in ("readings_mean", "readings_p90", "status", "credible90_coverage"):
         out.pop(k, None)
@@ -96,8 +106,17 @@ def _range_scores(rng_est: np.ndarray, distances: np.ndarray, interval: np.ndarr
     return {k: (round(v, 4) if np.isfinite(v) else None) for k, v in out.items()}
 
 
-def _adaptive(policy: Any, physics: Any, sources: np.ndarray, distances: np.ndarray, samples: int, seed: int,
-              servo: tuple[float, float, float], max_readings: int, stop_deg: float) -> tuple[dict, Any]:
+def _adaptive(
+    policy: Any,
+    physics: Any,
+    sources: np.ndarray,
+    distances: np.ndarray,
+    samples: int,
+    seed: int,
+    servo: tuple[float, float, float],
+    max_readings: int,
+    stop_deg: float,
+) -> tuple[dict, Any]:
     from .evaluate_adaptive import score_adaptive
     from .localize.adaptive import run_adaptive
 
@@ -109,8 +128,14 @@ def _adaptive(policy: Any, physics: Any, sources: np.ndarray, distances: np.ndar
     ok = st != "not-found"
     est = np.array([r["estimate_deg"] or [np.nan, np.nan] for r in run.results], float)
     cell = np.array([r["peak_cell"] or [-99, -99] for r in run.results], int)
-    res = {"estimate": est, "cell": cell, "ok": ok, "readings": run.readings_used, "covered": np.zeros(T, bool),
-           "status": st}
+    res = {
+        "estimate": est,
+        "cell": cell,
+        "ok": ok,
+        "readings": run.readings_used,
+        "covered": np.zeros(T, bool),
+        "status": st,
+    }
     out = score_adaptive(res, sources, Grid())
     out.pop("credible90_coverage")
     if "range_cm" in run.results[0]:
@@ -151,11 +176,20 @@ def eim_evidence(poses: np.ndarray, counts: np.ndarray, model_set: Any) -> dict[
     return {"range_cm": rng_cm, "estimate": ests[np.arange(T), best], "ok": ok, "spread_deg": spread}
 
 
-def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, seed: int = 0,
-                   distance_range: tuple[float, float] = (20.0, 60.0), samples: int = 8,
-                   source_range: float = 50.0, max_readings: int = 12, stop_deg: float = 4.2,
-                   methods: tuple[str, ...] = ("adaptive-range", "adaptive-30cm", "bayes-range", "eim-evidence"),
-                   single_model: Any = None, progress: Callable[[str], None] | None = None) -> dict:
+def evaluate_range(
+    model_set: Any,
+    preset: str = "bench",
+    trials: int = 200,
+    seed: int = 0,
+    distance_range: tuple[float, float] = (20.0, 60.0),
+    samples: int = 8,
+    source_range: float = 50.0,
+    max_readings: int = 12,
+    stop_deg: float = 4.2,
+    methods: tuple[str, ...] = ("adaptive-range", "adaptive-30cm", "bayes-range", "eim-evidence"),
+    single_model: Any = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
     """Programmatic ``evaluate --distance-range``: JSON-ready results per method (see the module docstring).
     ``single_model``: the single-distance model of ``adaptive-30cm`` (default the set's model nearest 30 cm)."""
     from mock_device.physics import from_preset
@@ -178,13 +212,31 @@ def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, see
     out: dict[str, Any] = {}
     if "adaptive-range" in methods:
         say(f"adaptive-range: {trials} trials, models at {', '.join(f'{d:g}' for d in model_set.distances_cm)} cm")
-        out["adaptive-range"], _ = _adaptive(RangedPolicy(model_set, samples), physics, sources, distances, samples,
-                                             seed + 1, servo, max_readings, stop_deg)
+        out["adaptive-range"], _ = _adaptive(
+            RangedPolicy(model_set, samples),
+            physics,
+            sources,
+            distances,
+            samples,
+            seed + 1,
+            servo,
+            max_readings,
+            stop_deg,
+        )
     if "adaptive-30cm" in methods:
         single = single_model or model_set.model_at(30.0)
         say("adaptive-30cm: the same beacons with one model")
-        out["adaptive-30cm"], _ = _adaptive(adaptive_policy(single, samples), physics, sources, distances, samples,
-                                            seed + 1, servo, max_readings, stop_deg)
+        out["adaptive-30cm"], _ = _adaptive(
+            adaptive_policy(single, samples),
+            physics,
+            sources,
+            distances,
+            samples,
+            seed + 1,
+            servo,
+            max_readings,
+            stop_deg,
+        )
     if "bayes-range" in methods or "eim-evidence" in methods:
         poses = np.array(load_plan("paper", grid), float)
         prng = np.random.default_rng(seed + 2)
@@ -206,13 +258,21 @@ def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, see
 
             cells = bel.cells
             rm = bel.range_mass()
-            res = [summarize(cells[t], float(bel.p_none[t]), fine) | range_summary(rm[t], bel.ranges) for t in range(trials)]
+            res = [
+                summarize(cells[t], float(bel.p_none[t]), fine) | range_summary(rm[t], bel.ranges)
+                for t in range(trials)
+            ]
             est = np.array([r["estimate_deg"] or [np.nan, np.nan] for r in res], float)
             cell = np.array([r["peak_cell"] or [-99, -99] for r in res], int)
             ok = np.array([r["status"] != "not-found" for r in res])
             o = _direction_scores(est, cell, ok, sources, grid)
-            o.update(_range_scores(np.array([r["range_cm"] for r in res], float), distances,
-                                   np.array([r["range_interval_cm"] for r in res], float)))
+            o.update(
+                _range_scores(
+                    np.array([r["range_cm"] for r in res], float),
+                    distances,
+                    np.array([r["range_interval_cm"] for r in res], float),
+                )
+            )
             out["bayes-range"] = o | {"plan": "paper", "readings": len(poses)}
         if "eim-evidence" in methods:
             say("eim-evidence: the triangle's ellipses with every distance's model")
@@ -224,9 +284,16 @@ def evaluate_range(model_set: Any, preset: str = "bench", trials: int = 200, see
             o.update(_range_scores(ev["range_cm"], distances))
             o["range_chosen_fraction"] = {f"{d:g}": float(np.mean(ev["range_cm"] == d)) for d in model_set.distances_cm}
             out["eim-evidence"] = o | {"plan": "paper triangle", "readings": len(tri)}
-    return {"preset": preset, "trials": trials, "seed": seed, "distance_range_cm": [lo, hi],
-            "models_at_cm": model_set.distances_cm.tolist(), "source_range_deg": source_range,
-            "max_readings": max_readings, "methods": out}
+    return {
+        "preset": preset,
+        "trials": trials,
+        "seed": seed,
+        "distance_range_cm": [lo, hi],
+        "models_at_cm": model_set.distances_cm.tolist(),
+        "source_range_deg": source_range,
+        "max_readings": max_readings,
+        "methods": out,
+    }
 
 
 def evaluate_range_cli(a: Any) -> int:
@@ -259,16 +326,34 @@ def evaluate_range_cli(a: Any) -> int:
             raise ValueError(f"--models-at {a.models_at!r}: a model set needs at least two distances")
         model = calibrate_set_on_mock(a.preset, dists, a.seed + 1000, raster=a.raster, progress=say)
     methods = ("adaptive-range", "adaptive-30cm", "bayes-range", "eim-evidence")
-    res = evaluate_range(model, a.preset, a.trials, a.seed, (lo, hi), a.samples, a.source_range, a.max_readings,
-                         a.stop_deg, methods, progress=say)
+    res = evaluate_range(
+        model,
+        a.preset,
+        a.trials,
+        a.seed,
+        (lo, hi),
+        a.samples,
+        a.source_range,
+        a.max_readings,
+        a.stop_deg,
+        methods,
+        progress=say,
+    )
     if a.json:
         print(json.dumps(res))
     else:
-        print(f"{res['preset']}: {res['trials']} beacons over ±{res['source_range_deg']:g}° and {lo:g}-{hi:g} cm, "
-              f"models at {', '.join(f'{d:g}' for d in res['models_at_cm'])} cm")
+        print(
+            f"{res['preset']}: {res['trials']} beacons over ±{res['source_range_deg']:g}° and {lo:g}-{hi:g} cm, "
+            f"models at {', '.join(f'{d:g}' for d in res['models_at_cm'])} cm"
+        )
         for name, s in res["methods"].items():
-            rr = "" if "range_median_rel_err" not in s else (
-                f", range rel. err median {s['range_median_rel_err']}, p90 {s['range_p90_rel_err']}")
-            print(f"{name:15s} median {s['median_deg']}°, p90 {s['p90_cells']} cells, <=1 cell "
-                  f"{s['within_1_cell']:.2f}{rr}")
+            rr = (
+                ""
+                if "range_median_rel_err" not in s
+                else (f", range rel. err median {s['range_median_rel_err']}, p90 {s['range_p90_rel_err']}")
+            )
+            print(
+                f"{name:15s} median {s['median_deg']}°, p90 {s['p90_cells']} cells, <=1 cell "
+                f"{s['within_1_cell']:.2f}{rr}"
+            )
     return 0

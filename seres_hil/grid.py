@@ -50,8 +50,14 @@ class Grid:
     centre_pitch: int
     # cell-centre arrays are cached_property values (stored in the instance __dict__)
 
-    def __init__(self, n_yaw: int = 24, n_pitch: int = 24, cell_deg: float = 4.2,
-                 centre_yaw: int | None = None, centre_pitch: int | None = None) -> None:
+    def __init__(
+        self,
+        n_yaw: int = 24,
+        n_pitch: int = 24,
+        cell_deg: float = 4.2,
+        centre_yaw: int | None = None,
+        centre_pitch: int | None = None,
+    ) -> None:
         """A centre left as None is ``n // 2`` on its axis (the centre is always an int after this)."""
         if n_yaw < 1 or n_pitch < 1:
             raise ValueError("grid needs at least one cell on each axis")

@@ -57,7 +57,8 @@ class Limit:
         if (self.min is not None and v < self.min) or (self.max is not None and v > self.max):
             return FAIL
         if (self.marginal_min is not None and v < self.marginal_min) or (
-                self.marginal_max is not None and v > self.marginal_max):
+            self.marginal_max is not None and v > self.marginal_max
+        ):
             return MARGINAL
         return PASS
 
@@ -68,10 +69,19 @@ class Limit:
     def text(self) -> str:
         """``0 ≤ x ≤ 2 (PASS ≤ 1)``-style one-line summary."""
         lo, hi = self.min, self.max
-        core = (f"{lo:g} ≤ x ≤ {hi:g}" if lo is not None and hi is not None else f"x ≥ {lo:g}" if lo is not None
-                else f"x ≤ {hi:g}" if hi is not None else "no limit")
-        band = [f"≥ {self.marginal_min:g}" if self.marginal_min is not None else "",
-                f"≤ {self.marginal_max:g}" if self.marginal_max is not None else ""]
+        core = (
+            f"{lo:g} ≤ x ≤ {hi:g}"
+            if lo is not None and hi is not None
+            else f"x ≥ {lo:g}"
+            if lo is not None
+            else f"x ≤ {hi:g}"
+            if hi is not None
+            else "no limit"
+        )
+        band = [
+            f"≥ {self.marginal_min:g}" if self.marginal_min is not None else "",
+            f"≤ {self.marginal_max:g}" if self.marginal_max is not None else "",
+        ]
         band = [b for b in band if b]
         return core + (f" (PASS {' and '.join(band)})" if band else "")
 
@@ -93,16 +103,31 @@ class Measurement:
         v = self.value
         if isinstance(v, float) and not math.isfinite(v):
             v = None
-        d = {"name": self.name, "unit": self.unit, "value": v, "outcome": self.outcome, "limits": self.limits,
-             "limit": self.limit, "phase": self.phase}
+        d = {
+            "name": self.name,
+            "unit": self.unit,
+            "value": v,
+            "outcome": self.outcome,
+            "limits": self.limits,
+            "limit": self.limit,
+            "phase": self.phase,
+        }
         if self.note:
             d["note"] = self.note
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> Measurement:
-        return cls(d["name"], d.get("unit", ""), d.get("value"), d["outcome"], dict(d.get("limits") or {}),
-                   d.get("limit", d["name"]), d.get("phase", ""), d.get("note", ""))
+        return cls(
+            d["name"],
+            d.get("unit", ""),
+            d.get("value"),
+            d["outcome"],
+            dict(d.get("limits") or {}),
+            d.get("limit", d["name"]),
+            d.get("phase", ""),
+            d.get("note", ""),
+        )
 
 
 @dataclass
@@ -119,8 +144,16 @@ class Limits:
         except KeyError:
             raise KeyError(f"no limits for measurement {name!r}") from None
 
-    def measure(self, name: str, value: float | None, *, limit: str | None = None, phase: str = "",
-                note: str = "", informational: bool = False) -> Measurement:
+    def measure(
+        self,
+        name: str,
+        value: float | None,
+        *,
+        limit: str | None = None,
+        phase: str = "",
+        note: str = "",
+        informational: bool = False,
+    ) -> Measurement:
         """A :class:`Measurement` of ``value`` judged by the table ``limit`` (default: ``name``)."""
         lim = self[limit or name]
         if value is not None:
@@ -138,9 +171,13 @@ class Limits:
 
     def to_toml(self) -> str:
         """These limits as a TOML file that :func:`load_limits` reads back to the same limits."""
-        lines = ["# seres-hil procedure limits (`seres-hil procedure limits`); see docs/PROCEDURE.md",
-                 "# FAIL outside min..max; MARGINAL outside marginal_min..marginal_max; else PASS.", "",
-                 "[verification]", f"positions = [{', '.join(f'[{y:g}, {p:g}]' for y, p in self.positions)}]"]
+        lines = [
+            "# seres-hil procedure limits (`seres-hil procedure limits`); see docs/PROCEDURE.md",
+            "# FAIL outside min..max; MARGINAL outside marginal_min..marginal_max; else PASS.",
+            "",
+            "[verification]",
+            f"positions = [{', '.join(f'[{y:g}, {p:g}]' for y, p in self.positions)}]",
+        ]
         for name, lim in self.table.items():
             lines += ["", f"[{name}]", f"unit = {_toml_str(lim.unit)}"]
             if lim.description:
@@ -265,5 +302,17 @@ def loads_limits(text: str, where: str) -> Limits:
     return lim
 
 
-__all__ = ["FAIL", "INFO", "MARGINAL", "PASS", "Limit", "Limits", "LimitsError", "Measurement", "default_path",
-           "load_limits", "loads_limits", "worst"]
+__all__ = [
+    "FAIL",
+    "INFO",
+    "MARGINAL",
+    "PASS",
+    "Limit",
+    "Limits",
+    "LimitsError",
+    "Measurement",
+    "default_path",
+    "load_limits",
+    "loads_limits",
+    "worst",
+]

@@ -180,9 +180,12 @@ class Module(SweepMixin):
                     self._read_config()
         except Disconnected as e:
             self.close()
-            raise port_error(self.port, f"busy? the connection closed during the handshake "
-                             f"({str(e).rsplit('(', 1)[-1].rstrip(')')}); a module serves one host at a time, "
-                             "is another one connected?") from None
+            raise port_error(
+                self.port,
+                f"busy? the connection closed during the handshake "
+                f"({str(e).rsplit('(', 1)[-1].rstrip(')')}); a module serves one host at a time, "
+                "is another one connected?",
+            ) from None
         except BaseException:
             self.close()
             raise
@@ -264,7 +267,7 @@ class Module(SweepMixin):
             try:
                 view = memoryview(data)
                 while view:
-                    view = view[os.write(self._fd, view):]
+                    view = view[os.write(self._fd, view) :]
             except BlockingIOError:
                 self._ser.write(bytes(view))
             except OSError as e:
@@ -390,8 +393,14 @@ class Module(SweepMixin):
                 # the reply may come from the rebooted module before its settings were restored: ask again
             return out
 
-    def _request_once(self, msg: m.Message, extra_s: float, reply: tuple[type, ...] | None,
-                      attempts: int | None = None, backoff: float | None = None) -> m.Message:
+    def _request_once(
+        self,
+        msg: m.Message,
+        extra_s: float,
+        reply: tuple[type, ...] | None,
+        attempts: int | None = None,
+        backoff: float | None = None,
+    ) -> m.Message:
         """One request: send, wait, re-send after each timeout (waits growing by ``backoff``). A frame that
         fails its CRC while we wait may have been the reply: it is asked for again at once (at most
         ``retries`` times per request, besides the timed re-sends)."""
@@ -429,8 +438,7 @@ class Module(SweepMixin):
                 wait = min(wait * factor, self.timeout * MAX_WAIT_FACTOR)
             self.counters.retries += 1
         raise DeviceTimeout(
-            f"{self.port}: no reply to {name} after {attempts} attempt{'s' * (attempts > 1)} "
-            f"({waited:.2f} s in all)"
+            f"{self.port}: no reply to {name} after {attempts} attempt{'s' * (attempts > 1)} ({waited:.2f} s in all)"
         )
 
     def _device_error(self, err: m.Error, name: str) -> DeviceError:
@@ -471,9 +479,11 @@ class Module(SweepMixin):
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise DeviceTimeout(f"{self.port}: the link stayed silent ({what}, then nothing for "
-                                    f"{self.reconnect_s:g} s more; is the module powered and connected? "
-                                    "--reconnect-s waits longer)")
+                raise DeviceTimeout(
+                    f"{self.port}: the link stayed silent ({what}, then nothing for "
+                    f"{self.reconnect_s:g} s more; is the module powered and connected? "
+                    "--reconnect-s waits longer)"
+                )
             try:
                 self._hello_once(attempts=1)  # the boot count tells whether the module reset meanwhile
                 break
@@ -568,13 +578,18 @@ class Module(SweepMixin):
                 raise ModuleBusy(
                     f"{self.port}: the module is still running a sweep that no host is reading (one was killed "
                     "or stopped mid-sweep); nothing was changed. Add --take-over to abort that sweep and go on, "
-                    f"or run: seres-hil abort --port {self.port}")
+                    f"or run: seres-hil abort --port {self.port}"
+                )
             if self.on_busy == "ignore":
-                self._notice(f"{self.port}: the module is still running a sweep that no host reads (a killed "
-                             "host's?); `seres-hil abort` or --take-over ends it")
+                self._notice(
+                    f"{self.port}: the module is still running a sweep that no host reads (a killed "
+                    "host's?); `seres-hil abort` or --take-over ends it"
+                )
                 return
-            self._notice(f"{self.port}: the module was still running a sweep left by an earlier host; "
-                         "aborting it and parking the servos (--take-over)")
+            self._notice(
+                f"{self.port}: the module was still running a sweep left by an earlier host; "
+                "aborting it and parking the servos (--take-over)"
+            )
             self.abort()
             st = self.request(m.StatusRequest(), reply=(m.Status,))
             assert isinstance(st, m.Status)
@@ -651,8 +666,10 @@ class Module(SweepMixin):
             self._pose_cdeg = (r.yaw_cdeg, r.pitch_cdeg)
             self._pose_epoch, self._clean_since = epoch, mark
             return self.pose
-        raise ResetStorm(f"{self.port}: the module kept resetting; could not move to yaw {cdeg_to_deg(yc)}°, "
-                         f"pitch {cdeg_to_deg(pc)}°")
+        raise ResetStorm(
+            f"{self.port}: the module kept resetting; could not move to yaw {cdeg_to_deg(yc)}°, "
+            f"pitch {cdeg_to_deg(pc)}°"
+        )
 
     def read(self, n: int = 1, face: int = 0) -> Reading:
         """Take ``n`` samples (1..4096) from dock face ``face``; raw samples come back for n ≤ 28.
@@ -684,15 +701,26 @@ class Module(SweepMixin):
                 self._clean_since = self.counters.anomalies()
                 return self._reading(r)
         where = f" at yaw {self.pose.yaw}°, pitch {self.pose.pitch}°" if self._commanded is not None else ""
-        raise ResetStorm(f"{self.port}: the module kept resetting; no reading{where} could be proven to come "
-                         "from that pose")
+        raise ResetStorm(
+            f"{self.port}: the module kept resetting; no reading{where} could be proven to come from that pose"
+        )
 
     def _reading(self, r: m.Message) -> Reading:
         y, pt = self.pose.yaw, self.pose.pitch
         if isinstance(r, m.ReadingRaw):
             s = np.asarray(r.samples, dtype=float)
-            return Reading(r.face, len(r.samples), float(s.mean()), float(s.std()), int(s.min()), int(s.max()),
-                           r.uptime_ms, tuple(r.samples), y, pt)
+            return Reading(
+                r.face,
+                len(r.samples),
+                float(s.mean()),
+                float(s.std()),
+                int(s.min()),
+                int(s.max()),
+                r.uptime_ms,
+                tuple(r.samples),
+                y,
+                pt,
+            )
         assert isinstance(r, m.ReadingStats)
         mean = r.sum / r.count
         var = max(r.sum_sq / r.count - mean * mean, 0.0)

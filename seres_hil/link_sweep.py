@@ -57,8 +57,7 @@ class SweepMixin:
         def abort(self) -> None: ...
         def check_pose(self, yaw: float, pitch: float) -> None: ...
         def reconnect(self) -> None: ...
-        def request(self, msg: m.Message, extra_s: float = 0.0,
-                    reply: tuple[type, ...] | None = None) -> m.Message: ...
+        def request(self, msg: m.Message, extra_s: float = 0.0, reply: tuple[type, ...] | None = None) -> m.Message: ...
         def _sampling_s(self, n: int) -> float: ...
         def _motion_s(self, yaw_cdeg: int, pitch_cdeg: int, settle_ms: float | None = None) -> float: ...
         def _after_reset(self) -> None: ...
@@ -112,8 +111,9 @@ class SweepMixin:
         try:
             while done < n_points:
                 with self._lock:
-                    got, status = yield from self._sweep_attempt(ax, face, s0, st, oc, samples, settle_ms,
-                                                                 first_index, done, n_points, per_point_s)
+                    got, status = yield from self._sweep_attempt(
+                        ax, face, s0, st, oc, samples, settle_ms, first_index, done, n_points, per_point_s
+                    )
                 if got:
                     stalls = 0
                 done += got
@@ -125,7 +125,8 @@ class SweepMixin:
                 stalls += 1
                 if stalls > 2 * (self.retries + 1):
                     raise DeviceTimeout(
-                        f"{self.port}: sweep stalled at point {first_index + done} after {stalls} restarts")
+                        f"{self.port}: sweep stalled at point {first_index + done} after {stalls} restarts"
+                    )
                 self.counters.sweep_restarts += 1
                 with self._lock:
                     self._recover_sweep()
@@ -149,9 +150,20 @@ class SweepMixin:
         """Forget an earlier ``request_abort`` (a runner calls this as it starts or resumes)."""
         self._abort_event.clear()
 
-    def _sweep_attempt(self, ax: int, face: int, s0: int, st: int, oc: int, samples: int, settle_ms: int,
-                       first_index: int, done: int, n_points: int,
-                       per_point_s: float) -> Generator[SweepPoint, None, tuple[int, str]]:
+    def _sweep_attempt(
+        self,
+        ax: int,
+        face: int,
+        s0: int,
+        st: int,
+        oc: int,
+        samples: int,
+        settle_ms: int,
+        first_index: int,
+        done: int,
+        n_points: int,
+        per_point_s: float,
+    ) -> Generator[SweepPoint, None, tuple[int, str]]:
         """One SWEEP request covering points done..n_points-1. Returns (points delivered, end status)."""
         start_c = s0 + done * st
         stop_c = s0 + (n_points - 1) * st
@@ -194,8 +206,14 @@ class SweepMixin:
                         return expected - done, "reset"
                     pose = (msg.yaw_cdeg, msg.pitch_cdeg)
                     self._pose_cdeg = pose
-                    yield SweepPoint(msg.index, cdeg_to_deg(pose[0]), cdeg_to_deg(pose[1]), msg.face,
-                                     tuple(msg.samples), msg.uptime_ms)
+                    yield SweepPoint(
+                        msg.index,
+                        cdeg_to_deg(pose[0]),
+                        cdeg_to_deg(pose[1]),
+                        msg.face,
+                        tuple(msg.samples),
+                        msg.uptime_ms,
+                    )
                     expected += 1
                     if self._abort_event.is_set() and expected < n_points:
                         return expected - done, "abort-requested"

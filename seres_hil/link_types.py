@@ -156,9 +156,20 @@ class LinkCounters:
 
     def anomalies(self) -> int:
         """How many things have gone wrong on the link so far (any loss, corruption, re-send or reset)."""
-        return (self.crc_errors + self.framing_errors + self.other_errors + self.retries + self.timeouts
-                + self.stale_frames + self.lost_samples + self.duplicate_samples + self.sweep_restarts
-                + self.resets_seen + self.reconnects + self.outages)
+        return (
+            self.crc_errors
+            + self.framing_errors
+            + self.other_errors
+            + self.retries
+            + self.timeouts
+            + self.stale_frames
+            + self.lost_samples
+            + self.duplicate_samples
+            + self.sweep_restarts
+            + self.resets_seen
+            + self.reconnects
+            + self.outages
+        )
 
 
 def deg_to_cdeg(deg: float) -> int:

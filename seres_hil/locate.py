@@ -48,8 +48,12 @@ __all__ = ["locate_on_module", "locate_main", "adaptive_policy", "score_against_
 _POLICIES: dict[tuple[int, int, tuple[float, ...]], Any] = {}
 
 
-def adaptive_policy(model: Any, samples: int, yaw_limits: tuple[float, float] = (-50.0, 50.0),
-                    pitch_limits: tuple[float, float] = (-50.0, 50.0)) -> Any:
+def adaptive_policy(
+    model: Any,
+    samples: int,
+    yaw_limits: tuple[float, float] = (-50.0, 50.0),
+    pitch_limits: tuple[float, float] = (-50.0, 50.0),
+) -> Any:
     """The `ActivePolicy` for a model, sample count and servo limits (built once per process: ~1 s)."""
     from .localize.active import ActivePolicy, candidate_poses
 
@@ -66,9 +70,17 @@ def adaptive_policy(model: Any, samples: int, yaw_limits: tuple[float, float] = 
     return _POLICIES[key]
 
 
-def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readings: int = 12,
-                     stop_deg: float = 4.2, grid: Grid | None = None,
-                     on_step: Callable[[dict], None] | None = None, max_beacons: int = 1) -> dict:
+def locate_on_module(
+    module: Module,
+    model: Any,
+    *,
+    samples: int = 8,
+    max_readings: int = 12,
+    stop_deg: float = 4.2,
+    grid: Grid | None = None,
+    on_step: Callable[[dict], None] | None = None,
+    max_beacons: int = 1,
+) -> dict:
     """Run the sequential localization on a module. Returns the result dict (see the module docstring)
     with ``steps``: the per-step records (commanded and reported pose, samples, counts, expected gain,
     posterior summary)."""
@@ -100,8 +112,13 @@ def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readin
     if max_beacons > 1:  # one beacon or two, by evidence (seres_hil.localize.multi); result["beacons"]
         from .localize.multi import combined_result, run_multi
 
-        mrun = run_multi(policy, lambda pose: tuple(x[0] for x in read(np.zeros(1, int), pose[None, :])),
-                         max_readings=max_readings, stop_deg=stop_deg, on_step=lambda rec: step(0, rec))
+        mrun = run_multi(
+            policy,
+            lambda pose: tuple(x[0] for x in read(np.zeros(1, int), pose[None, :])),
+            max_readings=max_readings,
+            stop_deg=stop_deg,
+            on_step=lambda rec: step(0, rec),
+        )
         return {**combined_result(mrun.result), "steps": steps}
     run = run_adaptive(policy, read, 1, max_readings=max_readings, stop_deg=stop_deg, on_step=step)
     out = dict(run.results[0])
@@ -109,8 +126,9 @@ def locate_on_module(module: Module, model: Any, *, samples: int = 8, max_readin
     return out
 
 
-def score_against_truth(result: dict, truth: tuple[float, float] | None, grid: Grid | None = None,
-                        limits: Any = None) -> dict:
+def score_against_truth(
+    result: dict, truth: tuple[float, float] | None, grid: Grid | None = None, limits: Any = None
+) -> dict:
     """error_deg, error_cells (Chebyshev, peak cell) and verdict against an operator-measured truth, by
     ``limits`` (`seres_hil.limits`; default the shipped ones: PASS <= 1 cell, MARGINAL <= 2); a
     not-found result FAILs."""
@@ -125,35 +143,63 @@ def score_against_truth(result: dict, truth: tuple[float, float] | None, grid: G
         return {"error_deg": None, "error_cells": None, "verdict": limits.trial_verdict(None)}
     e = result["estimate_deg"]
     ec = max(abs(result["peak_cell"][0] - tc[0]), abs(result["peak_cell"][1] - tc[1]))
-    return {"error_deg": round(math.hypot(e[0] - truth[0], e[1] - truth[1]), 3), "error_cells": int(ec),
-            "verdict": limits.trial_verdict(int(ec))}
+    return {
+        "error_deg": round(math.hypot(e[0] - truth[0], e[1] - truth[1]), 3),
+        "error_cells": int(ec),
+        "verdict": limits.trial_verdict(int(ec)),
+    }
 
 
 # --- CLI ------------------------------------------------------------------------------------------------
 def locate_parser(prog: str = "seres-hil locate") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog=prog, allow_abbrev=False,
+        prog=prog,
+        allow_abbrev=False,
         description="Localize the beacon with readings chosen one at a time by expected information gain. "
         "Prints the result (status, peak cell, estimate in degrees, 90 % credible region); --log keeps "
         "every step.",
         epilog="Example: seres-hil locate --model model.json --port 'mock://?preset=bench&source=-40,35&"
         "time_scale=0' --json. Exit codes: 0 done, 1 --truth given and the verdict is FAIL, 2 usage, port, "
-        "file or device error.")
-    ap.add_argument("--model", help="calibration file (seres-hil calibrate -o ...); optional with --onboard, where it checks the module's answer")
-    ap.add_argument("--onboard", action="store_true",
-                    help="the module localizes by itself with its uploaded model (LOCATE, SPEC §9.2; seres_hil/onboard.py)")
-    ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
+        "file or device error.",
+    )
+    ap.add_argument(
+        "--model",
+        help="calibration file (seres-hil calibrate -o ...); optional with --onboard, where it checks the module's answer",
+    )
+    ap.add_argument(
+        "--onboard",
+        action="store_true",
+        help="the module localizes by itself with its uploaded model (LOCATE, SPEC §9.2; seres_hil/onboard.py)",
+    )
+    ap.add_argument(
+        "--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)"
+    )
     add_baud(ap)
     add_link_options(ap)
-    ap.add_argument("--max-readings", type=int, default=None, help="most readings (default 12; 16 with --max-beacons 2)")
-    ap.add_argument("--max-beacons", type=int, default=1, choices=(1, 2),
-                    help="2: decide between one and two beacons by evidence; --json then lists each in 'beacons'")
-    ap.add_argument("--stop-deg", type=float, default=4.2,
-                    help="stop when the 90%% credible region is one part of at most D² deg² (default 4.2: one cell)")
+    ap.add_argument(
+        "--max-readings", type=int, default=None, help="most readings (default 12; 16 with --max-beacons 2)"
+    )
+    ap.add_argument(
+        "--max-beacons",
+        type=int,
+        default=1,
+        choices=(1, 2),
+        help="2: decide between one and two beacons by evidence; --json then lists each in 'beacons'",
+    )
+    ap.add_argument(
+        "--stop-deg",
+        type=float,
+        default=4.2,
+        help="stop when the 90%% credible region is one part of at most D² deg² (default 4.2: one cell)",
+    )
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per reading, 1..28 (default 8)")
     ap.add_argument("--truth", type=pose, help="beacon direction YAW,PITCH as measured on the bench, for a verdict")
-    ap.add_argument("--limits", metavar="FILE", help="TOML limits for the verdict: verification_error_cells "
-                    "(default PASS <= 1 cell, MARGINAL <= 2; see seres-hil procedure limits)")
+    ap.add_argument(
+        "--limits",
+        metavar="FILE",
+        help="TOML limits for the verdict: verification_error_cells "
+        "(default PASS <= 1 cell, MARGINAL <= 2; see seres-hil procedure limits)",
+    )
     ap.add_argument("--name", default="", help="trial name for the log and tables")
     ap.add_argument("--log", help="append the steps and the result to this JSON Lines trials log")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -192,9 +238,12 @@ def run_locate_cli(a: argparse.Namespace) -> int:
     limits = load_limits(getattr(a, "limits", None))  # a bad file is refused before anything moves
     model = load_model(a.model)
     if getattr(model, "raster", None) is None:
-        print(f"seres-hil locate: warning: {a.model} has no raster: the model is checked only along the yaw "
-              "and pitch axes, so at oblique angles it may be confidently wrong (sweep --axis raster, then "
-              "calibrate with it)", file=sys.stderr)
+        print(
+            f"seres-hil locate: warning: {a.model} has no raster: the model is checked only along the yaw "
+            "and pitch axes, so at oblique angles it may be confidently wrong (sweep --axis raster, then "
+            "calibrate with it)",
+            file=sys.stderr,
+        )
     log = Path(a.log) if a.log else None
     if log is not None and (log.is_dir() or not log.parent.is_dir()):
         raise ValueError(f"--log {log}: " + ("is a directory" if log.is_dir() else f"no such directory {log.parent}"))
@@ -207,21 +256,31 @@ def run_locate_cli(a: argparse.Namespace) -> int:
         if log is not None:
             writer = RecordWriter(log, append=appending)
             if not appending:
-                writer.write({"record": "start", "kind": "trials", "schema": 1, "model": str(a.model),
-                              "host_time": round(t0, 3)})
+                writer.write(
+                    {"record": "start", "kind": "trials", "schema": 1, "model": str(a.model), "host_time": round(t0, 3)}
+                )
         say = (lambda text: print(text, file=sys.stderr, flush=True)) if not a.json else (lambda _t: None)
 
         def on_step(rec: dict) -> None:
             if writer is not None:
                 writer.write({**rec, "name": a.name})
             post = rec["posterior"]
-            say(f"reading {rec['reading']}: pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°) "
+            say(
+                f"reading {rec['reading']}: pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°) "
                 f"mean {rec['counts']:7.2f} counts, expected gain {rec['expected_gain_nats']:.2f} nats -> "
-                f"{post['status']}, 90% region {post['credible90']['area_deg2']:.0f} deg², P(none) {post['p_none']:.3f}")
+                f"{post['status']}, 90% region {post['credible90']['area_deg2']:.0f} deg², P(none) {post['p_none']:.3f}"
+            )
 
         try:
-            res = locate_on_module(mod, model, samples=a.samples, max_readings=a.max_readings,
-                                   stop_deg=a.stop_deg, on_step=on_step, max_beacons=getattr(a, "max_beacons", 1))
+            res = locate_on_module(
+                mod,
+                model,
+                samples=a.samples,
+                max_readings=a.max_readings,
+                stop_deg=a.stop_deg,
+                on_step=on_step,
+                max_beacons=getattr(a, "max_beacons", 1),
+            )
             ident = mod.identity
         except BaseException:
             if writer is not None:
@@ -231,25 +290,52 @@ def run_locate_cli(a: argparse.Namespace) -> int:
     res.update(score_against_truth(res, a.truth, limits=limits))
     res["truth_deg"] = list(a.truth) if a.truth else None
     if writer is not None:
-        rec = {"record": "trial", "name": a.name, "host_time": round(time.time(), 3), "port": a.port,
-               "model": str(a.model), "module_id": ident.module_id if ident else None, "plan": "adaptive",
-               "samples": a.samples, "truth_deg": res["truth_deg"],
-               "truth_cell": list(Grid().deg_to_cell(*a.truth)) if a.truth else None,
-               "readings": [{"cmd": s["cmd"], "pose": s["pose"], "samples": s["samples"], "mean": s["counts"]}
-                            for s in steps],
-               "methods": {"adaptive": {k: res.get(k) for k in ("status", "estimate_deg", "peak_cell",
-                                                                 "p_peak", "credible90", "readings_used",
-                                                                 "error_deg", "error_cells", "verdict",
-                                                                 *(("range_cm", "range_interval_cm")
-                                                                   if "range_cm" in res else ()))}}}
+        rec = {
+            "record": "trial",
+            "name": a.name,
+            "host_time": round(time.time(), 3),
+            "port": a.port,
+            "model": str(a.model),
+            "module_id": ident.module_id if ident else None,
+            "plan": "adaptive",
+            "samples": a.samples,
+            "truth_deg": res["truth_deg"],
+            "truth_cell": list(Grid().deg_to_cell(*a.truth)) if a.truth else None,
+            "readings": [
+                {"cmd": s["cmd"], "pose": s["pose"], "samples": s["samples"], "mean": s["counts"]} for s in steps
+            ],
+            "methods": {
+                "adaptive": {
+                    k: res.get(k)
+                    for k in (
+                        "status",
+                        "estimate_deg",
+                        "peak_cell",
+                        "p_peak",
+                        "credible90",
+                        "readings_used",
+                        "error_deg",
+                        "error_cells",
+                        "verdict",
+                        *(("range_cm", "range_interval_cm") if "range_cm" in res else ()),
+                    )
+                }
+            },
+        }
         writer.write(rec)
         writer.close()
         if not a.json:
             print(f"wrote {log}", file=sys.stderr)
     from .records import record_trial
 
-    record_trial({"truth_deg": res["truth_deg"], "methods": {"adaptive": res}}, limits, log=log, identity=ident,
-                 port=a.port, model=a.model)
+    record_trial(
+        {"truth_deg": res["truth_deg"], "methods": {"adaptive": res}},
+        limits,
+        log=log,
+        identity=ident,
+        port=a.port,
+        model=a.model,
+    )
     if a.json:
         print(json.dumps(res))
     else:
@@ -264,16 +350,20 @@ def format_result(res: dict) -> str:
         head = f"not-found: no beacon in view (P = {res['p_none']:.3f}) after {res['readings_used']} readings"
     else:
         e = res["estimate_deg"]
-        head = (f"{res['status']}: beacon at ({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(res['peak_cell'])} "
-                f"(P = {res['p_peak']:.2f}), 90% region {c['area_deg2']:.1f} deg² in {c['parts']} part(s), "
-                f"{res['readings_used']} readings")
+        head = (
+            f"{res['status']}: beacon at ({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(res['peak_cell'])} "
+            f"(P = {res['p_peak']:.2f}), 90% region {c['area_deg2']:.1f} deg² in {c['parts']} part(s), "
+            f"{res['readings_used']} readings"
+        )
     if res.get("range_cm") is not None and res["status"] != "not-found":
         lo, hi = res["range_interval_cm"]
         head += f"\nrange {res['range_cm']:.1f} cm (90% interval {lo:.1f}..{hi:.1f} cm)"
     for i, b in enumerate(res.get("beacons") or [], 1):  # --max-beacons 2
         e = b["estimate_deg"]
-        head += (f"\nbeacon {i} of {res['beacon_count']} (P = {res['beacon_count_posterior'][res['beacon_count']]:.2f}): "
-                 f"({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(b['peak_cell'])}, 90% region {b['credible90']['area_deg2']:.1f} deg²")
+        head += (
+            f"\nbeacon {i} of {res['beacon_count']} (P = {res['beacon_count_posterior'][res['beacon_count']]:.2f}): "
+            f"({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell {tuple(b['peak_cell'])}, 90% region {b['credible90']['area_deg2']:.1f} deg²"
+        )
     if res.get("verdict"):
         t = res["truth_deg"]
         err = "" if res.get("error_deg") is None else f": {res['error_deg']:.1f}°, {res['error_cells']} cell(s) off"

@@ -24,14 +24,21 @@ __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="seres-hil model", allow_abbrev=False,
-                                 description="The calibrated sensor model on the module: upload it, or show what is in force.")
+    ap = argparse.ArgumentParser(
+        prog="seres-hil model",
+        allow_abbrev=False,
+        description="The calibrated sensor model on the module: upload it, or show what is in force.",
+    )
     sub = ap.add_subparsers(dest="action", metavar="ACTION", required=True)
-    for name, help_ in (("upload", "compress a calibration file into the module's table and store it in its EEPROM"),
-                        ("info", "the model in force: format, size, content hash (CRC-32), generation")):
+    for name, help_ in (
+        ("upload", "compress a calibration file into the module's table and store it in its EEPROM"),
+        ("info", "the model in force: format, size, content hash (CRC-32), generation"),
+    ):
         sp = sub.add_parser(name, help=help_, description=help_, allow_abbrev=False)
         sp.add_argument("--model", required=name == "upload", help="calibration file (seres-hil calibrate -o ...)")
-        sp.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
+        sp.add_argument(
+            "--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)"
+        )
         add_baud(sp)
         sp.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
@@ -57,7 +64,11 @@ def _run(a: argparse.Namespace) -> int:
         say = (lambda t: None) if a.json else (lambda t: print(t, file=sys.stderr, flush=True))
         if a.action == "upload":
             assert image is not None
-            out = upload(mod, image, on_progress=lambda done, n: say(f"  {done}/{n} bytes") if done == n or done % 480 == 0 else None)
+            out = upload(
+                mod,
+                image,
+                on_progress=lambda done, n: say(f"  {done}/{n} bytes") if done == n or done % 480 == 0 else None,
+            )
         else:
             out = info(mod)
     code = 0
@@ -69,8 +80,11 @@ def _run(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(out))
     else:
-        state = "no model" if not out["present"] else (f"format {out['format']}, {out['size']} bytes, crc32 {out['crc32']}, "
-                                                       f"generation {out['generation']}")
+        state = (
+            "no model"
+            if not out["present"]
+            else (f"format {out['format']}, {out['size']} bytes, crc32 {out['crc32']}, generation {out['generation']}")
+        )
         line = f"module model: {state}"
         if "upload_s" in out:
             line += f" (uploaded in {out['upload_s']:.1f} s)"

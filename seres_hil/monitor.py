@@ -61,11 +61,15 @@ def _read_capture(path: str, show: Callable[[bytes], None], as_json: bool) -> in
     with fh:
         st = os.fstat(fh.fileno())
         if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{path}: not a regular file; a capture is a file written with --capture FILE "
-                             "(to watch a live port use --port)")
+            raise ValueError(
+                f"{path}: not a regular file; a capture is a file written with --capture FILE "
+                "(to watch a live port use --port)"
+            )
         if as_json and st.st_size > MAX_JSON_CAPTURE_BYTES:
-            raise ValueError(f"{path}: {st.st_size} bytes is too large for --json (at most "
-                             f"{MAX_JSON_CAPTURE_BYTES // 2**20} MiB); drop --json to stream it as text")
+            raise ValueError(
+                f"{path}: {st.st_size} bytes is too large for --json (at most "
+                f"{MAX_JSON_CAPTURE_BYTES // 2**20} MiB); drop --json to stream it as text"
+            )
         size = 0
         while chunk := fh.read(CHUNK_BYTES):
             size += len(chunk)
@@ -83,17 +87,22 @@ def _open_live(port: str, args: argparse.Namespace) -> serial.SerialBase:
     except serial.SerialException as e:
         reason = str(e)
         if "lock" in reason.lower() or "busy" in reason.lower():
-            raise ValueError(f"{port}: in use by another program; monitor does not share a live port (it "
-                             "would take frames from it): stop that program first, or record with "
-                             "--capture FILE on its command and run `seres-hil monitor FILE`") from None
+            raise ValueError(
+                f"{port}: in use by another program; monitor does not share a live port (it "
+                "would take frames from it): stop that program first, or record with "
+                "--capture FILE on its command and run `seres-hil monitor FILE`"
+            ) from None
         raise port_error(port, reason) from None
 
 
 def _listen(port: str, args: argparse.Namespace, show: Callable[[bytes], None]) -> None:
     ser = _open_live(port, args)
-    print(f"monitor: listening on {port} (passive: sends nothing"
-          + (" but one HELLO_REQ" if args.send_hello else "")
-          + "; holds the port, so no other host can open it meanwhile); Ctrl-C stops", file=sys.stderr)
+    print(
+        f"monitor: listening on {port} (passive: sends nothing"
+        + (" but one HELLO_REQ" if args.send_hello else "")
+        + "; holds the port, so no other host can open it meanwhile); Ctrl-C stops",
+        file=sys.stderr,
+    )
     with ser:
         end = time.monotonic() + args.duration if args.duration else float("inf")
         try:
@@ -105,8 +114,9 @@ def _listen(port: str, args: argparse.Namespace, show: Callable[[bytes], None]) 
         except KeyboardInterrupt:
             pass
         except (serial.SerialException, OSError) as e:
-            raise ValueError(f"{port}: the port failed while listening ({e}); frames shown above are "
-                             "all that arrived") from None
+            raise ValueError(
+                f"{port}: the port failed while listening ({e}); frames shown above are all that arrived"
+            ) from None
 
 
 def monitor(args: argparse.Namespace) -> int:
@@ -133,11 +143,17 @@ def monitor(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"frames": out, "counts": dec.counts}))
     else:
-        print(f"-- {dec.counts['frames']} frames, {dec.errors} dropped "
-              + ", ".join(f"{k} {v}" for k, v in dec.counts.items() if k != "frames" and v), file=sys.stderr)
+        print(
+            f"-- {dec.counts['frames']} frames, {dec.errors} dropped "
+            + ", ".join(f"{k} {v}" for k, v in dec.counts.items() if k != "frames" and v),
+            file=sys.stderr,
+        )
     if args.capture and not dec.counts["frames"]:  # everything is printed above; now say what is wrong
         what = "is empty" if not size else f"holds no good frame in {size} bytes"
-        print(f"seres-hil monitor: {args.capture}: {what}; a capture file holds the raw bytes a command "
-              f"received with --capture FILE", file=sys.stderr)
+        print(
+            f"seres-hil monitor: {args.capture}: {what}; a capture file holds the raw bytes a command "
+            f"received with --capture FILE",
+            file=sys.stderr,
+        )
         return 2
     return 0

@@ -63,8 +63,20 @@ def build_image(model: Any, step_deg: float = STEP_DEG, half_deg: float = HALF_D
     def u16(v: np.ndarray) -> tuple[int, ...]:
         return tuple(int(x) for x in np.clip(v, 0, 65535))
 
-    return ob.ModelImage(n, n, int(round(-half_deg * 256)), int(round(-half_deg * 256)), int(round(step_deg * 256)),
-                         scale_q8, min(int(round(far * 16)), 16368), e_shift, min(blur, 65535), u16(vn), u16(vm), tab)
+    return ob.ModelImage(
+        n,
+        n,
+        int(round(-half_deg * 256)),
+        int(round(-half_deg * 256)),
+        int(round(step_deg * 256)),
+        scale_q8,
+        min(int(round(far * 16)), 16368),
+        e_shift,
+        min(blur, 65535),
+        u16(vn),
+        u16(vm),
+        tab,
+    )
 
 
 def upload(module: Any, image: ob.ModelImage, on_progress: Callable[[int, int], None] | None = None) -> dict:
@@ -87,8 +99,13 @@ def upload(module: Any, image: ob.ModelImage, on_progress: Callable[[int, int], 
 def info(module: Any) -> dict:
     """MODEL_INFO: present, format, size (bytes), crc32 (hex text), generation."""
     r = module.request(m.ModelInfoRequest(), reply=(m.ModelInfo,))
-    return {"present": bool(r.present), "format": r.format, "size": r.size, "crc32": f"0x{r.crc32:08X}",
-            "generation": r.generation}
+    return {
+        "present": bool(r.present),
+        "format": r.format,
+        "size": r.size,
+        "crc32": f"0x{r.crc32:08X}",
+        "generation": r.generation,
+    }
 
 
 def image_info(image: ob.ModelImage) -> dict:
@@ -97,8 +114,15 @@ def image_info(image: ob.ModelImage) -> dict:
 
 
 # --- LOCATE ----------------------------------------------------------------------------------------------
-def locate_onboard(module: Any, *, samples: int = 8, max_readings: int = 12, threshold: float = 0.9,
-                   model: Any = None, on_step: Callable[[dict], None] | None = None) -> dict:
+def locate_onboard(
+    module: Any,
+    *,
+    samples: int = 8,
+    max_readings: int = 12,
+    threshold: float = 0.9,
+    model: Any = None,
+    on_step: Callable[[dict], None] | None = None,
+) -> dict:
     """Run LOCATE on the module and return the result (the format of ``seres-hil locate``) with ``steps``
     and, given ``model``, ``checks`` (see the module docstring)."""
     if not 1 <= samples <= 64:
@@ -118,8 +142,9 @@ def locate_onboard(module: Any, *, samples: int = 8, max_readings: int = 12, thr
             fr = module._poll(deadline)
             if fr is None:
                 if time.monotonic() >= deadline:
-                    raise DeviceError(f"{module.port}: LOCATE stalled (no frame for {STEP_TIMEOUT_S:g} s)",
-                                      m.ErrorCode.INTERNAL, 0)
+                    raise DeviceError(
+                        f"{module.port}: LOCATE stalled (no frame for {STEP_TIMEOUT_S:g} s)", m.ErrorCode.INTERNAL, 0
+                    )
                 continue
             if fr.seq != seq:
                 continue
@@ -143,23 +168,39 @@ def locate_onboard(module: Any, *, samples: int = 8, max_readings: int = 12, thr
 
 def step_record(msg: m.LocateStep, samples: int) -> dict:
     """One LOCATE_STEP in host units."""
-    return {"record": "step", "reading": msg.reading, "candidate": msg.candidate,
-            "cmd": [float(v) / 100 for v in ob.CANDIDATES_CDEG[msg.candidate]],
-            "pose": [msg.yaw_cdeg / 100, msg.pitch_cdeg / 100], "pose_cdeg": [msg.yaw_cdeg, msg.pitch_cdeg],
-            "sum": msg.sum, "samples": samples, "counts": msg.sum / samples,
-            "peak_cell": [msg.peak_i, msg.peak_j], "p_peak": round(msg.peak_q16 / 65536, 6),
-            "p_none": round(msg.none_q16 / 65536, 6), "expected_gain_nats": msg.gain_mnats / 1000,
-            "policy_ms": round(msg.policy_cycles / 4000, 2), "update_ms": round(msg.update_cycles / 4000, 2)}
+    return {
+        "record": "step",
+        "reading": msg.reading,
+        "candidate": msg.candidate,
+        "cmd": [float(v) / 100 for v in ob.CANDIDATES_CDEG[msg.candidate]],
+        "pose": [msg.yaw_cdeg / 100, msg.pitch_cdeg / 100],
+        "pose_cdeg": [msg.yaw_cdeg, msg.pitch_cdeg],
+        "sum": msg.sum,
+        "samples": samples,
+        "counts": msg.sum / samples,
+        "peak_cell": [msg.peak_i, msg.peak_j],
+        "p_peak": round(msg.peak_q16 / 65536, 6),
+        "p_none": round(msg.none_q16 / 65536, 6),
+        "expected_gain_nats": msg.gain_mnats / 1000,
+        "policy_ms": round(msg.policy_cycles / 4000, 2),
+        "update_ms": round(msg.update_cycles / 4000, 2),
+    }
 
 
 def result_of(r: m.LocateResult, steps: list[dict]) -> dict:
     status = m.LOCATE_STATUS.get(r.status, f"status {r.status}")
     found = status not in ("not-found", "aborted")
-    return {"status": status, "onboard": True,
-            "peak_cell": [r.peak_i, r.peak_j] if found else None,
-            "estimate_deg": [(r.peak_i - 12) * CELL_DEG, (r.peak_j - 12) * CELL_DEG] if found else None,
-            "p_peak": round(r.peak_q16 / 65536, 6) if found else None, "p_none": round(r.none_q16 / 65536, 6),
-            "readings_used": r.readings, "credible90": None, "model_crc32": f"0x{r.model_crc32:08X}"}
+    return {
+        "status": status,
+        "onboard": True,
+        "peak_cell": [r.peak_i, r.peak_j] if found else None,
+        "estimate_deg": [(r.peak_i - 12) * CELL_DEG, (r.peak_j - 12) * CELL_DEG] if found else None,
+        "p_peak": round(r.peak_q16 / 65536, 6) if found else None,
+        "p_none": round(r.none_q16 / 65536, 6),
+        "readings_used": r.readings,
+        "credible90": None,
+        "model_crc32": f"0x{r.model_crc32:08X}",
+    }
 
 
 def replay_exact(image: ob.ModelImage, steps: list[dict], samples: int) -> np.ndarray:
@@ -189,8 +230,12 @@ def checks(model: Any, r: m.LocateResult, steps: list[dict], samples: int) -> di
     same_model = img.crc == r.model_crc32
     bel = replay_exact(img, steps, samples)
     pi, pj, pq, nq = ob.summary(bel)
-    exact = {"same_model": same_model, "peak_cell": [pi, pj], "p_peak_q16": pq,
-             "match": same_model and [pi, pj] == [r.peak_i, r.peak_j] and pq == r.peak_q16}
+    exact = {
+        "same_model": same_model,
+        "peak_cell": [pi, pj],
+        "p_peak_q16": pq,
+        "match": same_model and [pi, pj] == [r.peak_i, r.peak_j] and pq == r.peak_q16,
+    }
     cells = bel[:-1].astype(float) / bel.sum()
     order = np.argsort(-cells, kind="stable")
     n90 = int(np.searchsorted(np.cumsum(cells[order]), 0.9 * cells.sum())) + 1
@@ -199,10 +244,18 @@ def checks(model: Any, r: m.LocateResult, steps: list[dict], samples: int) -> di
     if host["peak_cell"] is not None and r.status in (0, 2):
         dist = max(abs(host["peak_cell"][0] - r.peak_i), abs(host["peak_cell"][1] - r.peak_j))
     agree_status = (host["status"] == "not-found") == (r.status == 1)
-    return {"exact": exact, "credible90_cells": n90,
-            "host": {"status": host["status"], "peak_cell": host["peak_cell"], "estimate_deg": host["estimate_deg"],
-                     "p_peak": host["p_peak"], "distance_cells": dist},
-            "host_agrees": bool(exact["match"] and agree_status and (dist is None or dist <= 1))}
+    return {
+        "exact": exact,
+        "credible90_cells": n90,
+        "host": {
+            "status": host["status"],
+            "peak_cell": host["peak_cell"],
+            "estimate_deg": host["estimate_deg"],
+            "p_peak": host["p_peak"],
+            "distance_cells": dist,
+        },
+        "host_agrees": bool(exact["match"] and agree_status and (dist is None or dist <= 1)),
+    }
 
 
 def run_onboard_cli(a: Any) -> int:
@@ -233,9 +286,11 @@ def run_onboard_cli(a: Any) -> int:
     say = (lambda _t: None) if a.json else (lambda t: print(t, file=sys.stderr, flush=True))
 
     def on_step(rec: dict) -> None:
-        say(f"reading {rec['reading']}: pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°) mean "
+        say(
+            f"reading {rec['reading']}: pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°) mean "
             f"{rec['counts']:7.2f} counts -> peak cell {tuple(rec['peak_cell'])} P {rec['p_peak']:.3f}, "
-            f"P(none) {rec['p_none']:.3f} (policy {rec['policy_ms']:.0f} ms, update {rec['update_ms']:.0f} ms on board)")
+            f"P(none) {rec['p_none']:.3f} (policy {rec['policy_ms']:.0f} ms, update {rec['update_ms']:.0f} ms on board)"
+        )
 
     with Module(a.port, baudrate=baud_of(a)) as mod:
         if 0x19 not in mod.capabilities():
@@ -246,19 +301,27 @@ def run_onboard_cli(a: Any) -> int:
     res.update(score_against_truth(res, a.truth))
     ck = res.get("checks")
     if ck is not None:
-        res["credible90"] = {"cells": ck["credible90_cells"], "area_deg2": round(ck["credible90_cells"] * CELL_DEG**2, 3)}
+        res["credible90"] = {
+            "cells": ck["credible90_cells"],
+            "area_deg2": round(ck["credible90_cells"] * CELL_DEG**2, 3),
+        }
     if a.json:
         print(json.dumps(res))
     else:
-        head = (f"{res['status']} on board: peak cell {tuple(res['peak_cell'])} (P = {res['p_peak']:.2f}), "
-                f"{res['readings_used']} readings" if res["peak_cell"] else
-                f"{res['status']} on board after {res['readings_used']} readings (P(none) = {res['p_none']:.3f})")
+        head = (
+            f"{res['status']} on board: peak cell {tuple(res['peak_cell'])} (P = {res['p_peak']:.2f}), "
+            f"{res['readings_used']} readings"
+            if res["peak_cell"]
+            else f"{res['status']} on board after {res['readings_used']} readings (P(none) = {res['p_none']:.3f})"
+        )
         if ck is not None:
             ex, h = ck["exact"], ck["host"]
-            head += (f"\nexact replay (module's algorithm): peak {tuple(ex['peak_cell'])} -> "
-                     f"{'MATCH' if ex['match'] else 'MISMATCH' + ('' if ex['same_model'] else ' (another model is on the module)')}"
-                     f"\nhost localizer: {h['status']}, peak {h['peak_cell'] and tuple(h['peak_cell'])}, "
-                     f"{h['distance_cells']} cell(s) from the module's -> host {'agrees' if ck['host_agrees'] else 'DISAGREES'}")
+            head += (
+                f"\nexact replay (module's algorithm): peak {tuple(ex['peak_cell'])} -> "
+                f"{'MATCH' if ex['match'] else 'MISMATCH' + ('' if ex['same_model'] else ' (another model is on the module)')}"
+                f"\nhost localizer: {h['status']}, peak {h['peak_cell'] and tuple(h['peak_cell'])}, "
+                f"{h['distance_cells']} cell(s) from the module's -> host {'agrees' if ck['host_agrees'] else 'DISAGREES'}"
+            )
         if res.get("verdict"):
             head += f"\ntruth ({a.truth[0]:g}, {a.truth[1]:g}): {res['error_cells']} cell(s) off -> {res['verdict']}"
         print(head)

@@ -43,8 +43,9 @@ def same_file(a: PathLike, b: PathLike) -> bool:
         return False
 
 
-def check_outputs(outputs: Sequence[tuple[str, PathLike]], inputs: Sequence[PathLike] = (),
-                  force: bool = False) -> list[Path]:
+def check_outputs(
+    outputs: Sequence[tuple[str, PathLike]], inputs: Sequence[PathLike] = (), force: bool = False
+) -> list[Path]:
     """Check the files a command is about to write, before it does any work; returns them as paths.
 
     ``outputs`` are ``(option, path)`` pairs, e.g. ``[("-o", "model.json"), ("--report", "r.png")]``;
@@ -60,8 +61,9 @@ def check_outputs(outputs: Sequence[tuple[str, PathLike]], inputs: Sequence[Path
             raise OutputError(f"{opt} {p}: cannot write: directory {p.parent} does not exist")
         for inp in inputs:
             if same_file(p, inp):
-                raise OutputError(f"{opt} {p}: is an input of this command; writing it would destroy it "
-                                  "(choose another name)")
+                raise OutputError(
+                    f"{opt} {p}: is an input of this command; writing it would destroy it (choose another name)"
+                )
         for other_opt, other in seen:
             if same_file(p, other):
                 raise OutputError(f"{other_opt} and {opt} both name {p}; give them different files")
@@ -171,8 +173,9 @@ def check_capture(path: PathLike | None, others: Sequence[tuple[str, PathLike]] 
         raise OutputError(f"--capture {p}: cannot read: {e.strerror}") from None
     if head and b"\x00" not in head:
         what = describe_file(p) or "not a capture"
-        raise OutputError(f"--capture {p}: is {what}, not a capture of raw bytes; appending would corrupt "
-                          "it (choose another file)")
+        raise OutputError(
+            f"--capture {p}: is {what}, not a capture of raw bytes; appending would corrupt it (choose another file)"
+        )
 
 
 def wrote(path: PathLike, what: str = "", stream: TextIO | None = None) -> None:
@@ -180,5 +183,13 @@ def wrote(path: PathLike, what: str = "", stream: TextIO | None = None) -> None:
     print(f"wrote {path}" + (f" ({what})" if what else ""), file=stream or sys.stderr)
 
 
-__all__ = ["OutputError", "atomic_open", "atomic_path", "check_capture", "check_outputs", "describe_file",
-           "same_file", "wrote"]
+__all__ = [
+    "OutputError",
+    "atomic_open",
+    "atomic_path",
+    "check_capture",
+    "check_outputs",
+    "describe_file",
+    "same_file",
+    "wrote",
+]

@@ -95,8 +95,10 @@ class SweepPlan:
             if self.step < 0.01:
                 raise ValueError(f"step {self.step}° must be at least 0.01°")
             if self.stop < self.start:
-                raise ValueError(f"stop {self.stop}° lies before start {self.start}° (sweep low to high; "
-                                 "--both-directions adds the way back)")
+                raise ValueError(
+                    f"stop {self.stop}° lies before start {self.start}° (sweep low to high; "
+                    "--both-directions adds the way back)"
+                )
         else:
             if self.n_cells < 1:
                 raise ValueError(f"raster of {self.n_cells} cells: need at least 1")
@@ -108,16 +110,20 @@ class SweepPlan:
             lo_c, hi_c = -c * self.cell_deg, (self.n_cells - 1 - c) * self.cell_deg  # outer cell centres
             lo, hi = self.limits
             if lo_c < lo - self.cell_deg / 2 or hi_c > hi + self.cell_deg / 2:  # more than the edge cell clipped
-                raise ValueError(f"raster of {self.n_cells} cells of {self.cell_deg:g}° reaches "
-                                 f"{lo_c:g}°..{hi_c:g}°, beyond the servo limits {lo:g}°..{hi:g}° by more than "
-                                 "half a cell; use fewer or smaller cells")
+                raise ValueError(
+                    f"raster of {self.n_cells} cells of {self.cell_deg:g}° reaches "
+                    f"{lo_c:g}°..{hi_c:g}°, beyond the servo limits {lo:g}°..{hi:g}° by more than "
+                    "half a cell; use fewer or smaller cells"
+                )
         for v in self.reference:
             if not math.isfinite(v):
                 raise ValueError(f"reference {list(self.reference)} is not finite")
         n = self.n_points
         if n > MAX_POINTS:
-            raise ValueError(f"plan has {n} points, more than the {MAX_POINTS} a sweep may have; use fewer "
-                             "repeats or cells, or a larger step")
+            raise ValueError(
+                f"plan has {n} points, more than the {MAX_POINTS} a sweep may have; use fewer "
+                "repeats or cells, or a larger step"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -188,10 +194,16 @@ class SweepPlan:
                 raise ValueError(f"point {pt.index}: yaw {pt.cmd_yaw}° is outside the servo limits {list(yaw_limits)}")
             if not (pitch_limits[0] <= pt.cmd_pitch <= pitch_limits[1]):
                 raise ValueError(
-                    f"point {pt.index}: pitch {pt.cmd_pitch}° is outside the servo limits {list(pitch_limits)}")
+                    f"point {pt.index}: pitch {pt.cmd_pitch}° is outside the servo limits {list(pitch_limits)}"
+                )
 
-    def estimate_s(self, speed_deg_s: float, settle_ms: float | None = None, sample_ms: float = 0.5,
-                   wire_bytes_per_s: float | None = None) -> float:
+    def estimate_s(
+        self,
+        speed_deg_s: float,
+        settle_ms: float | None = None,
+        sample_ms: float = 0.5,
+        wire_bytes_per_s: float | None = None,
+    ) -> float:
         """Expected duration in seconds at a servo speed (deg/s), from the park pose (0°, 0°)."""
         settle = (self.settle_ms if settle_ms is None else settle_ms) / 1000.0
         t, pose = 0.0, (0.0, 0.0)

@@ -69,18 +69,36 @@ def module_info(identity: Any = None, port: str | None = None) -> dict[str, Any]
     """The module as a record names it, from ``seres_hil.link.Identity`` (None: unknown)."""
     if identity is None:
         return {"id": None, "firmware": None, "schema_hash": None, "protocol_version": None, "port": port}
-    return {"id": identity.module_id, "firmware": identity.firmware,
-            "schema_hash": f"0x{identity.schema_hash:08X}", "protocol_version": identity.protocol_version,
-            "port": port}
+    return {
+        "id": identity.module_id,
+        "firmware": identity.firmware,
+        "schema_hash": f"0x{identity.schema_hash:08X}",
+        "protocol_version": identity.protocol_version,
+        "port": port,
+    }
 
 
-def new_record(kind: str, *, operator: str = "", station: str = "", module: dict | None = None,
-               record_id: str | None = None) -> dict[str, Any]:
+def new_record(
+    kind: str, *, operator: str = "", station: str = "", module: dict | None = None, record_id: str | None = None
+) -> dict[str, Any]:
     """An empty record of ``kind`` (status ``running``, no outcome yet)."""
-    return {"record": KIND, "schema": SCHEMA, "id": record_id or new_id(kind), "kind": kind,
-            "status": "running", "outcome": None, "operator": operator, "station": station,
-            "module": module or module_info(), "tool_version": __version__, "model": None, "files": [],
-            "started": now_iso(), "finished": None, "measurements": []}
+    return {
+        "record": KIND,
+        "schema": SCHEMA,
+        "id": record_id or new_id(kind),
+        "kind": kind,
+        "status": "running",
+        "outcome": None,
+        "operator": operator,
+        "station": station,
+        "module": module or module_info(),
+        "tool_version": __version__,
+        "model": None,
+        "files": [],
+        "started": now_iso(),
+        "finished": None,
+        "measurements": [],
+    }
 
 
 def record_path(ddir: Path, record_id: str) -> Path:
@@ -124,8 +142,10 @@ def read_record(path: str | Path) -> dict[str, Any]:
         raise RecordError(f"{p}: not a record: invalid JSON at line {e.lineno} ({e.msg})") from None
     if not isinstance(doc, dict) or doc.get("record") != KIND:
         what = doc.get("kind") if isinstance(doc, dict) else type(doc).__name__
-        raise RecordError(f"{p}: not a seres-hil record (record={doc.get('record') if isinstance(doc, dict) else None!r}, "
-                          f"kind={what!r})")
+        raise RecordError(
+            f"{p}: not a seres-hil record (record={doc.get('record') if isinstance(doc, dict) else None!r}, "
+            f"kind={what!r})"
+        )
     if doc.get("schema") != SCHEMA:
         raise RecordError(f"{p}: record schema {doc.get('schema')!r}, this tool reads schema {SCHEMA}")
     return doc
@@ -136,17 +156,28 @@ def finish(rec: dict[str, Any], status: str, outcome: str | None) -> dict[str, A
     return rec
 
 
-def record_standalone(kind: str, *, files: Iterable[tuple[str | Path, str]] = (), identity: Any = None,
-                      port: str | None = None, operator: str = "", model: str | Path | None = None,
-                      measurements: list[dict] | None = None, status: str = "complete",
-                      outcome: str | None = None, started: str | None = None, extra: dict | None = None,
-                      ddir: str | Path | None = None) -> Path | None:
+def record_standalone(
+    kind: str,
+    *,
+    files: Iterable[tuple[str | Path, str]] = (),
+    identity: Any = None,
+    port: str | None = None,
+    operator: str = "",
+    model: str | Path | None = None,
+    measurements: list[dict] | None = None,
+    status: str = "complete",
+    outcome: str | None = None,
+    started: str | None = None,
+    extra: dict | None = None,
+    ddir: str | Path | None = None,
+) -> Path | None:
     """The hook ``sweep``, ``calibrate`` and ``trial`` call when they are done: write their record into the
     data directory and the catalog. Never fails the command: a record that cannot be written is a warning
     on stderr (the command's own output files are already safe). Returns the record path, or None."""
     try:
-        rec = new_record(kind, operator=operator, station=os.environ.get("SERES_STATION", ""),
-                         module=module_info(identity, port))
+        rec = new_record(
+            kind, operator=operator, station=os.environ.get("SERES_STATION", ""), module=module_info(identity, port)
+        )
         if started:
             rec["started"] = started
         rec["files"] = [file_entry(p, role) for p, role in files if Path(p).is_file()]
@@ -162,8 +193,9 @@ def record_standalone(kind: str, *, files: Iterable[tuple[str | Path, str]] = ()
         return None
 
 
-def record_calibration(result: Any, sweeps: list[Any], output: str | Path, report: str | Path | None,
-                       operator: str | None) -> Path | None:
+def record_calibration(
+    result: Any, sweeps: list[Any], output: str | Path, report: str | Path | None, operator: str | None
+) -> Path | None:
     """``seres-hil calibrate``'s record: the sweep files read, the model and report written, and the fit's
     and model's measurements judged by the default limits."""
     from .limits import load_limits, worst
@@ -173,10 +205,19 @@ def record_calibration(result: Any, sweeps: list[Any], output: str | Path, repor
     first = sweeps[0].start if sweeps else {}
     prov = first.get("provenance") or {}
     ident = _Ident(first.get("module_id"), prov.get("firmware"), prov.get("schema_hash"), prov.get("protocol_version"))
-    files = [(s.path, f"sweep-{s.axis}") for s in sweeps] + [(output, "model")] + ([(report, "report")] if report else [])
-    return record_standalone("calibration", files=files, identity=ident, port=prov.get("port"),
-                             operator=operator or "", model=output, measurements=ms,
-                             outcome=worst(m["outcome"] for m in ms))
+    files = (
+        [(s.path, f"sweep-{s.axis}") for s in sweeps] + [(output, "model")] + ([(report, "report")] if report else [])
+    )
+    return record_standalone(
+        "calibration",
+        files=files,
+        identity=ident,
+        port=prov.get("port"),
+        operator=operator or "",
+        model=output,
+        measurements=ms,
+        outcome=worst(m["outcome"] for m in ms),
+    )
 
 
 class _Ident:
@@ -194,8 +235,9 @@ class _Ident:
             return 0
 
 
-def record_trial(out: dict, limits: Any, *, log: Path | None, identity: Any, port: str | None,
-                 model: str | Path, operator: str = "") -> Path | None:
+def record_trial(
+    out: dict, limits: Any, *, log: Path | None, identity: Any, port: str | None, model: str | Path, operator: str = ""
+) -> Path | None:
     """``seres-hil trial``'s record: per method the error in cells judged by ``limits`` (when the truth
     was given); the outcome is the best method's verdict, as the exit code has it."""
     from .limits import FAIL, MARGINAL, PASS
@@ -203,19 +245,31 @@ def record_trial(out: dict, limits: Any, *, log: Path | None, identity: Any, por
     ms = []
     for name, d in (out.get("methods") or {}).items():
         if "verdict" in d:
-            ms.append(limits.measure(f"{name}_error_cells", d.get("error_cells"), limit="verification_error_cells",
-                                     phase="trial").to_dict())
+            ms.append(
+                limits.measure(
+                    f"{name}_error_cells", d.get("error_cells"), limit="verification_error_cells", phase="trial"
+                ).to_dict()
+            )
     verdicts = [m["outcome"] for m in ms]
     outcome = next((v for v in (PASS, MARGINAL, FAIL) if v in verdicts), None)
-    return record_standalone("trial", files=[(log, "trials")] if log else [], identity=identity, port=port,
-                             operator=operator or os.environ.get("USER", ""), model=model, measurements=ms,
-                             outcome=outcome, extra={"truth_deg": out.get("truth_deg")})
+    return record_standalone(
+        "trial",
+        files=[(log, "trials")] if log else [],
+        identity=identity,
+        port=port,
+        operator=operator or os.environ.get("USER", ""),
+        model=model,
+        measurements=ms,
+        outcome=outcome,
+        extra={"truth_deg": out.get("truth_deg")},
+    )
 
 
 def csv_header(meta: dict[str, Any]) -> str:
     """A CSV's metadata header: ``# key: value`` lines (pandas skips them with ``comment="#"``).
 
     Values are one line each, with any ``#`` replaced (pandas would cut a data line at one)."""
+
     def one_line(v: Any) -> str:
         return (json.dumps(v) if isinstance(v, (dict, list)) else str(v)).replace("\n", " ").replace("#", "No.")
 
@@ -225,14 +279,40 @@ def csv_header(meta: dict[str, Any]) -> str:
 def sweep_csv_meta(src: str | Path, start: dict[str, Any]) -> dict[str, Any]:
     """The metadata header of a sweep's CSV, from its file and its start record."""
     prov = start.get("provenance") or {}
-    return {"seres-hil": f"sweep points ({start.get('axis')}); one row per point; samples space-separated ADC counts",
-            "source": str(src), "source_sha256": sha256_file(src), "module_id": start.get("module_id"),
-            "operator": start.get("operator") or None, "firmware": prov.get("firmware"),
-            "schema_hash": prov.get("schema_hash"), "tool_version": prov.get("tool_version"),
-            "date": prov.get("date"), "beacon_deg": start.get("beacon"), "distance_cm": start.get("distance_cm"),
-            "units": "angles deg, counts 10-bit ADC, host_time s (Unix), device_time_ms ms"}
+    return {
+        "seres-hil": f"sweep points ({start.get('axis')}); one row per point; samples space-separated ADC counts",
+        "source": str(src),
+        "source_sha256": sha256_file(src),
+        "module_id": start.get("module_id"),
+        "operator": start.get("operator") or None,
+        "firmware": prov.get("firmware"),
+        "schema_hash": prov.get("schema_hash"),
+        "tool_version": prov.get("tool_version"),
+        "date": prov.get("date"),
+        "beacon_deg": start.get("beacon"),
+        "distance_cm": start.get("distance_cm"),
+        "units": "angles deg, counts 10-bit ADC, host_time s (Unix), device_time_ms ms",
+    }
 
 
-__all__ = ["KIND", "csv_header", "record_calibration", "record_trial", "sweep_csv_meta", "SCHEMA", "RecordError", "data_dir", "file_entry", "finish", "module_info", "new_id",
-           "new_record", "now_iso", "read_record", "record_path", "record_standalone", "sha256_file",
-           "write_record"]
+__all__ = [
+    "KIND",
+    "csv_header",
+    "record_calibration",
+    "record_trial",
+    "sweep_csv_meta",
+    "SCHEMA",
+    "RecordError",
+    "data_dir",
+    "file_entry",
+    "finish",
+    "module_info",
+    "new_id",
+    "new_record",
+    "now_iso",
+    "read_record",
+    "record_path",
+    "record_standalone",
+    "sha256_file",
+    "write_record",
+]

@@ -113,8 +113,9 @@ class SweepRunner:
             "provenance": provenance(self.module, self.setup),
         }
 
-    def _point_record(self, pt: PlannedPoint, yaw: float, pitch: float, face: int, samples: Iterable[int],
-                      device_ms: int) -> dict:
+    def _point_record(
+        self, pt: PlannedPoint, yaw: float, pitch: float, face: int, samples: Iterable[int], device_ms: int
+    ) -> dict:
         by, bp = self.setup.beacon
         dy, dp = detector_offsets(yaw, pitch, by, bp)  # the beacon in the detector's frame (pan/tilt)
         return {
@@ -176,9 +177,14 @@ class SweepRunner:
                 self.module.config_set(ConfigKey.SETTLE_MS, settle_restore)
             except Exception:  # noqa: BLE001 - the stop record matters more than the setting
                 pass
-        stop = {"record": "stop", "status": status, "points": len(self.done_indices),
-                "n_points": self.plan.n_points, "link": self.module.counters.to_dict(),
-                "host_time": round(time.time(), 4)}
+        stop = {
+            "record": "stop",
+            "status": status,
+            "points": len(self.done_indices),
+            "n_points": self.plan.n_points,
+            "link": self.module.counters.to_dict(),
+            "host_time": round(time.time(), 4),
+        }
         if error:
             stop["error"] = error
         self._emit(stop)
@@ -227,14 +233,24 @@ class SweepRunner:
             start = seg.start + offset * seg.step
             stop = seg.start + last * seg.step
             by_index = {p.index: p for p in todo}
-            stream = self.module.sweep(seg.axis, start, stop, seg.step, other=seg.other, samples=self.plan.samples,
-                                       face=self.plan.face, settle_ms=self.plan.settle_ms, first_index=first.index)
+            stream = self.module.sweep(
+                seg.axis,
+                start,
+                stop,
+                seg.step,
+                other=seg.other,
+                samples=self.plan.samples,
+                face=self.plan.face,
+                settle_ms=self.plan.settle_ms,
+                first_index=first.index,
+            )
             try:
                 for sp in stream:
                     pt = by_index.get(sp.index)
                     if pt is None:
                         raise LinkError(
-                            f"{self.module.port}: module sent point {sp.index}, not in this segment of the plan")
+                            f"{self.module.port}: module sent point {sp.index}, not in this segment of the plan"
+                        )
                     self._record(self._point_record(pt, sp.yaw, sp.pitch, sp.face, sp.samples, sp.device_time_ms))
                     if not self._pause.is_set():
                         self.module.request_abort()
@@ -261,4 +277,3 @@ class SweepRunner:
             raise LinkError(f"{self.module.port}: point {rec['index']} arrived twice")
         self.done_indices.add(rec["index"])
         self._emit(rec)
-

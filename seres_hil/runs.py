@@ -25,15 +25,21 @@ def _date(text: str) -> str:
     try:
         d = dt.datetime.fromisoformat(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a date such as 2025-01-31 or 2025-01-31T12:00, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a date such as 2025-01-31 or 2025-01-31T12:00, got {text!r}"
+        ) from None
     if d.tzinfo is None:
         d = d.replace(tzinfo=dt.UTC)
     return d.astimezone(dt.UTC).isoformat(timespec="milliseconds")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, allow_abbrev=False, description="Browse the run catalog (records of procedures, sweeps, "
-                                 "calibrations and trials).", epilog="Exit codes: 0 ok, 2 error.")
+    ap = argparse.ArgumentParser(
+        prog=PROG,
+        allow_abbrev=False,
+        description="Browse the run catalog (records of procedures, sweeps, calibrations and trials).",
+        epilog="Exit codes: 0 ok, 2 error.",
+    )
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="list|show|compare|export|reindex")
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
@@ -81,8 +87,10 @@ def _list(a: argparse.Namespace) -> int:
             print(json.dumps({"data_dir": str(ddir), "runs": cat.runs(**filters)}))
             return 0
         lines = cat.lines(**filters)
-    head = (f"{'id':36s} {'kind':11s} {'started (UTC)':19s} {'module':>6s} {'operator':10s} {'station':10s} "
-            f"{'status':9s} outcome")
+    head = (
+        f"{'id':36s} {'kind':11s} {'started (UTC)':19s} {'module':>6s} {'operator':10s} {'station':10s} "
+        f"{'status':9s} outcome"
+    )
     tail = f"{len(lines)} run{'s' if len(lines) != 1 else ''} in {ddir / 'catalog.sqlite'}"
     sys.stdout.write("\n".join([head, *lines, tail]) + "\n")
     return 0
@@ -99,10 +107,12 @@ def format_record(rec: dict) -> str:
     from .procedure.engine import format_measurement
 
     mod = rec.get("module") or {}
-    lines = [f"run {rec['id']}: {rec['kind']}, {rec['status']}, outcome {rec.get('outcome') or '—'}",
-             f"operator {rec.get('operator') or '—'}, station {rec.get('station') or '—'}; module {mod.get('id')} "
-             f"firmware {mod.get('firmware')} schema {mod.get('schema_hash')} on {mod.get('port')}",
-             f"tool {rec.get('tool_version')}; started {rec.get('started')}, finished {rec.get('finished') or '—'}"]
+    lines = [
+        f"run {rec['id']}: {rec['kind']}, {rec['status']}, outcome {rec.get('outcome') or '—'}",
+        f"operator {rec.get('operator') or '—'}, station {rec.get('station') or '—'}; module {mod.get('id')} "
+        f"firmware {mod.get('firmware')} schema {mod.get('schema_hash')} on {mod.get('port')}",
+        f"tool {rec.get('tool_version')}; started {rec.get('started')}, finished {rec.get('finished') or '—'}",
+    ]
     if rec.get("model"):
         lines.append(f"model {rec['model']['path']} sha256 {rec['model']['sha256'][:16]}…")
     for ph in rec.get("phases") or []:
@@ -148,7 +158,12 @@ def compare(rec1: dict, rec2: dict, png: Path) -> dict:
         for m, rec, style in ((m1, rec1, "-"), (m2, rec2, "--")):
             y = m.brightness_1d(x, 0 * x) if name == "yaw" else m.brightness_1d(0 * x, x)
             c = m.axis(name)
-            ax.plot(x, y, style, label=f"{rec['id'][-20:]}: {c.family}, out of range {m.out_of_range_deg[0 if name == 'yaw' else 1]:.1f}°")
+            ax.plot(
+                x,
+                y,
+                style,
+                label=f"{rec['id'][-20:]}: {c.family}, out of range {m.out_of_range_deg[0 if name == 'yaw' else 1]:.1f}°",
+            )
         ax.set_xlabel(f"{name} offset (deg)")
         ax.set_ylabel("brightness (ADC counts)")
         ax.set_title(f"{name} curve")
@@ -159,13 +174,22 @@ def compare(rec1: dict, rec2: dict, png: Path) -> dict:
     ms1 = {m["name"]: m for m in rec1.get("measurements") or []}
     ms2 = {m["name"]: m for m in rec2.get("measurements") or []}
     names = list(dict.fromkeys([*ms1, *ms2]))
-    rows = [{"name": n, "unit": (ms1[n] if n in ms1 else ms2[n])["unit"],
-             "value1": ms1[n]["value"] if n in ms1 else None, "outcome1": ms1[n]["outcome"] if n in ms1 else None,
-             "value2": ms2[n]["value"] if n in ms2 else None, "outcome2": ms2[n]["outcome"] if n in ms2 else None}
-            for n in names]
+    rows = [
+        {
+            "name": n,
+            "unit": (ms1[n] if n in ms1 else ms2[n])["unit"],
+            "value1": ms1[n]["value"] if n in ms1 else None,
+            "outcome1": ms1[n]["outcome"] if n in ms1 else None,
+            "value2": ms2[n]["value"] if n in ms2 else None,
+            "outcome2": ms2[n]["outcome"] if n in ms2 else None,
+        }
+        for n in names
+    ]
     models: dict[str, dict[str, Any]] = {}
     for key, m in (("model1", m1), ("model2", m2)):
-        models[key] = {ax: {"family": m.axis(ax).family, "params": m.axis(ax).to_dict()["params"]} for ax in ("yaw", "pitch")}
+        models[key] = {
+            ax: {"family": m.axis(ax).family, "params": m.axis(ax).to_dict()["params"]} for ax in ("yaw", "pitch")
+        }
         models[key]["out_of_range_deg"] = list(m.out_of_range_deg)
         models[key]["floor_counts"] = m.floor_counts
     return {"id1": rec1["id"], "id2": rec2["id"], "png": str(png), **models, "measurements": rows}
@@ -206,11 +230,20 @@ def export(rec: dict, out_dir: Path) -> list[Path]:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     mod = rec.get("module") or {}
-    meta = {"seres-hil": f"run {rec['id']}", "kind": rec["kind"], "outcome": rec.get("outcome"),
-            "operator": rec.get("operator"), "station": rec.get("station"), "module_id": mod.get("id"),
-            "firmware": mod.get("firmware"), "schema_hash": mod.get("schema_hash"),
-            "tool_version": rec.get("tool_version"), "started": rec.get("started"), "finished": rec.get("finished"),
-            "model_sha256": (rec.get("model") or {}).get("sha256")}
+    meta = {
+        "seres-hil": f"run {rec['id']}",
+        "kind": rec["kind"],
+        "outcome": rec.get("outcome"),
+        "operator": rec.get("operator"),
+        "station": rec.get("station"),
+        "module_id": mod.get("id"),
+        "firmware": mod.get("firmware"),
+        "schema_hash": mod.get("schema_hash"),
+        "tool_version": rec.get("tool_version"),
+        "started": rec.get("started"),
+        "finished": rec.get("finished"),
+        "model_sha256": (rec.get("model") or {}).get("sha256"),
+    }
     written = []
     p = out_dir / f"{rec['id']}-measurements.csv"
     with open(p, "w", newline="", encoding="utf-8") as fh:
@@ -219,8 +252,17 @@ def export(rec: dict, out_dir: Path) -> list[Path]:
         w.writerow(["name", "unit", "value", "outcome", "min", "max", "marginal_min", "marginal_max", "phase", "note"])
         for m in rec.get("measurements") or []:
             lim = m.get("limits") or {}
-            w.writerow([m["name"], m["unit"], m["value"], m["outcome"], *(lim.get(k) for k in
-                        ("min", "max", "marginal_min", "marginal_max")), m.get("phase", ""), m.get("note", "")])
+            w.writerow(
+                [
+                    m["name"],
+                    m["unit"],
+                    m["value"],
+                    m["outcome"],
+                    *(lim.get(k) for k in ("min", "max", "marginal_min", "marginal_max")),
+                    m.get("phase", ""),
+                    m.get("note", ""),
+                ]
+            )
     written.append(p)
     for f in rec.get("files") or []:
         src = Path(f["path"])
@@ -236,18 +278,46 @@ def export(rec: dict, out_dir: Path) -> list[Path]:
             dst = out_dir / f"{rec['id']}-trials.csv"
             recs = [r for r in read_records(src, kind="trials", tolerate_partial=True) if r["record"] == "trial"]
             with open(dst, "w", newline="", encoding="utf-8") as fh:
-                fh.write(csv_header(meta | {"table": "verification trials; angles deg", "source": str(src),
-                                            "source_sha256": f["sha256"]}))
+                fh.write(
+                    csv_header(
+                        meta
+                        | {"table": "verification trials; angles deg", "source": str(src), "source_sha256": f["sha256"]}
+                    )
+                )
                 w = csv.writer(fh)
-                cols = ["k", "truth_yaw", "truth_pitch", "est_yaw", "est_pitch", "peak_cell_yaw", "peak_cell_pitch",
-                        "error_deg", "error_cells", "verdict", "readings_used", "p_peak", "credible90"]
+                cols = [
+                    "k",
+                    "truth_yaw",
+                    "truth_pitch",
+                    "est_yaw",
+                    "est_pitch",
+                    "peak_cell_yaw",
+                    "peak_cell_pitch",
+                    "error_deg",
+                    "error_cells",
+                    "verdict",
+                    "readings_used",
+                    "p_peak",
+                    "credible90",
+                ]
                 w.writerow(cols)
                 for r in recs:
                     est = r.get("estimate_deg") or [None, None]
                     pc = r.get("peak_cell") or [None, None]
-                    w.writerow([r.get("k"), *r.get("truth_deg", [None, None]), *est, *pc, r.get("error_deg"),
-                                r.get("error_cells"), r.get("verdict"), r.get("readings_used"), r.get("p_peak"),
-                                r.get("credible90")])
+                    w.writerow(
+                        [
+                            r.get("k"),
+                            *r.get("truth_deg", [None, None]),
+                            *est,
+                            *pc,
+                            r.get("error_deg"),
+                            r.get("error_cells"),
+                            r.get("verdict"),
+                            r.get("readings_used"),
+                            r.get("p_peak"),
+                            r.get("credible90"),
+                        ]
+                    )
             written.append(dst)
     return written
 
@@ -273,6 +343,9 @@ def _reindex(a: argparse.Namespace) -> int:
         n, problems = cat.reindex()
     for p in problems:
         print(f"warning: skipped {p}", file=sys.stderr)
-    print(json.dumps({"indexed": n, "skipped": len(problems), "catalog": str(cat.path)}) if a.json
-          else f"indexed {n} records into {cat.path}" + (f"; skipped {len(problems)}" if problems else ""))
+    print(
+        json.dumps({"indexed": n, "skipped": len(problems), "catalog": str(cat.path)})
+        if a.json
+        else f"indexed {n} records into {cat.path}" + (f"; skipped {len(problems)}" if problems else "")
+    )
     return 0

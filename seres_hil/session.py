@@ -29,17 +29,25 @@ class SessionCalibration:
     files: dict[str, Path]  # axis -> sweep file
 
 
-def run_sweep(module: Module, plan: SweepPlan, out: Path, setup: RunSetup,
-              subscribers: list[Subscriber] | None = None) -> str:
+def run_sweep(
+    module: Module, plan: SweepPlan, out: Path, setup: RunSetup, subscribers: list[Subscriber] | None = None
+) -> str:
     """Run one plan into a new file; returns the runner's exit status."""
     with RecordWriter(out) as w:
         runner = SweepRunner(module, plan, setup, [w.write, *(subscribers or [])])
         return runner.run()
 
 
-def calibrate_on_module(module: Module, out_dir: Path, setup: RunSetup | None = None, raster: bool = False,
-                        samples: int = 8, step_deg: float = 1.0, settle_ms: int = 0,
-                        subscribers: list[Subscriber] | None = None) -> SessionCalibration:
+def calibrate_on_module(
+    module: Module,
+    out_dir: Path,
+    setup: RunSetup | None = None,
+    raster: bool = False,
+    samples: int = 8,
+    step_deg: float = 1.0,
+    settle_ms: int = 0,
+    subscribers: list[Subscriber] | None = None,
+) -> SessionCalibration:
     """Sweep yaw and pitch (and the raster if asked) and fit a sensor model. Files go to ``out_dir``."""
     setup = setup or RunSetup()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -55,10 +63,14 @@ def calibrate_on_module(module: Module, out_dir: Path, setup: RunSetup | None = 
             raise RuntimeError(f"{path}: {axis} sweep ended {status}")
         files[axis] = path
     sweeps = {ax: read_sweep(p) for ax, p in files.items()}
-    prov = {"module_id": module.identity.module_id if module.identity else None,
-            "distance_cm": setup.distance_cm, "sweeps": [s.provenance() for s in sweeps.values()]}
-    res = calibrate(sweeps["yaw"].points, sweeps["pitch"].points,
-                    sweeps["raster"].points if raster else None, provenance=prov)
+    prov = {
+        "module_id": module.identity.module_id if module.identity else None,
+        "distance_cm": setup.distance_cm,
+        "sweeps": [s.provenance() for s in sweeps.values()],
+    }
+    res = calibrate(
+        sweeps["yaw"].points, sweeps["pitch"].points, sweeps["raster"].points if raster else None, provenance=prov
+    )
     return SessionCalibration(res, files)
 
 

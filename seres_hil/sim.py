@@ -382,16 +382,24 @@ class BayesModel(pm.Message):
     width_pitch_cdeg: int = 3600
     var0_q8: int = 576
     var1_q8: int = 5
-    table_q4: tuple[int, ...] = field(default_factory=lambda: tuple((1964 * (8 - k)) // 8 if k <= 8 else 0 for k in range(17)))
+    table_q4: tuple[int, ...] = field(
+        default_factory=lambda: tuple((1964 * (8 - k)) // 8 if k <= 8 else 0 for k in range(17))
+    )
 
     @classmethod
-    def from_response(cls, response, width_yaw_deg: float, width_pitch_deg: float,
-                      noise_floor_counts: float, noise_shot: float) -> BayesModel:
+    def from_response(
+        cls, response, width_yaw_deg: float, width_pitch_deg: float, noise_floor_counts: float, noise_shot: float
+    ) -> BayesModel:
         """``response(r2)``: expected counts at elliptical radius² r2 (r² = (dyaw/wy)² + (dpitch/wp)²)."""
         r2 = np.arange(BAYES_TABLE) / 8.0
         t = np.clip(np.rint(np.asarray(response(r2), dtype=float) * 16), 0, 1023 * 16).astype(int)
-        return cls(int(round(width_yaw_deg * 100)), int(round(width_pitch_deg * 100)),
-                   int(round(noise_floor_counts**2 * 256)), int(round(noise_shot * 256)), tuple(int(v) for v in t))
+        return cls(
+            int(round(width_yaw_deg * 100)),
+            int(round(width_pitch_deg * 100)),
+            int(round(noise_floor_counts**2 * 256)),
+            int(round(noise_shot * 256)),
+            tuple(int(v) for v in t),
+        )
 
 
 @dataclass(frozen=True)
@@ -569,8 +577,14 @@ def eim_reference(readings_cdeg: Sequence[Sequence[int]]) -> dict:
             pair = _intersections64(e[i], e[j])
             pts.extend(pair)
     n = len(pts)
-    out = {"points": n, "kept": n, "status": 0 if n >= 3 else 1, "yaw_cdeg": 0, "pitch_cdeg": 0,
-           "intersections_deg": [(x * 50.0, y * 50.0) for x, y in pts]}
+    out = {
+        "points": n,
+        "kept": n,
+        "status": 0 if n >= 3 else 1,
+        "yaw_cdeg": 0,
+        "pitch_cdeg": 0,
+        "intersections_deg": [(x * 50.0, y * 50.0) for x, y in pts],
+    }
     if n == 0:
         return out
     a = np.array(pts)
@@ -613,7 +627,7 @@ def _intersections64(e1: tuple, e2: tuple) -> list[tuple[float, float]]:
         if t < -1e-3:
             continue
         s = a1 * math.sqrt(max(t, 0.0))
-        for x in ((h1 + s, h1 - s) if s > 0 else (h1,)):
+        for x in (h1 + s, h1 - s) if s > 0 else (h1,):
             r = ((x - h2) / a2) ** 2 + ((y - k2) / b2) ** 2 - 1
             if abs(r) < 2e-3 and not any(abs(x - px) < 2e-4 and abs(y - py) < 2e-4 for px, py in out):
                 out.append((x, y))
@@ -632,8 +646,9 @@ def _axis_r2(d: np.ndarray, w: int) -> np.ndarray:
     return np.minimum((q * q) >> 12, 8192)
 
 
-def bayes_fixed_reference(bel: np.ndarray, model: BayesModel, yaw_cdeg: int, pitch_cdeg: int, counts: int
-                          ) -> tuple[np.ndarray, dict]:
+def bayes_fixed_reference(
+    bel: np.ndarray, model: BayesModel, yaw_cdeg: int, pitch_cdeg: int, counts: int
+) -> tuple[np.ndarray, dict]:
     """The firmware's fixed-point Bayes update, bit for bit. ``bel``: (24, 24) uint16 [i_yaw, i_pitch].
 
     Returns the new belief and a dict like BayesResult (peak_i, peak_j, peak_q16, status).
@@ -679,8 +694,9 @@ def bayes_fixed_reference(bel: np.ndarray, model: BayesModel, yaw_cdeg: int, pit
     return new.astype(np.uint16), {"peak_i": c // BAYES_N, "peak_j": c % BAYES_N, "peak_q16": pq, "status": status}
 
 
-def bayes_float_reference(prior: np.ndarray, model: BayesModel, yaw_cdeg: int, pitch_cdeg: int, counts: int
-                          ) -> np.ndarray:
+def bayes_float_reference(
+    prior: np.ndarray, model: BayesModel, yaw_cdeg: int, pitch_cdeg: int, counts: int
+) -> np.ndarray:
     """The same update in float64 (normalized to sum 1): Gaussian P(B|cell) with σ² = var0 + var1·B."""
     centre = (np.arange(BAYES_N) - 12) * BAYES_CELL_CDEG / 100.0
     dy = (centre - yaw_cdeg / 100.0)[:, None] / (model.width_yaw_cdeg / 100.0)
@@ -705,25 +721,44 @@ def _parse_source(text: str) -> tuple[float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``seres-hil sim``: build the firmware if needed, run it under simavr, print the pty, serve."""
-    ap = argparse.ArgumentParser(prog="seres-hil sim", allow_abbrev=False, description=(
-        "Run the SeReS reference firmware on a simulated ATmega128 (simavr) with the mock's light physics. "
-        "Prints the pty path first, then serves until SIGINT/SIGTERM."))
+    ap = argparse.ArgumentParser(
+        prog="seres-hil sim",
+        allow_abbrev=False,
+        description=(
+            "Run the SeReS reference firmware on a simulated ATmega128 (simavr) with the mock's light physics. "
+            "Prints the pty path first, then serves until SIGINT/SIGTERM."
+        ),
+    )
     ap.add_argument("--preset", choices=("ideal", "bench"), default="bench", help="light physics preset")
-    ap.add_argument("--source", type=_parse_source, default=(0.0, 0.0), metavar="YAW,PITCH",
-                    help="beacon direction in degrees (default 0,0)")
+    ap.add_argument(
+        "--source",
+        type=_parse_source,
+        default=(0.0, 0.0),
+        metavar="YAW,PITCH",
+        help="beacon direction in degrees (default 0,0)",
+    )
     ap.add_argument("--seed", type=seed_arg, default=0, help="noise seed (default 0)")
     ap.add_argument("--response-table", metavar="CSV", help="measured response table (mock format)")
     ap.add_argument("--distance-cm", type=float, default=30.0, help="beacon distance (default 30 cm)")
-    ap.add_argument("--speed", type=float, default=1.0,
-                    help="simulated time per wall-clock time (1 = real time, 0 = unthrottled)")
-    ap.add_argument("--no-hold", action="store_true",
-                    help="start the CPU at once instead of when a client opens the pty")
+    ap.add_argument(
+        "--speed", type=float, default=1.0, help="simulated time per wall-clock time (1 = real time, 0 = unthrottled)"
+    )
+    ap.add_argument(
+        "--no-hold", action="store_true", help="start the CPU at once instead of when a client opens the pty"
+    )
     ap.add_argument("--eeprom", metavar="FILE", help="keep the module's EEPROM in FILE across runs")
-    ap.add_argument("--image", choices=tuple(IMAGES), default="release",
-                    help="firmware image: release (default, as flashed) or test (adds test hooks such as 0x1F STALL)")
+    ap.add_argument(
+        "--image",
+        choices=tuple(IMAGES),
+        default="release",
+        help="firmware image: release (default, as flashed) or test (adds test hooks such as 0x1F STALL)",
+    )
     ap.add_argument("-v", "--verbose", action="store_true", help="show the harness's log on stderr")
-    ap.add_argument("--json", action="store_true",
-                    help="print one JSON object (port, preset, source, seed) instead of the bare pty path")
+    ap.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (port, preset, source, seed) instead of the bare pty path",
+    )
     args = ap.parse_args(argv)
     if args.speed < 0:
         ap.error("--speed must be >= 0")
@@ -732,9 +767,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.eeprom and not Path(args.eeprom).resolve().parent.is_dir():
         ap.error(f"--eeprom {args.eeprom}: no such directory {Path(args.eeprom).parent}")
     try:
-        sim = Simulator(preset=args.preset, source=args.source, seed=args.seed, response_table=args.response_table,
-                        distance_cm=args.distance_cm, speed=args.speed, hold=not args.no_hold,
-                        eeprom=args.eeprom, verbose=args.verbose, image=args.image)
+        sim = Simulator(
+            preset=args.preset,
+            source=args.source,
+            seed=args.seed,
+            response_table=args.response_table,
+            distance_cm=args.distance_cm,
+            speed=args.speed,
+            hold=not args.no_hold,
+            eeprom=args.eeprom,
+            verbose=args.verbose,
+            image=args.image,
+        )
     except ValueError as e:
         print(f"seres-hil sim: {e}", file=sys.stderr)
         return 2
@@ -753,13 +797,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json:
             import json
 
-            print(json.dumps({"port": port, "preset": args.preset, "source": list(args.source), "seed": args.seed,
-                              "distance_cm": args.distance_cm}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "port": port,
+                        "preset": args.preset,
+                        "source": list(args.source),
+                        "seed": args.seed,
+                        "distance_cm": args.distance_cm,
+                    }
+                ),
+                flush=True,
+            )
         else:
             print(port, flush=True)
-        print(f"seres-hil sim: firmware on simulated ATmega128 at {port} (preset {args.preset}, "
-              f"source {args.source[0]:g},{args.source[1]:g}, seed {args.seed}); Ctrl-C to stop",
-              file=sys.stderr, flush=True)
+        print(
+            f"seres-hil sim: firmware on simulated ATmega128 at {port} (preset {args.preset}, "
+            f"source {args.source[0]:g},{args.source[1]:g}, seed {args.seed}); Ctrl-C to stop",
+            file=sys.stderr,
+            flush=True,
+        )
         while not stopping and sim.running:
             time.sleep(0.2)
         if not sim.running and not stopping:

@@ -59,11 +59,20 @@ def recorded_points(records: Iterable[dict], plan: SweepPlan) -> tuple[set[int],
         if pt is not None:
             cy, cp, y, p = (_num(r.get(k)) for k in ("cmd_yaw", "cmd_pitch", "yaw", "pitch"))
             samples = r.get("samples")
-            ok = (cy is not None and cp is not None and y is not None and p is not None
-                  and abs(cy - pt.cmd_yaw) <= _CMD_TOLERANCE_DEG and abs(cp - pt.cmd_pitch) <= _CMD_TOLERANCE_DEG
-                  and abs(y - pt.cmd_yaw) <= POSE_TOLERANCE_DEG and abs(p - pt.cmd_pitch) <= POSE_TOLERANCE_DEG
-                  and r.get("repeat", 0) == pt.repeat and r.get("direction", 1) == pt.direction
-                  and isinstance(samples, list) and len(samples) == plan.samples)
+            ok = (
+                cy is not None
+                and cp is not None
+                and y is not None
+                and p is not None
+                and abs(cy - pt.cmd_yaw) <= _CMD_TOLERANCE_DEG
+                and abs(cp - pt.cmd_pitch) <= _CMD_TOLERANCE_DEG
+                and abs(y - pt.cmd_yaw) <= POSE_TOLERANCE_DEG
+                and abs(p - pt.cmd_pitch) <= POSE_TOLERANCE_DEG
+                and r.get("repeat", 0) == pt.repeat
+                and r.get("direction", 1) == pt.direction
+                and isinstance(samples, list)
+                and len(samples) == plan.samples
+            )
         if ok:
             done.add(idx)  # type: ignore[arg-type]
         else:
@@ -79,6 +88,12 @@ def missing_stop(records: list[dict]) -> bool:
 
 def completing_stop(plan: SweepPlan, points: int) -> dict:
     """The stop record added on resume to a file whose points are all recorded."""
-    return {"record": "stop", "status": "complete", "points": points, "n_points": plan.n_points, "link": {},
-            "host_time": round(time.time(), 4),
-            "note": "added by --resume: every point was recorded, but the run ended before its stop record"}
+    return {
+        "record": "stop",
+        "status": "complete",
+        "points": points,
+        "n_points": plan.n_points,
+        "link": {},
+        "host_time": round(time.time(), 4),
+        "note": "added by --resume: every point was recorded, but the run ended before its stop record",
+    }

@@ -63,10 +63,20 @@ def in_process_mock(url: str) -> tuple[Any, str, Callable[[], None]] | None:
     return dev, opened, cleanup
 
 
-def track_on_module(module: Module, model: Any, *, samples: int = 8, policy: str = "info",
-                    duration_s: float | None = 60.0, max_readings: int | None = None, seed: int = 0,
-                    truth: Callable[[], dict] | None = None, on_record: Callable[[dict], None] | None = None,
-                    should_stop: Callable[[], bool] | None = None, config: Any = None) -> dict:
+def track_on_module(
+    module: Module,
+    model: Any,
+    *,
+    samples: int = 8,
+    policy: str = "info",
+    duration_s: float | None = 60.0,
+    max_readings: int | None = None,
+    seed: int = 0,
+    truth: Callable[[], dict] | None = None,
+    on_record: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    config: Any = None,
+) -> dict:
     """Track the beacon on a module. Returns the summary record with ``records`` (every reading).
 
     ``truth``: the in-process mock's ``truth`` method, for the simulation-only score (None on a real port).
@@ -75,8 +85,9 @@ def track_on_module(module: Module, model: Any, *, samples: int = 8, policy: str
     from .locate import adaptive_policy
 
     ident = module.identity
-    pol = adaptive_policy(model, samples, ident.yaw_limits if ident else (-50.0, 50.0),
-                          ident.pitch_limits if ident else (-50.0, 50.0))
+    pol = adaptive_policy(
+        model, samples, ident.yaw_limits if ident else (-50.0, 50.0), ident.pitch_limits if ident else (-50.0, 50.0)
+    )
     tracker = Tracker(model, samples, pol.grid, config)
     truths: list[list[float]] = []
 
@@ -88,30 +99,49 @@ def track_on_module(module: Module, model: Any, *, samples: int = 8, policy: str
             truths.append([t["source_yaw_deg"], t["source_pitch_deg"]])
         return np.array([got.yaw, got.pitch]), float(r.mean), float(r.device_time_ms)
 
-    recs = run_track(tracker, pol, read, kind=policy, duration_s=duration_s, max_readings=max_readings,
-                     rng=np.random.default_rng(seed), on_record=on_record, should_stop=should_stop)
+    recs = run_track(
+        tracker,
+        pol,
+        read,
+        kind=policy,
+        duration_s=duration_s,
+        max_readings=max_readings,
+        rng=np.random.default_rng(seed),
+        on_record=on_record,
+        should_stop=should_stop,
+    )
     return summarize_track(recs, truths if truth is not None else None, tracker.lost_events, policy)
 
 
-def summarize_track(recs: list[dict], truths: list[list[float]] | None, lost_events: int, policy: str,
-                    interrupted: bool = False) -> dict:
+def summarize_track(
+    recs: list[dict], truths: list[list[float]] | None, lost_events: int, policy: str, interrupted: bool = False
+) -> dict:
     """The summary record of a run (see the module docstring)."""
     from .localize.track import locked_from, track_rms
 
     dur = (recs[-1]["t_ms"] - recs[0]["t_ms"]) / 1000.0 if recs else 0.0
     out: dict[str, Any] = {
-        "record": "summary", "policy": policy, "readings": len(recs), "duration_s": round(dur, 3),
+        "record": "summary",
+        "policy": policy,
+        "readings": len(recs),
+        "duration_s": round(dur, 3),
         "interval_s_mean": round(dur / (len(recs) - 1), 4) if len(recs) > 1 else None,
-        "lost_events": int(lost_events), "interrupted": interrupted,
-        "final": ({k: recs[-1][k] for k in ("status", "estimate_deg", "credible90", "velocity_deg_s")}
-                  if recs else None),
+        "lost_events": int(lost_events),
+        "interrupted": interrupted,
+        "final": (
+            {k: recs[-1][k] for k in ("status", "estimate_deg", "credible90", "velocity_deg_s")} if recs else None
+        ),
     }
     k = locked_from(recs)
     out["lock_reading"] = None if k is None else k + 1
     if truths is not None and len(truths) == len(recs):
         sc = track_rms(recs, np.asarray(truths, float)) if recs else {"rms_deg": None}
-        out.update(rms_deg=sc["rms_deg"], max_deg=sc.get("max_deg"), scored_readings=sc.get("scored_readings", 0),
-                   truth=SIM_LABEL)
+        out.update(
+            rms_deg=sc["rms_deg"],
+            max_deg=sc.get("max_deg"),
+            scored_readings=sc.get("scored_readings", 0),
+            truth=SIM_LABEL,
+        )
     else:
         out.update(rms_deg=None, truth=None)
     out["records"] = recs
@@ -121,24 +151,42 @@ def summarize_track(recs: list[dict], truths: list[list[float]] | None, lost_eve
 # --- CLI ------------------------------------------------------------------------------------------------
 def track_parser(prog: str = "seres-hil track") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog=prog, allow_abbrev=False,
+        prog=prog,
+        allow_abbrev=False,
         description="Track a moving beacon: one reading at a time, each a record (time, pose, counts, estimate, "
         "90%% region, velocity); Ctrl-C or --duration (module time) ends with a summary record.",
         epilog="Example: seres-hil track --model model.json --port 'mock://?preset=bench&path=circle:20,30&seed=2&"
         "time_scale=0' --duration 60 --json. On an in-process mock:// port the summary scores the track "
         "against the mock's truth (simulation only). Exit codes: 0 done (or stopped with Ctrl-C), 2 usage, "
-        "port, file or device error.")
+        "port, file or device error.",
+    )
     ap.add_argument("--model", required=True, help="calibration file (seres-hil calibrate -o ...)")
-    ap.add_argument("--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)")
+    ap.add_argument(
+        "--port", default=os.environ.get("SERES_PORT"), help="device path or pyserial URL (default: $SERES_PORT)"
+    )
     add_baud(ap)
-    ap.add_argument("--duration", type=float, default=None, metavar="S",
-                    help="stop after S seconds of module time (default: until Ctrl-C)")
-    ap.add_argument("--policy", default="info", choices=("info", "random"),
-                    help="where to look next: info (expected information gain over the predicted belief, default) "
-                    "or random (the paper's weighted random sampling)")
+    ap.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of module time (default: until Ctrl-C)",
+    )
+    ap.add_argument(
+        "--policy",
+        default="info",
+        choices=("info", "random"),
+        help="where to look next: info (expected information gain over the predicted belief, default) "
+        "or random (the paper's weighted random sampling)",
+    )
     ap.add_argument("--samples", type=int, default=8, help="ADC samples per reading, 1..28 (default 8)")
-    ap.add_argument("--speed", type=float, default=10.0, metavar="DEG_S",
-                    help="motion model: the beacon's expected angular speed, deg/s (default 10)")
+    ap.add_argument(
+        "--speed",
+        type=float,
+        default=10.0,
+        metavar="DEG_S",
+        help="motion model: the beacon's expected angular speed, deg/s (default 10)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="seed of the random policy (default 0)")
     ap.add_argument("--log", help="write every record and the summary to this JSON Lines file")
     ap.add_argument("--json", action="store_true", help="one JSON object per line on stdout")
@@ -173,8 +221,18 @@ def run_track_cli(a: argparse.Namespace) -> int:
     writer = RecordWriter(log) if log is not None else None
     recs: list[dict] = []
     if writer is not None:
-        writer.write({"record": "start", "kind": "track", "schema": 1, "model": str(a.model), "port": a.port,
-                      "policy": a.policy, "samples": a.samples, "speed_deg_s": a.speed})
+        writer.write(
+            {
+                "record": "start",
+                "kind": "track",
+                "schema": 1,
+                "model": str(a.model),
+                "port": a.port,
+                "policy": a.policy,
+                "samples": a.samples,
+                "speed_deg_s": a.speed,
+            }
+        )
 
     def on_record(rec: dict) -> None:
         recs.append(rec)
@@ -186,10 +244,13 @@ def run_track_cli(a: argparse.Namespace) -> int:
             e = rec["estimate_deg"]
             where = f"({e[0]:+6.1f}°, {e[1]:+6.1f}°)" if e else "no beacon"
             v = rec["velocity_deg_s"]
-            print(f"t {rec['t_s']:7.2f} s  pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°)  "
-                  f"{rec['counts']:7.2f} counts -> {rec['status']} {where}, 90% {rec['credible90']['area_deg2']:.0f} deg²"
-                  + (f", v ({v[0]:+.1f}, {v[1]:+.1f}) deg/s" if v else "") + ("  LOST, reacquiring" if rec["lost"] else ""),
-                  flush=True)
+            print(
+                f"t {rec['t_s']:7.2f} s  pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°)  "
+                f"{rec['counts']:7.2f} counts -> {rec['status']} {where}, 90% {rec['credible90']['area_deg2']:.0f} deg²"
+                + (f", v ({v[0]:+.1f}, {v[1]:+.1f}) deg/s" if v else "")
+                + ("  LOST, reacquiring" if rec["lost"] else ""),
+                flush=True,
+            )
 
     truths: list[list[float]] = []
     lost = [0]
@@ -203,9 +264,17 @@ def run_track_cli(a: argparse.Namespace) -> int:
     try:
         with Module(port, baudrate=baud_of(a)) as mod:
             try:
-                res = track_on_module(mod, model, samples=a.samples, policy=a.policy, duration_s=a.duration,
-                                      seed=a.seed, truth=read_truth if truth else None, on_record=on_record,
-                                      config=TrackConfig(speed_deg_s=a.speed))
+                res = track_on_module(
+                    mod,
+                    model,
+                    samples=a.samples,
+                    policy=a.policy,
+                    duration_s=a.duration,
+                    seed=a.seed,
+                    truth=read_truth if truth else None,
+                    on_record=on_record,
+                    config=TrackConfig(speed_deg_s=a.speed),
+                )
                 lost[0] = res["lost_events"]
             except KeyboardInterrupt:
                 interrupted = True
@@ -223,15 +292,28 @@ def run_track_cli(a: argparse.Namespace) -> int:
         print(json.dumps(summary), flush=True)
     else:
         rms = "" if summary["rms_deg"] is None else f", RMS {summary['rms_deg']:.2f}° after lock (simulation only)"
-        print(f"{'stopped' if interrupted else 'done'}: {n} readings in {summary['duration_s']:.1f} s of module time, "
-              f"lock at reading {summary['lock_reading']}, {summary['lost_events']} lost{rms}", flush=True)
+        print(
+            f"{'stopped' if interrupted else 'done'}: {n} readings in {summary['duration_s']:.1f} s of module time, "
+            f"lock at reading {summary['lock_reading']}, {summary['lost_events']} lost{rms}",
+            flush=True,
+        )
     return 0
 
 
 # --- simulation (evaluate --beacons 2, bench/track.py) -------------------------------------------------
-def simulated_module(physics: Any, path: Any, samples: int, rng: np.random.Generator, slop_deg: float,
-                     quant_deg: float, *, speed_deg_s: float = 200.0, settle_s: float = 0.03,
-                     extra_wait_s: float = 0.0, t0_s: float = 0.0) -> tuple[Callable, Callable[[], tuple[float, float]]]:
+def simulated_module(
+    physics: Any,
+    path: Any,
+    samples: int,
+    rng: np.random.Generator,
+    slop_deg: float,
+    quant_deg: float,
+    *,
+    speed_deg_s: float = 200.0,
+    settle_s: float = 0.03,
+    extra_wait_s: float = 0.0,
+    t0_s: float = 0.0,
+) -> tuple[Callable, Callable[[], tuple[float, float]]]:
     """A ``read(pose) -> (reported pose, mean counts, module ms)`` callback for `run_track` from the mock's
     physics and a beacon path (`mock_device.paths`), with the mock's timing: the slew of the longer axis
     at ``speed_deg_s``, the settle time, 0.2 ms per ADC conversion, plus ``extra_wait_s`` (a slower
@@ -260,9 +342,20 @@ def simulated_module(physics: Any, path: Any, samples: int, rng: np.random.Gener
     return read, lambda: state["truth"]
 
 
-def two_beacon_trials(model: Any, physics: Any, trials: int, rng: np.random.Generator, slop_deg: float,
-                      quant_deg: float, *, beacons: int = 2, samples: int = 8, max_readings: int = 16,
-                      min_apart_deg: float = 25.0, source_range: float = 45.0) -> dict:
+def two_beacon_trials(
+    model: Any,
+    physics: Any,
+    trials: int,
+    rng: np.random.Generator,
+    slop_deg: float,
+    quant_deg: float,
+    *,
+    beacons: int = 2,
+    samples: int = 8,
+    max_readings: int = 16,
+    min_apart_deg: float = 25.0,
+    source_range: float = 45.0,
+) -> dict:
     """Monte Carlo of `localize.multi.run_multi` on simulated readings: ``beacons`` (1 or 2) beacons drawn
     uniformly in ±``source_range`` (two at least ``min_apart_deg`` apart). Returns the fractions
     ``found`` (the right count and every beacon's peak cell within 1 cell of a distinct true one),
@@ -283,15 +376,22 @@ def two_beacon_trials(model: Any, physics: Any, trials: int, rng: np.random.Gene
             src = rng.uniform(-source_range, source_range, (beacons, 2))
             if beacons == 1 or np.hypot(*(src[0] - src[1])) >= min_apart_deg:
                 break
-        ph = dataclasses.replace(physics, source_yaw=float(src[0, 0]), source_pitch=float(src[0, 1]),
-                                 extra_sources=tuple(map(tuple, src[1:].tolist())), beacon_present=True)
+        ph = dataclasses.replace(
+            physics,
+            source_yaw=float(src[0, 0]),
+            source_pitch=float(src[0, 1]),
+            extra_sources=tuple(map(tuple, src[1:].tolist())),
+            beacon_present=True,
+        )
 
         def read(pose: np.ndarray, ph: Any = ph) -> tuple[np.ndarray, float]:
             true = np.asarray(pose, float) + slop_deg * rng.standard_normal(2)
             mean = float(ph.expected_counts_at(true[0], true[1]))
             sig = float(ph.noise_sigma(mean - ph.ambient_counts))
-            return (np.round(true / quant_deg) * quant_deg,
-                    float(np.clip(np.rint(mean + sig * rng.standard_normal(samples)), 0, ADC_MAX).mean()))
+            return (
+                np.round(true / quant_deg) * quant_deg,
+                float(np.clip(np.rint(mean + sig * rng.standard_normal(samples)), 0, ADC_MAX).mean()),
+            )
 
         res = run_multi(policy, read, max_readings=max_readings).result
         tc = np.array([paper.deg_to_cell(*s) for s in src])
@@ -307,9 +407,15 @@ def two_beacon_trials(model: Any, physics: Any, trials: int, rng: np.random.Gene
         right.append(res["beacon_count"] == beacons)
         second.append(beacons == 1 and res["beacon_count"] == 2)
         used.append(res["readings_used"])
-    return {"trials": int(trials), "beacons": beacons, "found": float(np.mean(found)),
-            "count_right": float(np.mean(right)), "false_second": float(np.mean(second)),
-            "readings_mean": float(np.mean(used)), "readings_p90": float(np.percentile(used, 90))}
+    return {
+        "trials": int(trials),
+        "beacons": beacons,
+        "found": float(np.mean(found)),
+        "count_right": float(np.mean(right)),
+        "false_second": float(np.mean(second)),
+        "readings_mean": float(np.mean(used)),
+        "readings_p90": float(np.percentile(used, 90)),
+    }
 
 
 def evaluate_two_beacons_cli(a: argparse.Namespace) -> int:
@@ -333,19 +439,50 @@ def evaluate_two_beacons_cli(a: argparse.Namespace) -> int:
     rng = np.random.default_rng(a.seed)
     slop, quant = servo_error_deg(a.preset)
     rng_range = min(a.source_range, 45.0)
-    two = two_beacon_trials(model, physics, a.trials, rng, slop, quant, beacons=2, samples=a.samples,
-                            max_readings=readings, source_range=rng_range)
-    one = two_beacon_trials(model, physics, a.trials, rng, slop, quant, beacons=1, samples=a.samples,
-                            max_readings=readings, source_range=rng_range)
-    res = {"preset": a.preset, "trials": a.trials, "seed": a.seed, "beacons": 2, "max_readings": readings,
-           "two_beacons_found_frac": two["found"], "two_beacons_count_right": two["count_right"],
-           "one_beacon_false_second_frac": one["false_second"], "one_beacon_found_frac": one["found"],
-           "two": two, "one": one}
+    two = two_beacon_trials(
+        model,
+        physics,
+        a.trials,
+        rng,
+        slop,
+        quant,
+        beacons=2,
+        samples=a.samples,
+        max_readings=readings,
+        source_range=rng_range,
+    )
+    one = two_beacon_trials(
+        model,
+        physics,
+        a.trials,
+        rng,
+        slop,
+        quant,
+        beacons=1,
+        samples=a.samples,
+        max_readings=readings,
+        source_range=rng_range,
+    )
+    res = {
+        "preset": a.preset,
+        "trials": a.trials,
+        "seed": a.seed,
+        "beacons": 2,
+        "max_readings": readings,
+        "two_beacons_found_frac": two["found"],
+        "two_beacons_count_right": two["count_right"],
+        "one_beacon_false_second_frac": one["false_second"],
+        "one_beacon_found_frac": one["found"],
+        "two": two,
+        "one": one,
+    }
     if a.json:
         print(json.dumps(res))
     else:
-        print(f"two beacons (>= 25 deg apart, {readings} readings at most): both within 1 cell in "
-              f"{two['found']:.0%} of {a.trials}, count right in {two['count_right']:.0%}, "
-              f"{two['readings_mean']:.1f} readings on average\n"
-              f"one beacon: a second one reported in {one['false_second']:.0%}, found within 1 cell in {one['found']:.0%}")
+        print(
+            f"two beacons (>= 25 deg apart, {readings} readings at most): both within 1 cell in "
+            f"{two['found']:.0%} of {a.trials}, count right in {two['count_right']:.0%}, "
+            f"{two['readings_mean']:.1f} readings on average\n"
+            f"one beacon: a second one reported in {one['false_second']:.0%}, found within 1 cell in {one['found']:.0%}"
+        )
     return 0

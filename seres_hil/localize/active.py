@@ -58,13 +58,18 @@ def fine_grid() -> Grid:
     return Grid(n_yaw=75, n_pitch=75, cell_deg=FINE_CELL_DEG, centre_yaw=37, centre_pitch=37)
 
 
-def candidate_poses(yaw_limits: tuple[float, float] = (-50.0, 50.0),
-                    pitch_limits: tuple[float, float] = (-50.0, 50.0), step_deg: float = 5.0) -> np.ndarray:
+def candidate_poses(
+    yaw_limits: tuple[float, float] = (-50.0, 50.0),
+    pitch_limits: tuple[float, float] = (-50.0, 50.0),
+    step_deg: float = 5.0,
+) -> np.ndarray:
     """(C, 2) candidate poses (yaw, pitch) degrees: a regular grid over the servo limits (21 x 21 = 441
     at the default 5° over ±50°)."""
+
     def axis(lo: float, hi: float) -> np.ndarray:
         n = int(np.floor((hi - lo) / step_deg + 1e-9)) + 1
         return lo + (hi - lo - (n - 1) * step_deg) / 2 + step_deg * np.arange(n)
+
     y, p = np.meshgrid(axis(*yaw_limits), axis(*pitch_limits), indexing="ij")
     return np.stack([y.ravel(), p.ravel()], axis=1)
 
@@ -93,13 +98,15 @@ class ActivePolicy:
     def __post_init__(self) -> None:
         self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)
         g = self.grid
-        dy, dp = detector_offsets(self.candidates[:, :1], self.candidates[:, 1:], g.yaw_deg.ravel()[None, :],
-                                  g.pitch_deg.ravel()[None, :])
+        dy, dp = detector_offsets(
+            self.candidates[:, :1], self.candidates[:, 1:], g.yaw_deg.ravel()[None, :], g.pitch_deg.ravel()[None, :]
+        )
         mu = np.asarray(self.model.brightness(dy, dp), dtype=float)
         self.mu: np.ndarray | None = mu  # (C, S) expected counts (a subclass may not keep it)
         self.mu_none = far_field_counts(self.model)
-        self.edges, centres = _bin_edges(self.model, self.samples, min(mu.min(), self.mu_none),
-                                         max(mu.max(), self.mu_none), self.bin_sd)
+        self.edges, centres = _bin_edges(
+            self.model, self.samples, min(mu.min(), self.mu_none), max(mu.max(), self.mu_none), self.bin_sd
+        )
         M = len(centres)
         self.n_bins = M
         self.bin_of = np.clip(np.searchsorted(self.edges, mu) - 1, 0, M - 1).astype(np.uint16)
@@ -120,8 +127,14 @@ class ActivePolicy:
         gains = expected_gain(self, np.exp(b.log_cells), float(b.p_none))
         return int(np.argmax(gains)), gains
 
-    def choose(self, belief: ArrayLike, p_none: float, current_pose: ArrayLike | None = None,
-               travel_weight: float = 0.0, slew_deg_per_s: float = 60.0) -> tuple[int, np.ndarray]:
+    def choose(
+        self,
+        belief: ArrayLike,
+        p_none: float,
+        current_pose: ArrayLike | None = None,
+        travel_weight: float = 0.0,
+        slew_deg_per_s: float = 60.0,
+    ) -> tuple[int, np.ndarray]:
         """The next pose: (candidate index, gains (C,) in nats).
 
         Args:
@@ -196,8 +209,10 @@ def _entropy(p: np.ndarray, axis: int) -> np.ndarray:
 
 def _bin_edges(model: Any, n: int, lo: float, hi: float, width_sd: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Reading-bin edges ``width_sd`` n-sample std-devs wide from lo - 6 sd to hi + 6 sd (counts), and centres."""
+
     def sd(x: float) -> float:
         return float(np.sqrt(reading_variance(model, x, n)))
+
     edges = [lo - 6.0 * sd(lo)]
     stop = hi + 6.0 * sd(hi)
     while edges[-1] < stop:

@@ -15,8 +15,8 @@ from the trial's own belief.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
 
 import numpy as np
 
@@ -61,12 +61,20 @@ def region_area_deg2(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> np.nda
     b = np.asarray(cells, float)
     tot = b.sum(axis=(-2, -1), keepdims=True)
     _, n = credible_region(b / np.where(tot > 0, tot, 1.0), mass)
-    return np.asarray(n) * grid.cell_deg ** 2
+    return np.asarray(n) * grid.cell_deg**2
 
 
-def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_readings: int = 12,
-                 stop_deg: float = 4.2, on_step: Callable[[int, dict], None] | None = None,
-                 detail: bool = False, on_progress: Callable[[int, int], None] | None = None) -> AdaptiveRun:
+def run_adaptive(
+    policy: ActivePolicy,
+    read: ReadFn,
+    trials: int = 1,
+    *,
+    max_readings: int = 12,
+    stop_deg: float = 4.2,
+    on_step: Callable[[int, dict], None] | None = None,
+    detail: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> AdaptiveRun:
     """Run T sequential trials with one policy (see the module docstring).
 
     Args:
@@ -139,15 +147,20 @@ def run_adaptive(policy: ActivePolicy, read: ReadFn, trials: int = 1, *, max_rea
         cells = sub.cells  # the direction (marginal, for a belief with a range axis)
         area = region_area_deg2(cells, grid)
         pn = np.exp(sub.log_none)
-        done = (area <= stop_deg ** 2) & (pn < FOUND_P_NONE)
+        done = (area <= stop_deg**2) & (pn < FOUND_P_NONE)
         for q in np.flatnonzero(done):
             done[q] = single_mode(cells[q], grid)
         done |= pn >= NOT_FOUND_P_NONE
         if on_step is not None:
             for j, t in enumerate(idx):
-                rec = {"reading": r + 1, "cmd": cmd[j].tolist(), "pose": rep[j].tolist(),
-                       "counts": float(cnt[j]), "expected_gain_nats": float(gain[j]),
-                       "posterior": summarize(cells[j], float(pn[j]), grid)}
+                rec = {
+                    "reading": r + 1,
+                    "cmd": cmd[j].tolist(),
+                    "pose": rep[j].tolist(),
+                    "counts": float(cnt[j]),
+                    "expected_gain_nats": float(gain[j]),
+                    "posterior": summarize(cells[j], float(pn[j]), grid),
+                }
                 if hasattr(policy, "extra_summary"):  # e.g. the range estimate (localize/ranged.py)
                     rec["posterior"].update(policy.extra_summary(sub, j))
                 if detail:

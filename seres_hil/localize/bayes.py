@@ -158,8 +158,21 @@ def ring_likelihood(
     if peak_sigma_deg is None:
         peak_sigma_deg = grid.cell_deg if isinstance(sigma_deg, str) else float(sigma_deg)
     if c.ndim == 0:
-        return _ring_scalar(grid, float(pose[0]), float(pose[1]), c, model, sigma_deg,
-                            float(peak_sigma_deg), oor_axes, oor_low, eps, dtype, min_sig, out)
+        return _ring_scalar(
+            grid,
+            float(pose[0]),
+            float(pose[1]),
+            c,
+            model,
+            sigma_deg,
+            float(peak_sigma_deg),
+            oor_axes,
+            oor_low,
+            eps,
+            dtype,
+            min_sig,
+            out,
+        )
     a, b, oor = _offsets(model, c, oor_axes)
     sat = ~oor & ((c >= model.saturation_counts) | (np.maximum(a, b) <= 1e-9))
     sn = np.broadcast_to(_sigma_n(model, c, a, b, sigma_deg, min_sig), c.shape)
@@ -191,8 +204,7 @@ def ring_likelihood(
     return out
 
 
-def _ring_scalar(grid, h, k, c, model, sigma_deg, peak_sigma, oor_axes, oor_low, eps, dtype,
-                 min_sig, out):
+def _ring_scalar(grid, h, k, c, model, sigma_deg, peak_sigma, oor_axes, oor_low, eps, dtype, min_sig, out):
     """`ring_likelihood` for one reading (Python scalars; low overhead on small grids)."""
     a, b, oor = model.offsets(c)
     a, b, oor = abs(float(a)), abs(float(b)), bool(oor)
@@ -308,14 +320,14 @@ def forward_likelihood(
     c = check_readings(counts)
     if pose.shape[-1] != 2 or pose.shape[:-1] != c.shape:
         raise ValueError(f"pose_deg shape {pose.shape} does not match counts shape {c.shape}")
-    mu, var = expected_counts(model, pose, grid.yaw_deg, grid.pitch_deg, grid.cell_deg, samples,
-                              pose_sigma_deg, cell_spread)
+    mu, var = expected_counts(
+        model, pose, grid.yaw_deg, grid.pitch_deg, grid.cell_deg, samples, pose_sigma_deg, cell_spread
+    )
     ex = (...,) + (None, None)
     return np.exp(log_likelihood(c[ex], mu, var, samples, float(model.adc_max), outlier))
 
 
-def likelihood(kind: str, grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,
-               **opts: Any) -> np.ndarray:
+def likelihood(kind: str, grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any, **opts: Any) -> np.ndarray:
     """Dispatch: kind "ring" -> `ring_likelihood`, "forward" -> `forward_likelihood`."""
     if kind == "ring":
         return ring_likelihood(grid, pose_deg, counts, model, **opts)
@@ -421,8 +433,9 @@ def saw_light(counts: ArrayLike, model: Any) -> np.ndarray | bool:
     return bool(seen) if seen.ndim == 0 else seen
 
 
-def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info: dict,
-                 seen: bool = True) -> GridResult:
+def _grid_result(
+    method: str, grid: Grid, beliefs: np.ndarray, mass: float, info: dict, seen: bool = True
+) -> GridResult:
     if len(beliefs) == 0:
         beliefs = np.full((1,) + grid.shape, 1.0 / grid.n_cells)
         status = "empty"
@@ -437,8 +450,7 @@ def _grid_result(method: str, grid: Grid, beliefs: np.ndarray, mass: float, info
     elif status == "ok" and ties > 1:
         status = "tied"  # no reading singled out a cell: naming the lowest index would be a guess
     mask, n = credible_region(final, mass)
-    return GridResult(method, grid, beliefs, peaks, posterior_mean(final, grid), mask, n, mass,
-                      status, info)
+    return GridResult(method, grid, beliefs, peaks, posterior_mean(final, grid), mask, n, mass, status, info)
 
 
 def bayes(
@@ -486,14 +498,16 @@ def bayes(
     return _grid_result(f"bayes-{likelihood}", grid, beliefs, credible_mass, info, bool(saw_light(c, model)))
 
 
-def bayes_ring(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
-               **opts: Any) -> GridResult:
+def bayes_ring(
+    poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None, **opts: Any
+) -> GridResult:
     """`bayes` with the paper's ring/peak/valley likelihood."""
     return bayes(poses_deg, counts, model, grid=grid, likelihood="ring", **opts)
 
 
-def bayes_forward(poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None,
-                  **opts: Any) -> GridResult:
+def bayes_forward(
+    poses_deg: ArrayLike, counts: ArrayLike, model: Any, *, grid: Grid | None = None, **opts: Any
+) -> GridResult:
     """`bayes` with the forward (brightness-model) likelihood."""
     return bayes(poses_deg, counts, model, grid=grid, likelihood="forward", **opts)
 
@@ -539,5 +553,6 @@ def bayes_batch(
         bayes_update(bel, lik, out=bel)
         peaks[:, r] = peak_cell(bel)
     _, n = credible_region(bel, credible_mass)
-    return GridBatchResult(grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass,
-                          np.asarray(saw_light(c, model), dtype=bool))
+    return GridBatchResult(
+        grid, bel, peaks, posterior_mean(bel, grid), n, credible_mass, np.asarray(saw_light(c, model), dtype=bool)
+    )

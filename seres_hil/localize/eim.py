@@ -68,8 +68,16 @@ PAPER_OOR_AXES: tuple[float, float] = (45.0, 36.0)
 #: The paper's alternative: the absolute extreme offset measured at 0 % intensity.
 EXTREME_OOR_AXES: tuple[float, float] = (50.0, 50.0)
 #: The options of `eim` (and `eim_batch`, which takes all but oor_axes), with their defaults.
-EIM_OPTIONS: dict[str, Any] = {"oor_axes": None, "solver": "closed", "min_intersections": 3, "rounds": 1,
-                               "point_tol": 1e-6, "n_starts": 8, "deflate": False, "max_iter": 200}
+EIM_OPTIONS: dict[str, Any] = {
+    "oor_axes": None,
+    "solver": "closed",
+    "min_intersections": 3,
+    "rounds": 1,
+    "point_tol": 1e-6,
+    "n_starts": 8,
+    "deflate": False,
+    "max_iter": 200,
+}
 
 
 # ============================================================================ ellipses from data
@@ -112,7 +120,6 @@ def ellipses_from_readings(
     return poses[..., 0].copy(), poses[..., 1].copy(), a, b, oor
 
 
-
 # ============================================================================ clustering
 def cluster_intersections(points: ArrayLike, min_intersections: int = 3, rounds: int | None = 1):
     """The paper's clustering: centre of mass, drop points farther than the mean distance, recompute.
@@ -127,13 +134,13 @@ def cluster_intersections(points: ArrayLike, min_intersections: int = 3, rounds:
         (kept_mask (M,) bool, estimate (2,) degrees or None).
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    est, kept, cnt = _cluster_batch(np.zeros(len(pts), dtype=np.intp), pts[:, 0], pts[:, 1], 1,
-                                    min_intersections, rounds)
+    est, kept, cnt = _cluster_batch(
+        np.zeros(len(pts), dtype=np.intp), pts[:, 0], pts[:, 1], 1, min_intersections, rounds
+    )
     return kept, (None if np.isnan(est[0]).any() else est[0])
 
 
-def _cluster_batch(trial: np.ndarray, x: np.ndarray, y: np.ndarray, T: int,
-                   min_intersections: int, rounds: int | None):
+def _cluster_batch(trial: np.ndarray, x: np.ndarray, y: np.ndarray, T: int, min_intersections: int, rounds: int | None):
     """Vectorized `cluster_intersections` over trials: (estimate (T,2), kept (n,), count (T,))."""
     cnt = np.bincount(trial, minlength=T)
     keep = np.ones(len(trial), dtype=bool)
@@ -157,17 +164,28 @@ def _cluster_batch(trial: np.ndarray, x: np.ndarray, y: np.ndarray, T: int,
         keep = new
     w = keep.astype(float)
     nk = np.maximum(np.bincount(trial, weights=w, minlength=T), 1.0)
-    est = np.stack([np.bincount(trial, weights=x * w, minlength=T) / nk,
-                    np.bincount(trial, weights=y * w, minlength=T) / nk], axis=1)
+    est = np.stack(
+        [np.bincount(trial, weights=x * w, minlength=T) / nk, np.bincount(trial, weights=y * w, minlength=T) / nk],
+        axis=1,
+    )
     est[~active] = np.nan
     return est, keep & active[trial], cnt
 
 
-
 # ============================================================================ EIM
-def _eim_arrays(h: np.ndarray, k: np.ndarray, a: np.ndarray, b: np.ndarray, solver: str,
-                min_intersections: int, rounds: int | None, point_tol: float, n_starts: int, deflate: bool,
-                max_iter: int) -> SimpleNamespace:
+def _eim_arrays(
+    h: np.ndarray,
+    k: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    solver: str,
+    min_intersections: int,
+    rounds: int | None,
+    point_tol: float,
+    n_starts: int,
+    deflate: bool,
+    max_iter: int,
+) -> SimpleNamespace:
     """The intersections and clusters of T sample sets (h, k, a, b each (T, N), degrees), compressed."""
     check_solver(solver)
     if h.ndim != 2 or not (h.shape == k.shape == a.shape == b.shape):
@@ -177,15 +195,37 @@ def _eim_arrays(h: np.ndarray, k: np.ndarray, a: np.ndarray, b: np.ndarray, solv
     npair = len(pairs)
     i, j = pairs[:, 0], pairs[:, 1]
     a, b = np.abs(a), np.abs(b)
-    own, x, y, co, dg = intersect_pairs(h[:, i].ravel(), k[:, i].ravel(), a[:, i].ravel(), b[:, i].ravel(),
-                                        h[:, j].ravel(), k[:, j].ravel(), a[:, j].ravel(), b[:, j].ravel(),
-                                        solver=solver, point_tol=point_tol, n_starts=n_starts, deflate=deflate,
-                                        max_iter=max_iter)
+    own, x, y, co, dg = intersect_pairs(
+        h[:, i].ravel(),
+        k[:, i].ravel(),
+        a[:, i].ravel(),
+        b[:, i].ravel(),
+        h[:, j].ravel(),
+        k[:, j].ravel(),
+        a[:, j].ravel(),
+        b[:, j].ravel(),
+        solver=solver,
+        point_tol=point_tol,
+        n_starts=n_starts,
+        deflate=deflate,
+        max_iter=max_iter,
+    )
     trial = own // max(npair, 1)
     est, kept, cnt = _cluster_batch(trial, x, y, T, min_intersections, rounds)
-    return SimpleNamespace(T=T, pairs=pairs, trial=trial, pair=own % max(npair, 1), x=x, y=y, kept=kept,
-                           estimate=est, count=cnt, ok=cnt >= max(min_intersections, 1),
-                           coincident=co.reshape(T, npair), degenerate=dg.reshape(T, npair))
+    return SimpleNamespace(
+        T=T,
+        pairs=pairs,
+        trial=trial,
+        pair=own % max(npair, 1),
+        x=x,
+        y=y,
+        kept=kept,
+        estimate=est,
+        count=cnt,
+        ok=cnt >= max(min_intersections, 1),
+        coincident=co.reshape(T, npair),
+        degenerate=dg.reshape(T, npair),
+    )
 
 
 def eim_batch(
@@ -225,8 +265,7 @@ def eim_batch(
     valid[lin] = True
     keptm = np.zeros(T * M, dtype=bool)
     keptm[lin] = r.kept[inside]
-    return EIMBatchResult(r.estimate, r.ok, r.count, inter.reshape(T, M, 2), valid.reshape(T, M),
-                          keptm.reshape(T, M))
+    return EIMBatchResult(r.estimate, r.ok, r.count, inter.reshape(T, M, 2), valid.reshape(T, M), keptm.reshape(T, M))
 
 
 def eim_ellipses(
@@ -250,8 +289,19 @@ def eim_ellipses(
         raise ValueError("h, k, a, b must have the same length")
     ell = np.stack([hh, kk, np.abs(aa), np.abs(bb)], axis=1)
     oor = np.zeros(len(hh), dtype=bool) if out_of_range is None else np.asarray(out_of_range, dtype=bool)
-    r = _eim_arrays(hh[None], kk[None], aa[None], bb[None], solver, min_intersections, rounds, point_tol,
-                    n_starts, deflate, max_iter)
+    r = _eim_arrays(
+        hh[None],
+        kk[None],
+        aa[None],
+        bb[None],
+        solver,
+        min_intersections,
+        rounds,
+        point_tol,
+        n_starts,
+        deflate,
+        max_iter,
+    )
     info: dict = {"solver": solver, "rounds": rounds}
     if r.coincident.any():
         info["coincident_pairs"] = [tuple(int(v) for v in r.pairs[p]) for p in np.nonzero(r.coincident[0])[0]]
@@ -298,6 +348,17 @@ def eim(
     """
     poses = np.asarray(poses_deg, dtype=float).reshape(-1, 2)
     h, k, a, b, oor = ellipses_from_readings(poses, np.ravel(counts), model, oor_axes=oor_axes)
-    return eim_ellipses(h, k, a, b, out_of_range=oor, solver=solver, min_intersections=min_intersections,
-                        rounds=rounds, point_tol=point_tol, n_starts=n_starts, deflate=deflate,
-                        max_iter=max_iter)
+    return eim_ellipses(
+        h,
+        k,
+        a,
+        b,
+        out_of_range=oor,
+        solver=solver,
+        min_intersections=min_intersections,
+        rounds=rounds,
+        point_tol=point_tol,
+        n_starts=n_starts,
+        deflate=deflate,
+        max_iter=max_iter,
+    )

@@ -37,8 +37,16 @@ __all__ = ["GEOMETRIES", "OOR_MODES", "EIM_LSQ_OPTIONS", "eim_lsq", "eim_lsq_ell
 GEOMETRIES = ("detector", "flat")
 OOR_MODES = ("ellipse", "outside")
 #: The options of `eim_lsq` with their defaults.
-EIM_LSQ_OPTIONS: dict[str, Any] = {"oor_axes": None, "oor_mode": "ellipse", "x0": None, "bounds_deg": None,
-                                   "min_samples": 3, "geometry": "detector", "n_best": 3, "max_iter": 100}
+EIM_LSQ_OPTIONS: dict[str, Any] = {
+    "oor_axes": None,
+    "oor_mode": "ellipse",
+    "x0": None,
+    "bounds_deg": None,
+    "min_samples": 3,
+    "geometry": "detector",
+    "n_best": 3,
+    "max_iter": 100,
+}
 _ANGLES = np.linspace(0, 2 * np.pi, 8, endpoint=False)
 _FD = 1e-6  # deg, central-difference step of the Jacobian
 
@@ -66,13 +74,16 @@ def _starts(est: np.ndarray, ok: np.ndarray, h, k, ea, eb, inter: np.ndarray, on
     T, N = h.shape
     cen = np.stack([h.mean(axis=1), k.mean(axis=1)], axis=1)[:, None]
     e = np.where(ok[:, None], est, np.nan)[:, None]
-    ring = np.stack([h[..., None] + ea[..., None] * np.cos(_ANGLES), k[..., None] + eb[..., None] * np.sin(_ANGLES)],
-                    axis=-1)  # (T, N, 8, 2)
+    ring = np.stack(
+        [h[..., None] + ea[..., None] * np.cos(_ANGLES), k[..., None] + eb[..., None] * np.sin(_ANGLES)], axis=-1
+    )  # (T, N, 8, 2)
     ring = np.where(one_sided[..., None, None], np.nan, ring).reshape(T, N * len(_ANGLES), 2)
     return np.concatenate([e, cen, inter, ring], axis=1)
 
 
-def _lm(x: np.ndarray, args: _Ellipses, geometry: str, lo, hi, max_iter: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _lm(
+    x: np.ndarray, args: _Ellipses, geometry: str, lo, hi, max_iter: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on P problems at once: x (P, 2), ellipse arrays (P, N). (x, f (P, N), iterations)."""
     P = len(x)
     f = _residuals(x, *args, geometry)
@@ -113,7 +124,8 @@ def _lm(x: np.ndarray, args: _Ellipses, geometry: str, lo, hi, max_iter: int) ->
         lam[act[~better]] *= 4.0
         done = np.zeros(len(act), dtype=bool)
         done[better] = (moved[better] <= 1e-10 * (1.0 + np.abs(xn[better]).max(axis=1))) | (
-            gain <= 1e-15 * (1.0 + cost[acc]))
+            gain <= 1e-15 * (1.0 + cost[acc])
+        )
         done |= ~better & (lam[act] > 1e12)  # no descent left: a minimum to rounding level
         act = act[~done]
     return x, f, iters
@@ -158,8 +170,11 @@ def eim_lsq_batch(
     if geometry not in GEOMETRIES:
         raise ValueError(f"geometry {geometry!r} must be one of {GEOMETRIES}")
     T, N = h.shape
-    oor = np.zeros((T, N), dtype=bool) if out_of_range is None else np.broadcast_to(
-        np.asarray(out_of_range, dtype=bool), (T, N))
+    oor = (
+        np.zeros((T, N), dtype=bool)
+        if out_of_range is None
+        else np.broadcast_to(np.asarray(out_of_range, dtype=bool), (T, N))
+    )
     one_sided = oor & (oor_mode == "outside")
     ea, eb = np.maximum(np.abs(a), 1e-6), np.maximum(np.abs(b), 1e-6)
     ok = np.full(T, N >= min_samples) & ((~one_sided).sum(axis=1) >= 1)
@@ -183,16 +198,22 @@ def eim_lsq_batch(
         X = np.take_along_axis(S, best[..., None], axis=1)
         X = np.where(np.isfinite(X), X, S[:, 1:2])  # fewer usable starts than n_best: the centroid
     B = X.shape[1]
-    rep: _Ellipses = (np.repeat(h, B, axis=0), np.repeat(k, B, axis=0), np.repeat(ea, B, axis=0),
-                      np.repeat(eb, B, axis=0), np.repeat(one_sided, B, axis=0))
+    rep: _Ellipses = (
+        np.repeat(h, B, axis=0),
+        np.repeat(k, B, axis=0),
+        np.repeat(ea, B, axis=0),
+        np.repeat(eb, B, axis=0),
+        np.repeat(one_sided, B, axis=0),
+    )
     x, f, iters = _lm(X.reshape(-1, 2).copy(), rep, geometry, lo, hi, max_iter)
     cost = np.einsum("pn,pn->p", f, f).reshape(T, B)
     pick = np.argmin(cost, axis=1)
     est = x.reshape(T, B, 2)[np.arange(T), pick]
     res = f.reshape(T, B, N)[np.arange(T), pick]
     est[~ok] = np.nan
-    return EIMLsqBatchResult(est, ok, 0.5 * cost[np.arange(T), pick], res, np.sqrt(np.mean(res ** 2, axis=1)),
-                             iters.reshape(T, B).sum(axis=1))
+    return EIMLsqBatchResult(
+        est, ok, 0.5 * cost[np.arange(T), pick], res, np.sqrt(np.mean(res**2, axis=1)), iters.reshape(T, B).sum(axis=1)
+    )
 
 
 def eim_lsq_ellipses(
@@ -218,16 +239,33 @@ def eim_lsq_ellipses(
     base = eim_ellipses(h, k, ea, eb, out_of_range=oor)
     ell = np.stack([h, k, np.abs(a), np.abs(b)], axis=1)
     est0 = np.full((1, 2), np.nan) if base.estimate_deg is None else base.estimate_deg[None]
-    r = eim_lsq_batch(h[None], k[None], a[None], b[None], out_of_range=oor[None], oor_mode=oor_mode, x0=x0,
-                      bounds_deg=bounds_deg, min_samples=min_samples, geometry=geometry, n_best=n_best,
-                      max_iter=max_iter, _base=(est0, np.array([base.ok]), base.intersections[None]))
+    r = eim_lsq_batch(
+        h[None],
+        k[None],
+        a[None],
+        b[None],
+        out_of_range=oor[None],
+        oor_mode=oor_mode,
+        x0=x0,
+        bounds_deg=bounds_deg,
+        min_samples=min_samples,
+        geometry=geometry,
+        n_best=n_best,
+        max_iter=max_iter,
+        _base=(est0, np.array([base.ok]), base.intersections[None]),
+    )
     info: dict = {"oor_mode": oor_mode, "geometry": geometry}
     if not r.ok[0]:
-        return EIMResult("eim-lsq", ell, oor, base.intersections, base.pair_index, np.zeros((0, 2)), None,
-                         "insufficient", info)
+        return EIMResult(
+            "eim-lsq", ell, oor, base.intersections, base.pair_index, np.zeros((0, 2)), None, "insufficient", info
+        )
     est = r.estimate_deg[0].copy()
-    info.update(cost=float(r.cost[0]), residuals_deg=r.residuals_deg[0], rms_deg=float(r.rms_deg[0]),
-                iterations=int(r.iterations[0]))
+    info.update(
+        cost=float(r.cost[0]),
+        residuals_deg=r.residuals_deg[0],
+        rms_deg=float(r.rms_deg[0]),
+        iterations=int(r.iterations[0]),
+    )
     return EIMResult("eim-lsq", ell, oor, base.intersections, base.pair_index, est[None, :], est, "ok", info)
 
 
@@ -251,6 +289,5 @@ def eim_lsq(
         `EIMResult` with method "eim-lsq"; ``cluster`` holds the single estimate; ``info`` the cost,
         per-ellipse residuals (degrees), their rms, the iterations and the geometry.
     """
-    h, k, a, b, oor = ellipses_from_readings(np.reshape(poses_deg, (-1, 2)), np.ravel(counts), model,
-                                             oor_axes=oor_axes)
+    h, k, a, b, oor = ellipses_from_readings(np.reshape(poses_deg, (-1, 2)), np.ravel(counts), model, oor_axes=oor_axes)
     return eim_lsq_ellipses(h, k, a, b, out_of_range=oor, **options)

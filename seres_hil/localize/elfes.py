@@ -54,8 +54,7 @@ __all__ = ["reading_probability", "elfes_update", "elfes", "elfes_batch", "peak_
 #: Cells whose value is within this relative distance of the peak are tied with it.
 
 
-def reading_probability(grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any,
-                        **ring_opts: Any) -> np.ndarray:
+def reading_probability(grid: Grid, pose_deg: ArrayLike, counts: ArrayLike, model: Any, **ring_opts: Any) -> np.ndarray:
     """P(source in cell | this reading alone), uniform prior: the ring likelihood at unit mass.
 
     Args:
@@ -113,9 +112,11 @@ def elfes(
     for i in range(len(c)):
         r = reading_probability(grid, poses[i], c[i], model, **ring_opts)
         p = elfes_update(p, r, out=maps[i])
-    info = {"prior": prior if np.isscalar(prior) else "map",
-            **{k: v for k, v in ring_opts.items() if np.isscalar(v)},
-            "peak_ties": peak_ties(maps[-1]) if len(c) else grid.n_cells}
+    info = {
+        "prior": prior if np.isscalar(prior) else "map",
+        **{k: v for k, v in ring_opts.items() if np.isscalar(v)},
+        "peak_ties": peak_ties(maps[-1]) if len(c) else grid.n_cells,
+    }
     return _grid_result("elfes", grid, maps, credible_mass, info, bool(saw_light(c, model)))
 
 
@@ -145,5 +146,6 @@ def elfes_batch(
         elfes_update(p, r, out=p)
         peaks[:, i] = peak_cell(p)
     _, n = credible_region(p, credible_mass)
-    return GridBatchResult(grid, p, peaks, posterior_mean(p, grid), n, credible_mass,
-                          np.asarray(saw_light(c, model), dtype=bool))
+    return GridBatchResult(
+        grid, p, peaks, posterior_mean(p, grid), n, credible_mass, np.asarray(saw_light(c, model), dtype=bool)
+    )

@@ -95,9 +95,7 @@ def resultant_coefficients(e1: ArrayLike, e2: ArrayLike, *, paper_literal: bool 
     A2, A1, A0 = p1 * u2 - p2 * u1, p1 * v2 - p2 * v1, p1 * w2 - p2 * w1
     C2, C1, C0 = q1 * u2 - q2 * u1, q1 * v2 - q2 * v1, q1 * w2 - q2 * w1
     D = p1 * q2 - p2 * q1
-    return np.array([A2 * A2, 2 * A2 * A1, A1 * A1 + 2 * A2 * A0 - D * C2, 2 * A1 * A0 - D * C1,
-                     A0 * A0 - D * C0])
-
+    return np.array([A2 * A2, 2 * A2 * A1, A1 * A1 + 2 * A2 * A0 - D * C2, 2 * A1 * A0 - D * C1, A0 * A0 - D * C0])
 
 
 # ============================================================================ polynomials
@@ -271,13 +269,34 @@ def pair_setup(h1, k1, a1, b1, h2, k2, a2, b2) -> SimpleNamespace:
         e = np.nonzero(equal_h)[0]
         poly[e, 0] = poly[e, 1] = 0.0
         poly[e, 2], poly[e, 3], poly[e, 4] = A2[e], A1[e], A0[e]
-    return SimpleNamespace(n=h1.shape[0], hc=hc, kc=kc, s=s, H1=H1, K1=K1, H2=H2, K2=K2, a1n=a1n, a2n=a2n,
-                           p1=p1, p2=p2, u1=u1, u2=u2, poly=poly, equal_h=equal_h, lowdeg=lowdeg,
-                           coincident=coincident, feasible=(hi >= lo - 1e-9) & ~coincident, lo=lo, hi=hi)
+    return SimpleNamespace(
+        n=h1.shape[0],
+        hc=hc,
+        kc=kc,
+        s=s,
+        H1=H1,
+        K1=K1,
+        H2=H2,
+        K2=K2,
+        a1n=a1n,
+        a2n=a2n,
+        p1=p1,
+        p2=p2,
+        u1=u1,
+        u2=u2,
+        poly=poly,
+        equal_h=equal_h,
+        lowdeg=lowdeg,
+        coincident=coincident,
+        feasible=(hi >= lo - 1e-9) & ~coincident,
+        lo=lo,
+        hi=hi,
+    )
 
 
-def pair_roots(ps: SimpleNamespace, solver: str = "closed", n_starts: int = 8, deflate: bool = False,
-               max_iter: int = 200) -> tuple[np.ndarray, np.ndarray]:
+def pair_roots(
+    ps: SimpleNamespace, solver: str = "closed", n_starts: int = 8, deflate: bool = False, max_iter: int = 200
+) -> tuple[np.ndarray, np.ndarray]:
     """Real roots (normalized pitches) of every pair's resultant inside its feasible interval.
 
     Returns (owner (n,) pair index, phi (n,)), grouped by pair. Newton options: see `newton_roots`."""
@@ -287,8 +306,9 @@ def pair_roots(ps: SimpleNamespace, solver: str = "closed", n_starts: int = 8, d
     if solver == "newton":
         for i in np.nonzero(feasible)[0]:
             cs = poly[i, 2:] if ps.equal_h[i] else poly[i]
-            rs = newton_roots(cs.tolist(), float(ps.lo[i]) - 1e-6, float(ps.hi[i]) + 1e-6, n_starts, deflate,
-                              max_iter=max_iter)[:4]
+            rs = newton_roots(
+                cs.tolist(), float(ps.lo[i]) - 1e-6, float(ps.hi[i]) + 1e-6, n_starts, deflate, max_iter=max_iter
+            )[:4]
             roots[i, : len(rs)] = rs
             rok[i, : len(rs)] = True
         own, col = np.nonzero(rok)
@@ -377,15 +397,32 @@ def _backsub(ps: SimpleNamespace, own: np.ndarray, phi: np.ndarray) -> tuple[np.
     for lag in range(1, 8):
         if len(own) <= lag:
             break
-        same = ((own[lag:] == own[:-lag]) & ((th[lag:] - th[:-lag]) ** 2 + (ph[lag:] - ph[:-lag]) ** 2
-                                             <= _DUP_TOL ** 2) & keep[:-lag])
+        same = (
+            (own[lag:] == own[:-lag])
+            & ((th[lag:] - th[:-lag]) ** 2 + (ph[lag:] - ph[:-lag]) ** 2 <= _DUP_TOL**2)
+            & keep[:-lag]
+        )
         keep[lag:] &= ~same
     own, th, ph = own[keep], th[keep], ph[keep]
     return own, th * ps.s[own] + ps.hc[own], ph * ps.s[own] + ps.kc[own]
 
 
-def intersect_pairs(h1, k1, a1, b1, h2, k2, a2, b2, *, solver: str = "closed", point_tol: float = 1e-6,
-                    n_starts: int = 8, deflate: bool = False, max_iter: int = 200):
+def intersect_pairs(
+    h1,
+    k1,
+    a1,
+    b1,
+    h2,
+    k2,
+    a2,
+    b2,
+    *,
+    solver: str = "closed",
+    point_tol: float = 1e-6,
+    n_starts: int = 8,
+    deflate: bool = False,
+    max_iter: int = 200,
+):
     """Intersections of P pairs of ellipses (arrays (P,), degrees; semi-axes >= 0), all at once.
 
     Args:
@@ -398,8 +435,9 @@ def intersect_pairs(h1, k1, a1, b1, h2, k2, a2, b2, *, solver: str = "closed", p
         the points grouped by pair in pair order.
     """
     check_solver(solver)
-    h1, k1, a1, b1, h2, k2, a2, b2 = (np.atleast_1d(np.asarray(v, dtype=float)) for v in
-                                      (h1, k1, a1, b1, h2, k2, a2, b2))
+    h1, k1, a1, b1, h2, k2, a2, b2 = (
+        np.atleast_1d(np.asarray(v, dtype=float)) for v in (h1, k1, a1, b1, h2, k2, a2, b2)
+    )
     a1, b1, a2, b2 = np.abs(a1), np.abs(b1), np.abs(a2), np.abs(b2)
     P = h1.shape[0]
     degen = (np.minimum(a1, b1) <= _ZERO_AXIS) | (np.minimum(a2, b2) <= _ZERO_AXIS)
@@ -424,8 +462,16 @@ def intersect_pairs(h1, k1, a1, b1, h2, k2, a2, b2, *, solver: str = "closed", p
     return own[order], th[order], ph[order], coincident, degen
 
 
-def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "closed", point_tol: float = 1e-6,
-                       n_starts: int = 8, deflate: bool = False, max_iter: int = 200) -> np.ndarray:
+def intersect_ellipses(
+    e1: ArrayLike,
+    e2: ArrayLike,
+    *,
+    solver: str = "closed",
+    point_tol: float = 1e-6,
+    n_starts: int = 8,
+    deflate: bool = False,
+    max_iter: int = 200,
+) -> np.ndarray:
     """Real intersection points of two axis-parallel ellipses (`intersect_pairs` with one pair).
 
     Args:
@@ -435,8 +481,21 @@ def intersect_ellipses(e1: ArrayLike, e2: ArrayLike, *, solver: str = "closed", 
         (M, 2) (yaw, pitch) degrees, M in 0..4. Identical ellipses give M = 0.
     """
     (h1, k1, a1, b1), (h2, k2, a2, b2) = (np.asarray(e, dtype=float).ravel() for e in (e1, e2))
-    _, th, ph, _, _ = intersect_pairs(h1, k1, a1, b1, h2, k2, a2, b2, solver=solver, point_tol=point_tol,
-                                      n_starts=n_starts, deflate=deflate, max_iter=max_iter)
+    _, th, ph, _, _ = intersect_pairs(
+        h1,
+        k1,
+        a1,
+        b1,
+        h2,
+        k2,
+        a2,
+        b2,
+        solver=solver,
+        point_tol=point_tol,
+        n_starts=n_starts,
+        deflate=deflate,
+        max_iter=max_iter,
+    )
     return np.stack([th, ph], axis=1).reshape(-1, 2)
 
 
@@ -494,5 +553,3 @@ def _intersect_degenerate(e1, e2, point_tol: float) -> tuple[list[tuple[float, f
             if abs(x - h1) <= a1 * (1 + 1e-12) + 1e-12 and all(abs(x - q[0]) > 1e-9 for q in pts):
                 pts.append((x, k1))
     return pts, False
-
-

@@ -58,8 +58,13 @@ class MultiBelief:
         readings: [(pose (2,), counts)] so far.
     """
 
-    def __init__(self, fine: Grid, coarse: Grid | None = None, prior: tuple[float, float, float] = MODEL_PRIOR,
-                 min_sep_deg: float = MIN_SEPARATION_DEG):
+    def __init__(
+        self,
+        fine: Grid,
+        coarse: Grid | None = None,
+        prior: tuple[float, float, float] = MODEL_PRIOR,
+        min_sep_deg: float = MIN_SEPARATION_DEG,
+    ):
         self.coarse = coarse or Grid()
         self.fine = Belief(fine)
         y, p = self.coarse.yaw_deg.ravel(), self.coarse.pitch_deg.ravel()
@@ -112,8 +117,9 @@ class MultiBelief:
         if mu is None:
             raise ValueError("the two-beacon localizer needs a direction policy that keeps its expected counts")
         ff = policy.mu_none
-        mu_h = np.concatenate([mu[:, fine_of[singles]], mu[:, fine_of[pairs[:, 0]]] + mu[:, fine_of[pairs[:, 1]]] - ff],
-                              axis=1)
+        mu_h = np.concatenate(
+            [mu[:, fine_of[singles]], mu[:, fine_of[pairs[:, 0]]] + mu[:, fine_of[pairs[:, 1]]] - ff], axis=1
+        )
         order = np.concatenate([np.flatnonzero(keep < S), np.flatnonzero(keep >= S)])
         bins = np.clip(np.searchsorted(policy.edges, mu_h) - 1, 0, policy.n_bins - 1)
         return gain_of_bins(policy, bins, w[order], float(np.exp(self.l0)))
@@ -181,9 +187,15 @@ class MultiRun:
     result: dict = field(default_factory=dict)
 
 
-def run_multi(policy: ActivePolicy, read: Callable[[np.ndarray], tuple[np.ndarray, float]], *,
-              max_readings: int = 16, stop_deg: float = 4.2, max_beacons: int = 2,
-              on_step: Callable[[dict], None] | None = None) -> MultiRun:
+def run_multi(
+    policy: ActivePolicy,
+    read: Callable[[np.ndarray], tuple[np.ndarray, float]],
+    *,
+    max_readings: int = 16,
+    stop_deg: float = 4.2,
+    max_beacons: int = 2,
+    on_step: Callable[[dict], None] | None = None,
+) -> MultiRun:
     """Localize one or two beacons with readings chosen by expected gain over both models.
 
     ``read(pose (2,) deg) -> (reported pose (2,) deg, mean counts)``. Stops after ``max_readings``, or
@@ -212,20 +224,32 @@ def run_multi(policy: ActivePolicy, read: Callable[[np.ndarray], tuple[np.ndarra
         done = False
         if post[k] >= DECIDED:
             beacons = beacon_summaries(mb, policy.model, n, k) if k else []
-            done = all(b["credible90"]["parts"] == 1 and b["credible90"]["area_deg2"] <= stop_deg ** 2 for b in beacons)
+            done = all(b["credible90"]["parts"] == 1 and b["credible90"]["area_deg2"] <= stop_deg**2 for b in beacons)
         if on_step is not None:
             one = summarize(mb.fine.cells, float(mb.fine.p_none), mb.fine.grid)  # the one-beacon view
-            on_step({"reading": r + 1, "cmd": cmd.tolist(), "pose": list(map(float, rep)), "counts": float(cnt),
-                     "expected_gain_nats": float(g[c]), "posterior": {**one, "p_none": round(float(post[0]), 6)},
-                     "beacon_count_posterior": [round(float(x), 6) for x in post]})
+            on_step(
+                {
+                    "reading": r + 1,
+                    "cmd": cmd.tolist(),
+                    "pose": list(map(float, rep)),
+                    "counts": float(cnt),
+                    "expected_gain_nats": float(g[c]),
+                    "posterior": {**one, "p_none": round(float(post[0]), 6)},
+                    "beacon_count_posterior": [round(float(x), 6) for x in post],
+                }
+            )
         if done:
             break
     post = mb.model_posterior()
     k = int(np.argmax(post))
     beacons = beacon_summaries(mb, policy.model, n, k)
     keys = ("status", "peak_cell", "estimate_deg", "p_peak", "credible90")
-    result = {"beacon_count": k, "beacon_count_posterior": [round(float(x), 6) for x in post],
-              "beacons": [{key: b[key] for key in keys} for b in beacons], "readings_used": len(counts)}
+    result = {
+        "beacon_count": k,
+        "beacon_count_posterior": [round(float(x), 6) for x in post],
+        "beacons": [{key: b[key] for key in keys} for b in beacons],
+        "readings_used": len(counts),
+    }
     return MultiRun(np.array(poses), np.array(reported), np.array(counts), mb, result)
 
 
@@ -234,10 +258,21 @@ def combined_result(res: dict) -> dict:
     status ``localized`` only when every beacon is), plus ``beacon_count``, ``beacon_count_posterior`` and
     ``beacons``."""
     bs = res["beacons"]
-    out = {"status": "not-found", "peak_cell": None, "estimate_deg": None, "p_peak": None,
-           "p_none": res["beacon_count_posterior"][0], "credible90": {"area_deg2": 0.0, "polygon": [], "parts": 0, "cells": 0}}
+    out = {
+        "status": "not-found",
+        "peak_cell": None,
+        "estimate_deg": None,
+        "p_peak": None,
+        "p_none": res["beacon_count_posterior"][0],
+        "credible90": {"area_deg2": 0.0, "polygon": [], "parts": 0, "cells": 0},
+    }
     if bs:
         out.update({k: bs[0][k] for k in ("peak_cell", "estimate_deg", "p_peak", "credible90")})
         out["status"] = "localized" if all(b["status"] == "localized" for b in bs) else "ambiguous"
-    return {**out, "readings_used": res["readings_used"], "beacon_count": res["beacon_count"],
-            "beacon_count_posterior": res["beacon_count_posterior"], "beacons": bs}
+    return {
+        **out,
+        "readings_used": res["readings_used"],
+        "beacon_count": res["beacon_count"],
+        "beacon_count_posterior": res["beacon_count_posterior"],
+        "beacons": bs,
+    }

@@ -23,8 +23,15 @@ def _horner(c: list[float], x: float) -> tuple[float, float]:
     return f, df
 
 
-def newton_roots(coef: list[float], lo: float, hi: float, n_starts: int = 8, deflate: bool = False,
-                 tol: float = 1e-13, max_iter: int = 200) -> list[float]:
+def newton_roots(
+    coef: list[float],
+    lo: float,
+    hi: float,
+    n_starts: int = 8,
+    deflate: bool = False,
+    tol: float = 1e-13,
+    max_iter: int = 200,
+) -> list[float]:
     """Paper-style real root search: plain Newton-Raphson from `n_starts` guesses over [lo, hi].
 
     Args:
@@ -38,6 +45,7 @@ def newton_roots(coef: list[float], lo: float, hi: float, n_starts: int = 8, def
     Returns:
         The distinct roots found (relative distance > 1e-9), unsorted and unfiltered by [lo, hi].
     """
+
     def newton(cs: list[float], x: float) -> float | None:
         # stop on a small step, or on |f| at rounding level (a double root, e.g. tangency, where
         # rounding leaves a tiny positive minimum that real Newton circles around)
@@ -82,5 +90,3 @@ def newton_roots(coef: list[float], lo: float, hi: float, n_starts: int = 8, def
         if all(abs(x - r) > 1e-9 * (1.0 + abs(r)) for r in roots):
             roots.append(x)
     return roots
-
-

@@ -48,8 +48,16 @@ from seres_hil.localize.reading import far_field_counts, log_likelihood, pose_si
 from seres_hil.localize.sequential import P_NONE_PRIOR, workspace_mask
 from seres_hil.localize.validate import check_readings
 
-__all__ = ["RANGE_BINS", "RANGE_MARGIN", "POLICY_RANGE_STEP", "range_axis", "ranged_counts", "RangedBelief",
-           "RangedPolicy", "range_summary"]
+__all__ = [
+    "RANGE_BINS",
+    "RANGE_MARGIN",
+    "POLICY_RANGE_STEP",
+    "range_axis",
+    "ranged_counts",
+    "RangedBelief",
+    "RangedPolicy",
+    "range_summary",
+]
 
 RANGE_BINS = 25
 RANGE_MARGIN = 1.25
@@ -63,8 +71,15 @@ def range_axis(model_set: Any, bins: int = RANGE_BINS, margin: float = RANGE_MAR
     return np.exp(np.linspace(math.log(lo / margin), math.log(hi * margin), int(bins)))
 
 
-def ranged_counts(model_set: Any, pose_deg: ArrayLike, grid: Grid, ranges: np.ndarray, n: int,
-                  pose_sigma_deg: float | None = None, cell_spread: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def ranged_counts(
+    model_set: Any,
+    pose_deg: ArrayLike,
+    grid: Grid,
+    ranges: np.ndarray,
+    n: int,
+    pose_sigma_deg: float | None = None,
+    cell_spread: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean (counts) and variance (counts²) of a reading at poses for beacons at every (range, cell).
 
     Args:
@@ -84,7 +99,7 @@ def ranged_counts(model_set: Any, pose_deg: ArrayLike, grid: Grid, ranges: np.nd
     mu = np.clip(level[:, None, None] + sig, 0.0, model_set.adc_max)
     var = reading_variance(model_set, mu, n) + (model_set.amp_rel_sd * sig) ** 2
     ps = pose_sigma_of(model_set) if pose_sigma_deg is None else float(pose_sigma_deg)
-    w = (grid.cell_deg ** 2 / 12.0 if cell_spread else 0.0) + ps * ps
+    w = (grid.cell_deg**2 / 12.0 if cell_spread else 0.0) + ps * ps
     var = var + w * ((np.gradient(mu, axis=-2) / grid.cell_deg) ** 2 + (np.gradient(mu, axis=-1) / grid.cell_deg) ** 2)
     return mu, var
 
@@ -99,8 +114,14 @@ class RangedBelief:
         pose_sigma_deg: the pose blur of the update (None: the model's).
     """
 
-    def __init__(self, grid: Grid, ranges: np.ndarray, trials: int | None = None, p_none: float = P_NONE_PRIOR,
-                 pose_sigma_deg: float | None = None):
+    def __init__(
+        self,
+        grid: Grid,
+        ranges: np.ndarray,
+        trials: int | None = None,
+        p_none: float = P_NONE_PRIOR,
+        pose_sigma_deg: float | None = None,
+    ):
         lead = () if trials is None else (int(trials),)
         self.grid, self.ranges = grid, np.asarray(ranges, float)
         self.pose_sigma_deg = pose_sigma_deg
@@ -166,8 +187,11 @@ def range_summary(range_mass: ArrayLike, ranges: np.ndarray, mass: float = 0.9) 
         return float(np.exp(np.interp(x, cdf, edges)))
 
     lo = (1.0 - mass) / 2
-    return {"range_cm": round(q(0.5), 2), "range_interval_cm": [round(q(lo), 2), round(q(1.0 - lo), 2)],
-            "range_posterior": [[round(float(r), 2), round(float(v), 6)] for r, v in zip(ranges, p, strict=True)]}
+    return {
+        "range_cm": round(q(0.5), 2),
+        "range_interval_cm": [round(q(lo), 2), round(q(1.0 - lo), 2)],
+        "range_posterior": [[round(float(r), 2), round(float(v), 6)] for r, v in zip(ranges, p, strict=True)],
+    }
 
 
 class RangedPolicy(ActivePolicy):
@@ -176,9 +200,18 @@ class RangedPolicy(ActivePolicy):
     Extra attributes: ``ranges`` (R,) the belief's range bins, cm; ``policy_ranges`` the table's (R',).
     """
 
-    def __init__(self, model: Any, samples: int = 8, candidates: np.ndarray | None = None, grid: Grid | None = None,
-                 prune_mass: float = 1e-3, max_cells: int = 400, ranges: np.ndarray | None = None,
-                 range_step: int = POLICY_RANGE_STEP, pose_sigma_deg: float | None = None):
+    def __init__(
+        self,
+        model: Any,
+        samples: int = 8,
+        candidates: np.ndarray | None = None,
+        grid: Grid | None = None,
+        prune_mass: float = 1e-3,
+        max_cells: int = 400,
+        ranges: np.ndarray | None = None,
+        range_step: int = POLICY_RANGE_STEP,
+        pose_sigma_deg: float | None = None,
+    ):
         self.model, self.samples = model, int(samples)
         self.candidates = np.asarray(candidate_poses() if candidates is None else candidates, float).reshape(-1, 2)
         self.grid = grid or fine_grid()
@@ -191,8 +224,9 @@ class RangedPolicy(ActivePolicy):
         self.policy_ranges = np.array([float(np.exp(np.log(self.ranges[g]).mean())) for g in self.groups])
         g = self.grid
         C, S, Rp = len(self.candidates), g.n_yaw * g.n_pitch, len(self.policy_ranges)
-        dy, dp = detector_offsets(self.candidates[:, 0, None, None], self.candidates[:, 1, None, None],
-                                  g.yaw_deg, g.pitch_deg)
+        dy, dp = detector_offsets(
+            self.candidates[:, 0, None, None], self.candidates[:, 1, None, None], g.yaw_deg, g.pitch_deg
+        )
         shapes = model.shapes(dy, dp).reshape(len(model.models), C, S).astype(np.float32)
         W, level, A = model.weights(self.policy_ranges)
         self.mu_none = far_field_counts(model)
@@ -203,8 +237,10 @@ class RangedPolicy(ActivePolicy):
         self.n_bins = M
         self.bin_of = np.empty((C, Rp * S), np.uint16)
         for r in range(Rp):
-            mu = np.clip(level[r] + A[r] * np.tensordot(W[r].astype(np.float32), shapes, axes=(0, 0)), 0.0, model.adc_max)
-            self.bin_of[:, r * S:(r + 1) * S] = np.clip(np.searchsorted(self.edges, mu) - 1, 0, M - 1)
+            mu = np.clip(
+                level[r] + A[r] * np.tensordot(W[r].astype(np.float32), shapes, axes=(0, 0)), 0.0, model.adc_max
+            )
+            self.bin_of[:, r * S : (r + 1) * S] = np.clip(np.searchsorted(self.edges, mu) - 1, 0, M - 1)
         self.mu = None  # the direction-only policy's float table is not kept (C x R' x S floats)
         self.bin_none = int(np.clip(np.searchsorted(self.edges, self.mu_none) - 1, 0, M - 1))
         sd = np.sqrt(reading_variance(model, centres, self.samples))
@@ -235,8 +271,14 @@ class RangedPolicy(ActivePolicy):
         gains = expected_gain(self, self.joint_for_policy(np.exp(b.log_cells)), float(b.p_none))
         return int(np.argmax(gains)), gains
 
-    def choose(self, belief: ArrayLike, p_none: float, current_pose: ArrayLike | None = None,
-               travel_weight: float = 0.0, slew_deg_per_s: float = 60.0) -> tuple[int, np.ndarray]:
+    def choose(
+        self,
+        belief: ArrayLike,
+        p_none: float,
+        current_pose: ArrayLike | None = None,
+        travel_weight: float = 0.0,
+        slew_deg_per_s: float = 60.0,
+    ) -> tuple[int, np.ndarray]:
         """The next pose from the joint belief (R, n_yaw, n_pitch): (candidate index, gains (C,) nats)."""
         b = np.asarray(belief, float)
         if b.ndim == 3 or b.size == len(self.ranges) * self.grid.n_yaw * self.grid.n_pitch:

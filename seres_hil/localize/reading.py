@@ -38,8 +38,15 @@ from scipy.special import gammaln, log_ndtr, stdtr
 
 from calibration.geometry import detector_offsets
 
-__all__ = ["DEFAULT_POSE_SIGMA_DEG", "OUTLIER", "pose_sigma_of", "reading_variance", "expected_counts",
-           "log_likelihood", "far_field_counts"]
+__all__ = [
+    "DEFAULT_POSE_SIGMA_DEG",
+    "OUTLIER",
+    "pose_sigma_of",
+    "reading_variance",
+    "expected_counts",
+    "log_likelihood",
+    "far_field_counts",
+]
 
 #: Default std-dev of where the detector really points relative to the reported pose, degrees
 #: (servo slop and half the backlash of a hobby servo); a model file's ``pose_sigma_deg`` overrides it.
@@ -70,9 +77,16 @@ def reading_variance(model: Any, mu: ArrayLike, n: int) -> np.ndarray:
     return s * s / max(int(n), 1) + np.asarray(me, dtype=float) ** 2
 
 
-def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_deg: np.ndarray,
-                    cell_deg: float, n: int, pose_sigma_deg: float | None = None,
-                    cell_spread: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def expected_counts(
+    model: Any,
+    pose_deg: ArrayLike,
+    yaw_deg: np.ndarray,
+    pitch_deg: np.ndarray,
+    cell_deg: float,
+    n: int,
+    pose_sigma_deg: float | None = None,
+    cell_spread: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean (counts) and variance (counts^2) of a reading at ``pose_deg`` for beacons on a grid.
 
     Args:
@@ -92,8 +106,9 @@ def expected_counts(model: Any, pose_deg: ArrayLike, yaw_deg: np.ndarray, pitch_
     return mu, variance_on_grid(model, mu, cell_deg, n, pose_sigma_deg, cell_spread)
 
 
-def variance_on_grid(model: Any, mu: np.ndarray, cell_deg: float, n: int, pose_sigma_deg: float | None = None,
-                     cell_spread: bool = True) -> np.ndarray:
+def variance_on_grid(
+    model: Any, mu: np.ndarray, cell_deg: float, n: int, pose_sigma_deg: float | None = None, cell_spread: bool = True
+) -> np.ndarray:
     """The variance (counts^2) of `expected_counts` from its expected counts ``mu`` (..., n_yaw, n_pitch)
     on a regular grid of ``cell_deg`` cells: noise and model error, plus the position blur."""
     var = reading_variance(model, mu, n)
@@ -106,8 +121,15 @@ def variance_on_grid(model: Any, mu: np.ndarray, cell_deg: float, n: int, pose_s
     return var
 
 
-def log_likelihood(counts: ArrayLike, mu: ArrayLike, var: ArrayLike, n: int, adc_max: float,
-                   outlier: float = OUTLIER, df: float | None = None) -> np.ndarray:
+def log_likelihood(
+    counts: ArrayLike,
+    mu: ArrayLike,
+    var: ArrayLike,
+    n: int,
+    adc_max: float,
+    outlier: float = OUTLIER,
+    df: float | None = None,
+) -> np.ndarray:
     """log P(reading | mu, var) for a mean of ``n`` samples (density per count; censored at the rails).
 
     ``counts`` broadcasts against ``mu`` and ``var`` (e.g. (T, 1, 1) readings against (T, ny, np)).

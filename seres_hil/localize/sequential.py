@@ -81,8 +81,9 @@ class Belief:
         """P(cell, beacon in view), (*T, n_yaw, n_pitch): sums to 1 - p_none."""
         return np.exp(self.log_cells)
 
-    def update(self, model: Any, pose_deg: ArrayLike, counts: ArrayLike, samples: int,
-               mu: np.ndarray | None = None) -> None:
+    def update(
+        self, model: Any, pose_deg: ArrayLike, counts: ArrayLike, samples: int, mu: np.ndarray | None = None
+    ) -> None:
         """Bayes update with readings (mean of ``samples`` ADC samples, counts) at poses (degrees).
 
         ``pose_deg`` is (*T, 2) and ``counts`` (*T,): one reading per trial. ``mu``: the expected counts
@@ -119,8 +120,7 @@ def paper_cells(fine: Grid, paper: Grid | None = None) -> np.ndarray:
     return np.stack([iy, ip], axis=-1)
 
 
-def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None = None,
-              mass: float = 0.9) -> dict:
+def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None = None, mass: float = 0.9) -> dict:
     """The result of one sequential trial from its final belief (see the module docstring).
 
     Args:
@@ -151,7 +151,7 @@ def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None =
     ties = int((pmap >= pmap.max() * (1 - 1e-9)).sum())
     if p_none > 0.5:
         status = "not-found"
-    elif modes >= 2 or n * grid.cell_deg ** 2 > AMBIGUOUS_AREA_DEG2:
+    elif modes >= 2 or n * grid.cell_deg**2 > AMBIGUOUS_AREA_DEG2:
         status = "ambiguous"
     else:
         status = "localized"
@@ -165,7 +165,7 @@ def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None =
         "peak_ties": ties,
         "modes": modes,
         "credible90": {
-            "area_deg2": round(float(n * grid.cell_deg ** 2), 3),
+            "area_deg2": round(float(n * grid.cell_deg**2), 3),
             "polygon": _hull(main, grid),
             "parts": int(nparts),
             "cells": int(n),

@@ -49,8 +49,17 @@ from seres_hil.localize.reading import expected_counts, far_field_counts, log_li
 from seres_hil.localize.sequential import P_NONE_PRIOR, Belief, summarize, workspace_mask
 from seres_hil.localize.validate import check_readings
 
-__all__ = ["TrackConfig", "Tracker", "choose_pose", "run_track", "locked_from", "track_rms", "within_cells",
-           "LOCK_CELLS", "PAPER_CELL_DEG"]
+__all__ = [
+    "TrackConfig",
+    "Tracker",
+    "choose_pose",
+    "run_track",
+    "locked_from",
+    "track_rms",
+    "within_cells",
+    "LOCK_CELLS",
+    "PAPER_CELL_DEG",
+]
 
 SIGMA_FLOOR_DEG = 0.15
 VELOCITY_WINDOW_S = 1.5
@@ -144,8 +153,9 @@ class Tracker:
         c = float(check_readings(np.asarray([counts]))[0])
         lc, ln = self.predicted(t_ms)
         g = self.grid
-        mu, var = expected_counts(self.model, np.asarray(pose_deg, float), g.yaw_deg, g.pitch_deg, g.cell_deg,
-                                  self.samples)
+        mu, var = expected_counts(
+            self.model, np.asarray(pose_deg, float), g.yaw_deg, g.pitch_deg, g.cell_deg, self.samples
+        )
         amax = float(self.model.adc_max)
         ll = log_likelihood(c, mu, var, self.samples, amax)
         ll_none = float(log_likelihood(c, self._mn, self._var_none, self.samples, amax))
@@ -207,8 +217,9 @@ def within_cells(res: dict, cells: int = LOCK_CELLS) -> bool:
     return bool((span <= cells * PAPER_CELL_DEG + 1e-9).all())
 
 
-def choose_pose(tracker: Tracker, policy: ActivePolicy, kind: str, t_next_ms: float,
-                rng: np.random.Generator) -> tuple[np.ndarray, float | None]:
+def choose_pose(
+    tracker: Tracker, policy: ActivePolicy, kind: str, t_next_ms: float, rng: np.random.Generator
+) -> tuple[np.ndarray, float | None]:
     """The next pose (degrees) and, for ``info``, its expected gain (nats), over the belief predicted to
     ``t_next_ms``. ``kind``: ``info`` | ``random`` (see the module docstring)."""
     lc, ln = tracker.predicted(t_next_ms, birth=False)
@@ -229,11 +240,18 @@ def choose_pose(tracker: Tracker, policy: ActivePolicy, kind: str, t_next_ms: fl
     return np.clip(centre + r * np.array([math.cos(a), math.sin(a)]), lo, hi), None
 
 
-def run_track(tracker: Tracker, policy: ActivePolicy, read: ReadFn, *, kind: str = "info",
-              duration_s: float | None = None, max_readings: int | None = None,
-              rng: np.random.Generator | None = None,
-              on_record: Callable[[dict], None] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> list[dict]:
+def run_track(
+    tracker: Tracker,
+    policy: ActivePolicy,
+    read: ReadFn,
+    *,
+    kind: str = "info",
+    duration_s: float | None = None,
+    max_readings: int | None = None,
+    rng: np.random.Generator | None = None,
+    on_record: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> list[dict]:
     """The tracking loop: choose a pose, ``read(pose) -> (reported pose (2,) deg, mean counts, module time
     ms)``, update, emit a record; until ``duration_s`` of module time, ``max_readings`` or ``should_stop()``.
     Returns the records (``record: reading``)."""
@@ -253,15 +271,25 @@ def run_track(tracker: Tracker, policy: ActivePolicy, read: ReadFn, *, kind: str
             gap = float(t_ms - tracker.t_ms)
         t0 = t_ms if t0 is None else t0
         res = tracker.update(np.asarray(rep, float), counts, t_ms)
-        rec = {"record": "reading", "reading": len(recs) + 1, "t_ms": int(t_ms),
-               "t_s": round((t_ms - t0) / 1000.0, 4), "cmd": [round(float(x), 3) for x in cmd],
-               "pose": [round(float(x), 3) for x in rep], "counts": round(float(counts), 4),
-               "expected_gain_nats": None if gain is None else round(gain, 4),
-               "status": res["status"], "estimate_deg": res["estimate_deg"], "peak_cell": res["peak_cell"],
-               "p_none": res["p_none"],
-               "credible90": {k: res["credible90"][k] for k in ("area_deg2", "parts", "polygon")},
-               "within_2_cells": within_cells(res), "velocity_deg_s": res["velocity_deg_s"],
-               "lost": res["lost"], "predictive_llr_nats": res["predictive_llr_nats"]}
+        rec = {
+            "record": "reading",
+            "reading": len(recs) + 1,
+            "t_ms": int(t_ms),
+            "t_s": round((t_ms - t0) / 1000.0, 4),
+            "cmd": [round(float(x), 3) for x in cmd],
+            "pose": [round(float(x), 3) for x in rep],
+            "counts": round(float(counts), 4),
+            "expected_gain_nats": None if gain is None else round(gain, 4),
+            "status": res["status"],
+            "estimate_deg": res["estimate_deg"],
+            "peak_cell": res["peak_cell"],
+            "p_none": res["p_none"],
+            "credible90": {k: res["credible90"][k] for k in ("area_deg2", "parts", "polygon")},
+            "within_2_cells": within_cells(res),
+            "velocity_deg_s": res["velocity_deg_s"],
+            "lost": res["lost"],
+            "predictive_llr_nats": res["predictive_llr_nats"],
+        }
         recs.append(rec)
         if on_record is not None:
             on_record(rec)
@@ -285,12 +313,19 @@ def track_rms(records: list[dict], truth_deg: np.ndarray) -> dict:
     """RMS error (degrees, yaw/pitch chart) of the estimates after the lock against truths (R, 2) at the
     readings' times; ``rms_deg`` None when never locked or nothing follows the lock."""
     k = locked_from(records)
-    out: dict[str, Any] = {"lock_reading": None if k is None else k + 1, "rms_deg": None, "max_deg": None,
-                           "scored_readings": 0}
+    out: dict[str, Any] = {
+        "lock_reading": None if k is None else k + 1,
+        "rms_deg": None,
+        "max_deg": None,
+        "scored_readings": 0,
+    }
     if k is None or k + 1 >= len(records):
         return out
-    est = np.array([r["estimate_deg"] for r in records[k + 1:]], float)
-    err = np.hypot(*(est - np.asarray(truth_deg, float)[k + 1:]).T)
-    out.update(rms_deg=round(float(np.sqrt(np.mean(err ** 2))), 4), max_deg=round(float(err.max()), 4),
-               scored_readings=int(err.size))
+    est = np.array([r["estimate_deg"] for r in records[k + 1 :]], float)
+    err = np.hypot(*(est - np.asarray(truth_deg, float)[k + 1 :]).T)
+    out.update(
+        rms_deg=round(float(np.sqrt(np.mean(err**2))), 4),
+        max_deg=round(float(err.max()), 4),
+        scored_readings=int(err.size),
+    )
     return out

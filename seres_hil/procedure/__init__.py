@@ -9,5 +9,18 @@ dashboard: prompts and events are callables. See docs/PROCEDURE.md.
 from .engine import ProcedureError, execute, first_unfinished, new_procedure_record, record_limits
 from .phases import Context, Declined, Options, Phase, PhaseError, paper_plan_locate, phases, pick_localizer
 
-__all__ = ["Context", "Declined", "Options", "Phase", "PhaseError", "ProcedureError", "execute", "first_unfinished",
-           "new_procedure_record", "paper_plan_locate", "phases", "pick_localizer", "record_limits"]
+__all__ = [
+    "Context",
+    "Declined",
+    "Options",
+    "Phase",
+    "PhaseError",
+    "ProcedureError",
+    "execute",
+    "first_unfinished",
+    "new_procedure_record",
+    "paper_plan_locate",
+    "phases",
+    "pick_localizer",
+    "record_limits",
+]

@@ -41,12 +41,17 @@ def terminal_prompt(text: str, action: dict) -> None:
 
 def auto_prompt(place: Callable[[float, float], None] | None, out: Any = None) -> Callable[[str, dict], None]:
     """``--yes``: every prompt is answered; on an in-process mock, ``place`` puts the beacon where it says."""
+
     def prompt(text: str, action: dict) -> None:
         b = action.get("beacon")
         if place is not None and b is not None:
             place(float(b[0]), float(b[1]))
-        print(f"prompt: {text} (--yes{': the mock placed it' if place and b is not None else ''})",
-              file=out or sys.stderr, flush=True)
+        print(
+            f"prompt: {text} (--yes{': the mock placed it' if place and b is not None else ''})",
+            file=out or sys.stderr,
+            flush=True,
+        )
+
     return prompt
 
 
@@ -76,38 +81,57 @@ def _common(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--port", help="device path or pyserial URL (default: $SERES_PORT; resume: the record's)")
     add_baud(sp)
     sp.add_argument("--data-dir", help="records, runs and catalog.sqlite (default $SERES_DATA, else ./seres-hil-data)")
-    sp.add_argument("--yes", action="store_true",
-                    help="answer every operator prompt (on a mock:// port the mock places the beacon as asked)")
+    sp.add_argument(
+        "--yes",
+        action="store_true",
+        help="answer every operator prompt (on a mock:// port the mock places the beacon as asked)",
+    )
     sp.add_argument("--json", action="store_true", help="print the record as one JSON object on stdout")
     sp.add_argument("--timeout", type=positive_float, default=0.25, help="base reply timeout, s (default 0.25)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog=PROG, allow_abbrev=False, description="The bench session as one procedure: link check, yaw/pitch/raster sweeps, fit, "
+        prog=PROG,
+        allow_abbrev=False,
+        description="The bench session as one procedure: link check, yaw/pitch/raster sweeps, fit, "
         "model checks, verification trials with the beacon placed by the operator, and a test record.",
         epilog="Example: seres-hil procedure run --port 'mock://?preset=bench&seed=1&time_scale=0' --yes "
         "--operator ada --station s1. Exit codes: 0 PASS or MARGINAL, 1 FAIL or paused, 2 error. "
-        "See docs/PROCEDURE.md.")
+        "See docs/PROCEDURE.md.",
+    )
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="run|resume|limits")
-    r = sub.add_parser("run", allow_abbrev=False, help="run the whole procedure", description="Run the whole procedure.")
+    r = sub.add_parser(
+        "run", allow_abbrev=False, help="run the whole procedure", description="Run the whole procedure."
+    )
     _common(r)
     r.add_argument("--limits", metavar="FILE", help="TOML limits overriding the defaults (see `procedure limits`)")
     r.add_argument("--operator", default=os.environ.get("USER", ""), help="your name, for the record")
-    r.add_argument("--station", default=os.environ.get("SERES_STATION") or socket.gethostname(),
-                   help="the bench station, for the record (default $SERES_STATION, else the host name)")
+    r.add_argument(
+        "--station",
+        default=os.environ.get("SERES_STATION") or socket.gethostname(),
+        help="the bench station, for the record (default $SERES_STATION, else the host name)",
+    )
     r.add_argument("--no-raster", action="store_true", help="skip the 24 × 24 raster (the oblique checks go)")
     r.add_argument("--step", type=positive_float, default=1.0, help="1D sweep step, deg (default 1)")
     r.add_argument("--samples", type=int, default=8, help="ADC samples per sweep point, 1..24 (default 8)")
     r.add_argument("--settle-ms", type=int, default=20, help="settle time per sweep point, ms (default 20)")
     r.add_argument("--distance", type=positive_float, default=30.0, help="beacon distance, cm (default 30)")
-    s = sub.add_parser("resume", allow_abbrev=False, help="continue a paused or failed run from its first unfinished phase",
-                       description="Continue a paused or failed run from its first unfinished phase.")
+    s = sub.add_parser(
+        "resume",
+        allow_abbrev=False,
+        help="continue a paused or failed run from its first unfinished phase",
+        description="Continue a paused or failed run from its first unfinished phase.",
+    )
     s.add_argument("record", metavar="RECORD", help="the run's record file, or its run id")
     _common(s)
     s.add_argument("--limits", metavar="FILE", help="judge by these limits instead of the record's")
-    li = sub.add_parser("limits", allow_abbrev=False, help="print the limits in force as a file --limits accepts",
-                        description="Print the default limits (or FILE merged over them) as TOML.")
+    li = sub.add_parser(
+        "limits",
+        allow_abbrev=False,
+        help="print the limits in force as a file --limits accepts",
+        description="Print the default limits (or FILE merged over them) as TOML.",
+    )
     li.add_argument("--limits", metavar="FILE", help="a partial limits file to merge over the defaults")
     li.add_argument("--json", action="store_true", help="print them as JSON")
     return ap
@@ -130,9 +154,17 @@ def main(argv: list[str]) -> int:
 def _limits(a: argparse.Namespace) -> int:
     lim = load_limits(a.limits)
     if a.json:
-        print(json.dumps({"positions": [list(p) for p in lim.positions],
-                          "limits": {n: {"unit": x.unit, **x.bounds(), "description": x.description}
-                                     for n, x in lim.table.items()}, "sources": lim.sources}))
+        print(
+            json.dumps(
+                {
+                    "positions": [list(p) for p in lim.positions],
+                    "limits": {
+                        n: {"unit": x.unit, **x.bounds(), "description": x.description} for n, x in lim.table.items()
+                    },
+                    "sources": lim.sources,
+                }
+            )
+        )
     else:
         sys.stdout.write(lim.to_toml())
     return 0
@@ -161,8 +193,15 @@ def _run(a: argparse.Namespace) -> int:
         if not port:
             raise ValueError("no port given: pass --port PATH|URL or set SERES_PORT (see `seres-hil ports`)")
         limits = limits or load_limits()
-        opts = Options(raster=not a.no_raster, step_deg=a.step, samples=a.samples, settle_ms=a.settle_ms,
-                       distance_cm=a.distance, port=port, baud=a.baud)
+        opts = Options(
+            raster=not a.no_raster,
+            step_deg=a.step,
+            samples=a.samples,
+            settle_ms=a.settle_ms,
+            distance_cm=a.distance,
+            port=port,
+            baud=a.baud,
+        )
         rec = new_procedure_record(ddir, limits, opts, a.operator, a.station)
         write_record(rec, ddir)  # a run interrupted while the port opens can still be resumed
     else:
@@ -193,9 +232,11 @@ def _run(a: argparse.Namespace) -> int:
             except KeyboardInterrupt:  # between phases, or while opening
                 rec["status"] = "paused"
             except ProcedureError as e:  # the record says which phase; it can be resumed once fixed
-                raise ProcedureError(f"{e}; record {record_path(ddir, rec['id'])} kept: fix it, then "
-                                     f"seres-hil procedure resume {shlex.quote(rec['id'])} --data-dir "
-                                     f"{shlex.quote(str(ddir))}") from None
+                raise ProcedureError(
+                    f"{e}; record {record_path(ddir, rec['id'])} kept: fix it, then "
+                    f"seres-hil procedure resume {shlex.quote(rec['id'])} --data-dir "
+                    f"{shlex.quote(str(ddir))}"
+                ) from None
     except KeyboardInterrupt:
         rec["status"] = "paused"
     finally:
@@ -220,8 +261,10 @@ def _report(a: argparse.Namespace, rec: dict, path: Path, ddir: Path, port: str 
         for m in rec["measurements"]:
             print(format_measurement(m, lim))
         print(f"outcome: {rec['outcome']}")
-    print(f"wrote {path}" + (f" (catalog {ddir / 'catalog.sqlite'})" if rec["status"] == "complete" else ""),
-          file=sys.stderr)
+    print(
+        f"wrote {path}" + (f" (catalog {ddir / 'catalog.sqlite'})" if rec["status"] == "complete" else ""),
+        file=sys.stderr,
+    )
     if rec["status"] != "complete":
         return 1
     return 1 if rec["outcome"] == FAIL else 0

@@ -29,10 +29,17 @@ def new_procedure_record(ddir: Path, limits: Limits, options: Options, operator:
     rec = new_record("procedure", operator=operator, station=station)
     run_dir = ddir / "runs" / rec["id"]
     _, localizer = pick_localizer()
-    rec["procedure"] = {"options": options.to_dict(), "limits_toml": limits.to_toml(),
-                        "limits_sources": limits.sources, "localizer": localizer, "run_dir": str(run_dir)}
-    rec["phases"] = [{"name": p.name, "title": p.title, "status": "pending", "started": None, "finished": None,
-                      "outputs": {}} for p in phases(options.raster)]
+    rec["procedure"] = {
+        "options": options.to_dict(),
+        "limits_toml": limits.to_toml(),
+        "limits_sources": limits.sources,
+        "localizer": localizer,
+        "run_dir": str(run_dir),
+    }
+    rec["phases"] = [
+        {"name": p.name, "title": p.title, "status": "pending", "started": None, "finished": None, "outputs": {}}
+        for p in phases(options.raster)
+    ]
     return rec
 
 
@@ -45,8 +52,15 @@ def first_unfinished(rec: dict) -> str | None:
     return next((p["name"] for p in rec["phases"] if p["status"] != "done"), None)
 
 
-def execute(rec: dict, ddir: Path, module: Module, prompt: Prompt, limits: Limits | None = None,
-            emit: Events | None = None, out: Any = None) -> dict:
+def execute(
+    rec: dict,
+    ddir: Path,
+    module: Module,
+    prompt: Prompt,
+    limits: Limits | None = None,
+    emit: Events | None = None,
+    out: Any = None,
+) -> dict:
     """Run the record's unfinished phases on ``module``; see the module docstring. ``out``: where phase
     lines go (default stderr)."""
     out = out or sys.stderr
@@ -58,8 +72,10 @@ def execute(rec: dict, ddir: Path, module: Module, prompt: Prompt, limits: Limit
     ident = module.identity
     recorded = rec["module"].get("id")
     if recorded is not None and ident is not None and ident.module_id != recorded:
-        raise ProcedureError(f"record {rec['id']} was made on module {recorded}, but {module.port} is module "
-                             f"{ident.module_id}; resume on the same module")
+        raise ProcedureError(
+            f"record {rec['id']} was made on module {recorded}, but {module.port} is module "
+            f"{ident.module_id}; resume on the same module"
+        )
     rec["module"] = module_info(ident, module.port)
     localize, rec["procedure"]["localizer"] = pick_localizer()
 
@@ -144,5 +160,11 @@ def format_measurement(m: dict, limits: Limits | None = None) -> str:
     return f"{m['name']:30s} {format_value(m['value']):>10s} {m['unit']:6s} {lim:34s} {m['outcome']}{note}"
 
 
-__all__ = ["ProcedureError", "execute", "first_unfinished", "format_measurement", "new_procedure_record",
-           "record_limits"]
+__all__ = [
+    "ProcedureError",
+    "execute",
+    "first_unfinished",
+    "format_measurement",
+    "new_procedure_record",
+    "record_limits",
+]

@@ -26,8 +26,9 @@ from ..records import file_entry, sha256_file
 Localizer = Callable[..., dict]
 
 
-def paper_plan_locate(module: Module, model: Any, *, samples: int = 8, grid: Grid | None = None,
-                      **_ignored: Any) -> dict:
+def paper_plan_locate(
+    module: Module, model: Any, *, samples: int = 8, grid: Grid | None = None, **_ignored: Any
+) -> dict:
     """The paper's plan (cells (12,12), (5,12), (14,6), (14,14)) localized with bayes-forward, returning what
     ``seres_hil.locate.locate_on_module`` returns: status (localized | not-found), peak_cell, estimate_deg
     (degrees), p_peak, readings_used, credible90 ({"cells": cells in the 90 % credible region})."""
@@ -37,10 +38,14 @@ def paper_plan_locate(module: Module, model: Any, *, samples: int = 8, grid: Gri
     readings = measure(module, paper_plan(grid), samples)
     r = apply_methods(readings, model, ["bayes-forward"], grid)["bayes-forward"]
     est = r.estimate_deg
-    return {"status": "localized" if r.status == "ok" else "not-found", "peak_cell": [int(v) for v in r.peak_cell],
-            "estimate_deg": None if est is None else [float(est[0]), float(est[1])],
-            "p_peak": float(np.max(r.belief)), "readings_used": len(readings.samples),
-            "credible90": {"cells": int(r.credible_cells)}}
+    return {
+        "status": "localized" if r.status == "ok" else "not-found",
+        "peak_cell": [int(v) for v in r.peak_cell],
+        "estimate_deg": None if est is None else [float(est[0]), float(est[1])],
+        "p_peak": float(np.max(r.belief)),
+        "readings_used": len(readings.samples),
+        "credible90": {"cells": int(r.credible_cells)},
+    }
 
 
 def pick_localizer() -> tuple[Localizer, str]:
@@ -110,8 +115,11 @@ class Context:
         pos = (float(pos[0]), float(pos[1]))
         if self.beacon == pos:
             return
-        self.prompt(f"place the beacon at (θ, φ) = ({pos[0]:+.1f}°, {pos[1]:+.1f}°), "
-                    f"{self.options.distance_cm:g} cm from the detector, {why}", {"beacon": pos})
+        self.prompt(
+            f"place the beacon at (θ, φ) = ({pos[0]:+.1f}°, {pos[1]:+.1f}°), "
+            f"{self.options.distance_cm:g} cm from the detector, {why}",
+            {"beacon": pos},
+        )
         self.beacon = pos
 
 
@@ -135,11 +143,18 @@ def link_check(ctx: Context, st: dict) -> None:
     rtts = sorted(mod.ping() * 1e3 for _ in range(ctx.options.link_pings))
     mod.status()
     c = {k: v - before[k] for k, v in mod.counters.to_dict().items()}
-    ctx.add(ctx.limits.measure("link_crc_error_rate", c["crc_errors"] / max(c["frames_rx"] + c["crc_errors"], 1),
-                               phase=st["name"]))
+    ctx.add(
+        ctx.limits.measure(
+            "link_crc_error_rate", c["crc_errors"] / max(c["frames_rx"] + c["crc_errors"], 1), phase=st["name"]
+        )
+    )
     ctx.add(ctx.limits.measure("link_retries", c["retries"], phase=st["name"]))
-    st["outputs"] = {"pings": len(rtts), "rtt_median_ms": round(rtts[len(rtts) // 2], 3),
-                     "rtt_max_ms": round(rtts[-1], 3), "counters": c}
+    st["outputs"] = {
+        "pings": len(rtts),
+        "rtt_median_ms": round(rtts[len(rtts) // 2], 3),
+        "rtt_max_ms": round(rtts[-1], 3),
+        "counters": c,
+    }
 
 
 def sweep_phase(axis: str) -> Callable[[Context, dict], None]:
@@ -158,14 +173,19 @@ def sweep_phase(axis: str) -> Callable[[Context, dict], None]:
         if resuming:  # an interrupted sweep continues from its first missing point
             recs = read_file(path, kind="sweep", tolerate_partial=True).records
             done = {r["index"] for r in recs if r["record"] == "point"}
-        setup = RunSetup(distance_cm=o.distance_cm, operator=ctx.record["operator"], seed=seed_from_port(o.port),
-                         notes=f"procedure {ctx.record['id']}")
+        setup = RunSetup(
+            distance_cm=o.distance_cm,
+            operator=ctx.record["operator"],
+            seed=seed_from_port(o.port),
+            notes=f"procedure {ctx.record['id']}",
+        )
         # every record is flushed (a killed process loses none); one fsync per sweep, not per point, keeps
         # the procedure fast: only an OS crash mid-sweep could lose points, and resume re-takes them
         try:
             with RecordWriter(path, append=resuming, fsync=False) as w:
-                runner = SweepRunner(ctx.module, plan, setup, [w.write, SweepProgress(plan.n_points - len(done))],
-                                     done_indices=set(done))
+                runner = SweepRunner(
+                    ctx.module, plan, setup, [w.write, SweepProgress(plan.n_points - len(done))], done_indices=set(done)
+                )
                 status = runner.run(write_start=not resuming)  # Ctrl-C: stop record "interrupted", then raises
         finally:
             _fsync(path)
@@ -175,6 +195,7 @@ def sweep_phase(axis: str) -> Callable[[Context, dict], None]:
         if status != "complete":
             raise PhaseError(f"{path}: {axis} sweep ended {status}" + (f" ({runner.error})" if runner.error else ""))
         st["outputs"] = {"file": str(path), "points": len(runner.done_indices), "resumed_at": len(done) or None}
+
     return run
 
 
@@ -201,21 +222,32 @@ def fit(ctx: Context, st: dict) -> None:
     from calibration import calibrate
 
     sw = _sweeps(ctx)
-    prov = {"module_id": ctx.record["module"]["id"], "distance_cm": ctx.options.distance_cm,
-            "operator": ctx.record["operator"], "procedure": ctx.record["id"],
-            "tool_version": ctx.record["tool_version"], "firmware": ctx.record["module"]["firmware"],
-            "sweeps": [s.provenance() for s in sw.values()]}
-    res = calibrate(sw["yaw"].points, sw["pitch"].points, sw["raster"].points if "raster" in sw else None,
-                    provenance=prov)
+    prov = {
+        "module_id": ctx.record["module"]["id"],
+        "distance_cm": ctx.options.distance_cm,
+        "operator": ctx.record["operator"],
+        "procedure": ctx.record["id"],
+        "tool_version": ctx.record["tool_version"],
+        "firmware": ctx.record["module"]["firmware"],
+        "sweeps": [s.provenance() for s in sw.values()],
+    }
+    res = calibrate(
+        sw["yaw"].points, sw["pitch"].points, sw["raster"].points if "raster" in sw else None, provenance=prov
+    )
     path = ctx.run_dir / "model.json"
     res.model.save(path)
     ctx.record["model"] = {"path": str(path), "sha256": sha256_file(path)}
     ctx.add_file(path, "model")
     ctx.add(fit_rms_over_sigma(res, ctx.limits, st["name"]))
     per_axis = {ax: math.sqrt(af.fit_dict()["chi2_per_dof"]) for ax, af in res.axes.items()}
-    st["outputs"] = {"model": str(path), "axes": {ax: {"model": af.chosen, "rms_counts": af.best.rms_counts,
-                                                       "rms_over_sigma": per_axis[ax]} for ax, af in res.axes.items()},
-                     "fit_s": round(res.stats["fit_s"], 3)}
+    st["outputs"] = {
+        "model": str(path),
+        "axes": {
+            ax: {"model": af.chosen, "rms_counts": af.best.rms_counts, "rms_over_sigma": per_axis[ax]}
+            for ax, af in res.axes.items()
+        },
+        "fit_s": round(res.stats["fit_s"], 3),
+    }
 
 
 def _heldout_ratio(yaw: Any, pitch: Any, families: list[str] | None = None) -> float:
@@ -236,10 +268,13 @@ def model_measurements(model: Any, brightest_counts: float, lim: Limits, phase: 
     """What a fitted model says of the module: out-of-range widths (deg), noise floor, saturation margin
     (ADC full scale - ``brightest_counts``, the brightest point mean seen) and peak brightness (counts)."""
     wy, wp = model.out_of_range_deg
-    return [lim.measure("oor_width_yaw_deg", wy, phase=phase), lim.measure("oor_width_pitch_deg", wp, phase=phase),
-            lim.measure("noise_floor_sigma_counts", model.noise.s0_counts, phase=phase),
-            lim.measure("saturation_margin_counts", model.adc_max - brightest_counts, phase=phase),
-            lim.measure("peak_brightness_counts", min(model.yaw.peak_signal, model.pitch.peak_signal), phase=phase)]
+    return [
+        lim.measure("oor_width_yaw_deg", wy, phase=phase),
+        lim.measure("oor_width_pitch_deg", wp, phase=phase),
+        lim.measure("noise_floor_sigma_counts", model.noise.s0_counts, phase=phase),
+        lim.measure("saturation_margin_counts", model.adc_max - brightest_counts, phase=phase),
+        lim.measure("peak_brightness_counts", min(model.yaw.peak_signal, model.pitch.peak_signal), phase=phase),
+    ]
 
 
 def fit_rms_over_sigma(result: Any, lim: Limits, phase: str) -> Measurement:
@@ -252,7 +287,10 @@ def fit_rms_over_sigma(result: Any, lim: Limits, phase: str) -> Measurement:
 def calibration_record_measurements(result: Any, lim: Limits) -> list[Measurement]:
     """The measurements ``seres-hil calibrate`` records: the fit's and the model's (not the held-out ones)."""
     brightest = max(float(np.max(p.mean)) for p in result.points.values())
-    return [fit_rms_over_sigma(result, lim, "calibrate"), *model_measurements(result.model, brightest, lim, "calibrate")]
+    return [
+        fit_rms_over_sigma(result, lim, "calibrate"),
+        *model_measurements(result.model, brightest, lim, "calibrate"),
+    ]
 
 
 def model_checks(ctx: Context, st: dict) -> None:
@@ -266,12 +304,19 @@ def model_checks(ctx: Context, st: dict) -> None:
     model = load_model(mpath)
     lim, ph = ctx.limits, st["name"]
     chosen = sorted({model.yaw.family, model.pitch.family})  # cross-validate the model the fit chose
-    ctx.add(lim.measure("heldout_rms_over_sigma", _heldout_ratio(sw["yaw"].points, sw["pitch"].points, chosen),
-                        phase=ph, note=f"2-fold, {'/'.join(chosen)}"))
+    ctx.add(
+        lim.measure(
+            "heldout_rms_over_sigma",
+            _heldout_ratio(sw["yaw"].points, sw["pitch"].points, chosen),
+            phase=ph,
+            note=f"2-fold, {'/'.join(chosen)}",
+        )
+    )
     cv = None
     if "raster" in sw:
-        cv = ctx.add(lim.measure("raster_cv_rms_counts", model.meta.get("stats", {}).get("raster_cv_rms_counts"),
-                                 phase=ph))
+        cv = ctx.add(
+            lim.measure("raster_cv_rms_counts", model.meta.get("stats", {}).get("raster_cv_rms_counts"), phase=ph)
+        )
     brightest = max(float(np.max(s.points.mean)) for s in sw.values())
     for m in model_measurements(model, brightest, lim, ph):
         ctx.add(m)
@@ -280,13 +325,27 @@ def model_checks(ctx: Context, st: dict) -> None:
         mask = oblique_mask(r.dyaw, r.dpitch)
         left = np.abs(r.mean - model.brightness_1d(r.dyaw, r.dpitch))[mask]
         absorbed = cv is not None and cv.outcome != FAIL
-        ctx.add(lim.measure("oblique_anomaly_1d_counts", float(left.max()) if len(left) else None, phase=ph,
-                            informational=absorbed,
-                            note="the raster model absorbs it (raster_cv_rms_counts within limits)" if absorbed
-                            else "the raster model does not absorb it"))
+        ctx.add(
+            lim.measure(
+                "oblique_anomaly_1d_counts",
+                float(left.max()) if len(left) else None,
+                phase=ph,
+                informational=absorbed,
+                note="the raster model absorbs it (raster_cv_rms_counts within limits)"
+                if absorbed
+                else "the raster model does not absorb it",
+            )
+        )
     else:
-        ctx.add(lim.measure("oblique_anomaly_1d_counts", None, phase=ph, informational=True,
-                            note="not measured: no raster swept (--no-raster)"))
+        ctx.add(
+            lim.measure(
+                "oblique_anomaly_1d_counts",
+                None,
+                phase=ph,
+                informational=True,
+                note="not measured: no raster swept (--no-raster)",
+            )
+        )
     st["outputs"] = {"brightest_mean_counts": brightest, "raster": "raster" in sw}
 
 
@@ -318,18 +377,38 @@ def verify(ctx: Context, st: dict) -> None:
         if res.get("status") != "not-found" and est is not None and pc is not None:  # ambiguous: judged by error
             err_deg = math.hypot(est[0] - pos[0], est[1] - pos[1])
             err_cells = int(max(abs(int(pc[0]) - tc[0]), abs(int(pc[1]) - tc[1])))
-        trial = {"k": k + 1, "truth_deg": list(pos), "truth_cell": tc, **res, "error_deg": err_deg,
-                 "error_cells": err_cells, "verdict": ctx.limits.trial_verdict(err_cells, err_deg),
-                 "seconds": round(time.perf_counter() - t0, 3)}
+        trial = {
+            "k": k + 1,
+            "truth_deg": list(pos),
+            "truth_cell": tc,
+            **res,
+            "error_deg": err_deg,
+            "error_cells": err_cells,
+            "verdict": ctx.limits.trial_verdict(err_cells, err_deg),
+            "seconds": round(time.perf_counter() - t0, 3),
+        }
         with RecordWriter(log, append=log.exists()) as w:
             if not log.stat().st_size:
-                w.write({"record": "start", "kind": "trials", "schema": 1, "model": str(mpath),
-                         "procedure": ctx.record["id"]})
+                w.write(
+                    {
+                        "record": "start",
+                        "kind": "trials",
+                        "schema": 1,
+                        "model": str(mpath),
+                        "procedure": ctx.record["id"],
+                    }
+                )
             w.write({"record": "trial", "name": f"verify-{k + 1}", "host_time": round(time.time(), 3), **trial})
-        ctx.add(ctx.limits.measure(f"verification_error_deg[{k + 1}]", err_deg, limit="verification_error_deg",
-                                   phase=st["name"]))
-        ctx.add(ctx.limits.measure(f"verification_error_cells[{k + 1}]", err_cells,
-                                   limit="verification_error_cells", phase=st["name"]))
+        ctx.add(
+            ctx.limits.measure(
+                f"verification_error_deg[{k + 1}]", err_deg, limit="verification_error_deg", phase=st["name"]
+            )
+        )
+        ctx.add(
+            ctx.limits.measure(
+                f"verification_error_cells[{k + 1}]", err_cells, limit="verification_error_cells", phase=st["name"]
+            )
+        )
         trials.append({k2: v for k2, v in trial.items() if k2 != "steps"})  # the steps stay in trials.jsonl
         ctx.add_file(log, "trials")
         ctx.save()  # a trial done is never run again on resume
@@ -338,22 +417,33 @@ def verify(ctx: Context, st: dict) -> None:
 def record_phase(ctx: Context, st: dict) -> None:
     """The link over the whole session (this process's part of it), then the record is complete."""
     c = ctx.module.counters.to_dict()
-    ctx.add(ctx.limits.measure("session_crc_error_rate", c["crc_errors"] / max(c["frames_rx"] + c["crc_errors"], 1),
-                               limit="link_crc_error_rate", phase=st["name"]))
+    ctx.add(
+        ctx.limits.measure(
+            "session_crc_error_rate",
+            c["crc_errors"] / max(c["frames_rx"] + c["crc_errors"], 1),
+            limit="link_crc_error_rate",
+            phase=st["name"],
+        )
+    )
     ctx.add(ctx.limits.measure("session_retries", c["retries"], limit="link_retries", phase=st["name"]))
     st["outputs"] = {"link": c}
 
 
 def phases(raster: bool = True) -> list[Phase]:
     """The procedure's phases in order (the raster sweep only with ``raster``)."""
-    out = [Phase("link", "link check", link_check),
-           Phase("sweep_yaw", "yaw sweep", sweep_phase("yaw")),
-           Phase("sweep_pitch", "pitch sweep", sweep_phase("pitch"))]
+    out = [
+        Phase("link", "link check", link_check),
+        Phase("sweep_yaw", "yaw sweep", sweep_phase("yaw")),
+        Phase("sweep_pitch", "pitch sweep", sweep_phase("pitch")),
+    ]
     if raster:
         out.append(Phase("sweep_raster", "raster sweep", sweep_phase("raster")))
-    out += [Phase("fit", "fit", fit), Phase("checks", "model checks", model_checks),
-            Phase("verify", "verification trials", verify, incremental=True),
-            Phase("record", "record", record_phase)]
+    out += [
+        Phase("fit", "fit", fit),
+        Phase("checks", "model checks", model_checks),
+        Phase("verify", "verification trials", verify, incremental=True),
+        Phase("record", "record", record_phase),
+    ]
     return out
 
 

@@ -26,29 +26,48 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="seres-hil ui", allow_abbrev=False,
+        prog="seres-hil ui",
+        allow_abbrev=False,
         description="Serve the browser dashboard: connection, calibration sweeps with live plots, trials with "
         "the live belief map and EIM ellipses on the 100° × 100° workspace.",
         epilog="Example: seres-hil ui --port /dev/ttyUSB0 (then open the printed URL). "
         "With --port 'mock://?preset=bench&source=17,17&seed=1&time_scale=0' the page also gets a Mock panel.",
     )
-    ap.add_argument("--port", default=os.environ.get("SERES_PORT"),
-                    help="device path or URL to connect at start (default $SERES_PORT; else choose in the page)")
+    ap.add_argument(
+        "--port",
+        default=os.environ.get("SERES_PORT"),
+        help="device path or URL to connect at start (default $SERES_PORT; else choose in the page)",
+    )
     add_baud(ap)
-    ap.add_argument("--host", default="127.0.0.1",
-                    help="address to bind the web server to (default 127.0.0.1: this machine only)")
-    ap.add_argument("--http-port", type=tcp_port, default=8080, help="web server port (default 8080; 0 = any free port)")
+    ap.add_argument(
+        "--host", default="127.0.0.1", help="address to bind the web server to (default 127.0.0.1: this machine only)"
+    )
+    ap.add_argument(
+        "--http-port", type=tcp_port, default=8080, help="web server port (default 8080; 0 = any free port)"
+    )
     ap.add_argument("--model", help="calibration file to load at start")
-    ap.add_argument("--model-out", default="model.json",
-                    help="default name of the Save model button, in the data directory (default model.json)")
-    ap.add_argument("--data-dir", default=os.environ.get("SERES_DATA") or "seres-hil-data",
-                    help="where sweeps and trials are logged as JSON Lines, and the only directory whose files the "
-                    "page may save or load (default $SERES_DATA, else ./seres-hil-data; '' = no logs, and files "
-                    "in $SERES_DATA or ./seres-hil-data)")
-    ap.add_argument("--allow-remote-socket", action="store_true",
-                    help="let the page Connect to socket:// on other hosts (default: loopback only)")
-    ap.add_argument("--bench-prompts", action="store_true",
-                    help="show operator prompts even on a mock (they are skipped on an in-process mock)")
+    ap.add_argument(
+        "--model-out",
+        default="model.json",
+        help="default name of the Save model button, in the data directory (default model.json)",
+    )
+    ap.add_argument(
+        "--data-dir",
+        default=os.environ.get("SERES_DATA") or "seres-hil-data",
+        help="where sweeps and trials are logged as JSON Lines, and the only directory whose files the "
+        "page may save or load (default $SERES_DATA, else ./seres-hil-data; '' = no logs, and files "
+        "in $SERES_DATA or ./seres-hil-data)",
+    )
+    ap.add_argument(
+        "--allow-remote-socket",
+        action="store_true",
+        help="let the page Connect to socket:// on other hosts (default: loopback only)",
+    )
+    ap.add_argument(
+        "--bench-prompts",
+        action="store_true",
+        help="show operator prompts even on a mock (they are skipped on an in-process mock)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON line with the URL once serving")
     return ap
 
@@ -63,8 +82,12 @@ def make_server(host: str, http_port: int) -> Any:
     from .security import Guard, start_guarded
 
     if host not in LOOPBACK:
-        print(f"warning: binding to {host}: anyone who can reach this address and has the printed URL (its "
-              "token) can move the robot (connect, sweep, abort).", file=sys.stderr, flush=True)
+        print(
+            f"warning: binding to {host}: anyone who can reach this address and has the printed URL (its "
+            "token) can move the robot (connect, sweep, abort).",
+            file=sys.stderr,
+            flush=True,
+        )
     # viser's banner prints the address without the token: dropped, so the only URL shown is url_of's
     with contextlib.redirect_stdout(io.StringIO()):
         return start_guarded(lambda: viser.ViserServer(host=host, port=http_port, verbose=False), Guard(host))
@@ -136,8 +159,12 @@ def ui_main(argv: list[str]) -> int:
     except OSError as e:
         print(f"seres-hil ui: cannot serve on {a.host}:{a.http_port}: {e.strerror or e}", file=sys.stderr)
         return 2
-    session = Session(data_dir=a.data_dir or None, auto_prompts=device is not None and not a.bench_prompts,
-                      baudrate=baudrate, allow_remote_socket=a.allow_remote_socket)
+    session = Session(
+        data_dir=a.data_dir or None,
+        auto_prompts=device is not None and not a.bench_prompts,
+        baudrate=baudrate,
+        allow_remote_socket=a.allow_remote_socket,
+    )
     if port:
         session.policy.trust(port)  # the operator gave it on the command line: the page may reconnect to it
     dash = Dashboard(server, session, port_hint=port, model_path=a.model_out)
@@ -150,8 +177,15 @@ def ui_main(argv: list[str]) -> int:
     if device is not None:
         from .mockpanel import MockPanel
 
-        MockPanel(server, dash, device, instance, preset=device.preset, seed=device.seed,
-                  time_scale=float(device.clock.time_scale))
+        MockPanel(
+            server,
+            dash,
+            device,
+            instance,
+            preset=device.preset,
+            seed=device.seed,
+            time_scale=float(device.clock.time_scale),
+        )
     if a.model:
         msg = session.load_model(a.model, confined=False)  # a path from the command line, not from the page
         if msg.startswith("Could not"):

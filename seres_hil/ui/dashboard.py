@@ -15,7 +15,7 @@ import html
 import math
 import threading
 import time
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import viser
@@ -54,7 +54,7 @@ def _fmt_deg(v: Any) -> str:
     return "—" if v is None else f"({v[0]:+.1f}°, {v[1]:+.1f}°)"
 
 
-def tick_degrees(view: str) -> list[int]:
+def tick_degrees(view: geo.View) -> list[int]:
     """Where the workspace view labels its axes, degrees: every 10° on the flat map, every 20° on the sphere
     (whose labels crowd toward its edges)."""
     return list(range(-50, 51, 10)) if view == "flat" else [-40, -20, 0, 20, 40]
@@ -92,12 +92,19 @@ def status_text(st: dict) -> str:
 class Dashboard:
     """The viser page of one ``Session``. See the module docstring."""
 
-    def __init__(self, server: viser.ViserServer, session: Session, *, port_hint: str | None = None,
-                 model_path: str = "model.json", title: str = "seres-hil"):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        session: Session,
+        *,
+        port_hint: str | None = None,
+        model_path: str = "model.json",
+        title: str = "seres-hil",
+    ):
         self.server = server
         self.session = session
         self.grid = session.grid
-        self.view: str = "sphere"
+        self.view: geo.View = "sphere"
         self.map_method: str = "bayes-ring"
         self.map_scale: str = "log"
         self.extent_deg = self.grid.extent_deg  # outer cell edges: -52.5..48.3 deg on the paper's grid
@@ -131,15 +138,31 @@ class Dashboard:
         cam.look_at = CAMERA_LOOK_AT
         cam.up = (0.0, 0.0, 1.0)
         cam.fov = math.radians(40.0)
-        for group in ("/workspace", "/workspace/labels", "/workspace/degree", "/workspace/cells", "/trial",
-                      "/trial/samples", "/trial/eim", "/trial/estimates", "/trial/labels", "/mock"):
+        for group in (
+            "/workspace",
+            "/workspace/labels",
+            "/workspace/degree",
+            "/workspace/cells",
+            "/trial",
+            "/trial/samples",
+            "/trial/eim",
+            "/trial/estimates",
+            "/trial/labels",
+            "/mock",
+        ):
             sc.add_frame(group, show_axes=False)
         g = self.grid
         pts, size = geo.cell_points(g.yaw_centres, g.pitch_centres, g.cell_deg, self.view, HEAT_SUB)
         self._cell_colors = np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))
-        self.tiles = sc.add_point_cloud("/workspace/tiles", pts.astype(np.float32),
-                                        np.repeat(self._cell_colors, HEAT_SUB * HEAT_SUB, axis=0), point_size=size,
-                                        point_shape="square", point_shading="flat", precision="float32")
+        self.tiles = sc.add_point_cloud(
+            "/workspace/tiles",
+            pts.astype(np.float32),
+            np.repeat(self._cell_colors, HEAT_SUB * HEAT_SUB, axis=0),
+            point_size=size,
+            point_shape="square",
+            point_shading="flat",
+            precision="float32",
+        )
         self._draw_static()
 
     # Scene drawing happens on the worker, refresh and callback threads: one at a time.
@@ -169,12 +192,14 @@ class Dashboard:
         # few, long chords (within ~2 px of the true circles): every segment costs frame time in a software-GL
         # browser; on the flat map the lines are straight, one segment each
         cells = geo.grid_lines(edges, (lo, hi), v, 0.012, step_deg=g.cell_deg if v == "sphere" else hi - lo)
-        sc.add_line_segments("/workspace/cells/lines", cells, (150, 152, 165), thickness=LINE_TH["cell"],
-                             thickness_units="screen")
+        sc.add_line_segments(
+            "/workspace/cells/lines", cells, (150, 152, 165), thickness=LINE_TH["cell"], thickness_units="screen"
+        )
         degs = np.arange(-50.0, 50.1, 10.0)
         deg_lines = geo.grid_lines(degs, (-50.0, 50.0), v, 0.014, step_deg=5.0 if v == "sphere" else 100.0)
-        sc.add_line_segments("/workspace/degree/lines", deg_lines, (250, 250, 250), thickness=LINE_TH["degree"],
-                             thickness_units="screen")
+        sc.add_line_segments(
+            "/workspace/degree/lines", deg_lines, (250, 250, 250), thickness=LINE_TH["degree"], thickness_units="screen"
+        )
         # few labels: each costs start-up time in the browser (text rendering). The ticks stop short of the
         # ±50° corners, where the sphere's perspective would stack the yaw, pitch and cell labels
         ticks = tick_degrees(v)
@@ -185,21 +210,37 @@ class Dashboard:
         for d in ticks:
             yname = "0°" if d == 0 else f"{d:+d}°".replace("-", "−")
             pname = "pitch φ, up ↑  0°" if d == 0 else f"{d:+d}°".replace("-", "−")
-            sc.add_label(f"/workspace/labels/yaw{d}", yname, position=tuple(geo.project(d, lo - 3.0, v, 0.01)),
-                         anchor="top-center")
-            sc.add_label(f"/workspace/labels/pitch{d}", pname, position=tuple(geo.project(lo - 2.0, d, v, 0.01)),
-                         anchor="center-right")
+            sc.add_label(
+                f"/workspace/labels/yaw{d}",
+                yname,
+                position=tuple(geo.project(d, lo - 3.0, v, 0.01)),
+                anchor="top-center",
+            )
+            sc.add_label(
+                f"/workspace/labels/pitch{d}",
+                pname,
+                position=tuple(geo.project(lo - 2.0, d, v, 0.01)),
+                anchor="center-right",
+            )
         # the yaw axis' name: below the ticks on the flat map; on the sphere, whose bottom edge is foreshortened,
         # beside the last tick
-        at = (0.0, lo - 8.0, "top-center") if v == "flat" else (hi + 5.0, lo - 2.0, "top-left")
-        sc.add_label("/workspace/labels/yaw_title", "yaw θ, east →", position=tuple(geo.project(at[0], at[1], v, 0.01)),
-                     anchor=at[2])
+        at = (0.0, lo - 8.0) if v == "flat" else (hi + 5.0, lo - 2.0)
+        anchor: Literal["top-center", "top-left"] = "top-center" if v == "flat" else "top-left"
+        sc.add_label(
+            "/workspace/labels/yaw_title",
+            "yaw θ, east →",
+            position=tuple(geo.project(at[0], at[1], v, 0.01)),
+            anchor=anchor,
+        )
         # the corner cells' indices, inside their cells (outside, they met the corner ticks)
-        c0 = tuple(geo.project(*g.cell_to_deg(0, 0), v, 0.012))
-        c1 = tuple(geo.project(*g.cell_to_deg(g.n_yaw - 1, g.n_pitch - 1), v, 0.012))
+        y0, p0 = g.cell_to_deg(0, 0)
+        y1, p1 = g.cell_to_deg(g.n_yaw - 1, g.n_pitch - 1)
+        c0 = tuple(geo.project(y0, p0, v, 0.012))
+        c1 = tuple(geo.project(y1, p1, v, 0.012))
         sc.add_label("/workspace/labels/c00", "cell (0,0)", position=c0, anchor="bottom-left")
-        sc.add_label("/workspace/labels/c2323", f"cell ({g.n_yaw - 1},{g.n_pitch - 1})", position=c1,
-                     anchor="top-right")
+        sc.add_label(
+            "/workspace/labels/c2323", f"cell ({g.n_yaw - 1},{g.n_pitch - 1})", position=c1, anchor="top-right"
+        )
         if v == "sphere":
             sc.add_icosphere("/workspace/detector", radius=0.035, color=(40, 40, 40), position=(0.0, 0.0, 0.0))
         else:
@@ -214,15 +255,27 @@ class Dashboard:
         sc, v = self.server.scene, self.view
         yaw, pitch = self.session.pose
         p = geo.project(yaw, pitch, v, 0.03)
-        sc.add_point_cloud("/workspace/pose", p[None, :].astype(np.float32), np.array([[255, 40, 40]], np.uint8),
-                           point_size=0.032, point_shape="circle", point_shading="flat")
+        sc.add_point_cloud(
+            "/workspace/pose",
+            p[None, :].astype(np.float32),
+            np.array([[255, 40, 40]], np.uint8),
+            point_size=0.032,
+            point_shape="circle",
+            point_shading="flat",
+        )
         if v == "sphere":
-            sc.add_line_segments("/workspace/boresight", np.array([[[0.0, 0.0, 0.0], p]]), (255, 40, 40),
-                                 thickness=LINE_TH["ray"], thickness_units="screen")
+            sc.add_line_segments(
+                "/workspace/boresight",
+                np.array([[[0.0, 0.0, 0.0], p]]),
+                (255, 40, 40),
+                thickness=LINE_TH["ray"],
+                thickness_units="screen",
+            )
         else:
             sc.remove_by_name("/workspace/boresight")
-        sc.add_label("/workspace/pose_label", f"pose {yaw:+.1f}°, {pitch:+.1f}°", position=tuple(p),
-                     anchor="bottom-left")
+        sc.add_label(
+            "/workspace/pose_label", f"pose {yaw:+.1f}°, {pitch:+.1f}°", position=tuple(p), anchor="bottom-left"
+        )
 
     def _draw_truth_unlocked(self) -> None:
         sc = self.server.scene
@@ -232,12 +285,25 @@ class Dashboard:
             sc.remove_by_name("/mock/truth_label")
             return
         p = geo.project(t[0], t[1], self.view, 0.045)
-        sc.add_point_cloud("/mock/truth", p[None, :].astype(np.float32), np.array([[255, 215, 0]], np.uint8),
-                           point_size=0.045, point_shape="sparkle", point_shading="flat")
+        sc.add_point_cloud(
+            "/mock/truth",
+            p[None, :].astype(np.float32),
+            np.array([[255, 215, 0]], np.uint8),
+            point_size=0.045,
+            point_shape="sparkle",
+            point_shading="flat",
+        )
         sc.add_label("/mock/truth_label", "mock's truth", position=tuple(p), anchor="top-left")
 
-    def _points(self, name: str, deg: np.ndarray, color: tuple[int, int, int], size: float, lift: float,
-                shape: str = "circle") -> None:
+    def _points(
+        self,
+        name: str,
+        deg: np.ndarray,
+        color: tuple[int, int, int],
+        size: float,
+        lift: float,
+        shape: Literal["square", "diamond", "circle", "rounded", "sparkle"] = "circle",
+    ) -> None:
         sc = self.server.scene
         deg = np.asarray(deg, dtype=float).reshape(-1, 2)
         deg = deg[np.isfinite(deg).all(axis=1)]
@@ -245,8 +311,14 @@ class Dashboard:
             sc.remove_by_name(name)
             return
         pts = geo.project(deg[:, 0], deg[:, 1], self.view, lift).astype(np.float32)
-        sc.add_point_cloud(name, pts, np.tile(np.array(color, np.uint8), (len(pts), 1)), point_size=size,
-                           point_shape=shape, point_shading="flat")
+        sc.add_point_cloud(
+            name,
+            pts,
+            np.tile(np.array(color, np.uint8), (len(pts), 1)),
+            point_size=size,
+            point_shape=shape,
+            point_shading="flat",
+        )
 
     def _draw_trial_unlocked(self, tr: LiveTrial | None) -> None:
         """Sample points, belief map, EIM ellipses/intersections/cluster and every method's estimate."""
@@ -264,8 +336,12 @@ class Dashboard:
             self._points("/trial/samples/points", rep, (255, 255, 255), 0.03, 0.03)
             for i, (y, p) in enumerate(rep):
                 counts = float(np.mean(tr.readings[i]))
-                sc.add_label(f"/trial/labels/s{i}", f"{i + 1}: {counts:.0f}",
-                             position=tuple(geo.project(y, p, v, 0.03)), anchor="bottom-right")
+                sc.add_label(
+                    f"/trial/labels/s{i}",
+                    f"{i + 1}: {counts:.0f}",
+                    position=tuple(geo.project(y, p, v, 0.03)),
+                    anchor="bottom-right",
+                )
             for i in range(len(rep), 64):
                 sc.remove_by_name(f"/trial/labels/s{i}")
             res = tr.results.get(self.map_method)
@@ -273,8 +349,11 @@ class Dashboard:
             if self.map_method == RASTER_MAP:
                 self._show_raster()
             elif res is not None:
-                self._show_map(res.beliefs[-1], f"{self.map_method} after reading {n}/{len(tr.poses)}",
-                               normalized=self.map_method != "elfes")
+                self._show_map(
+                    res.beliefs[-1],
+                    f"{self.map_method} after reading {n}/{len(tr.poses)}",
+                    normalized=self.map_method != "elfes",
+                )
             else:
                 self._show_map(None, f"{self.map_method}: {tr.errors.get(self.map_method, 'no map')}")
             eim = tr.results.get("eim")
@@ -282,8 +361,13 @@ class Dashboard:
                 segs = geo.ellipse_segments(eim.ellipses, v, 0.02, self.extent_deg)
                 allseg = [s for s in segs if len(s)]
                 if allseg:
-                    sc.add_line_segments("/trial/eim/ellipses", np.concatenate(allseg), (255, 120, 60),
-                                         thickness=LINE_TH["ellipse"], thickness_units="screen")
+                    sc.add_line_segments(
+                        "/trial/eim/ellipses",
+                        np.concatenate(allseg),
+                        (255, 120, 60),
+                        thickness=LINE_TH["ellipse"],
+                        thickness_units="screen",
+                    )
                 else:
                     sc.remove_by_name("/trial/eim/ellipses")
                 self._points("/trial/eim/intersections", eim.intersections, (255, 190, 70), 0.022, 0.025)
@@ -303,12 +387,22 @@ class Dashboard:
                 if not ok:
                     sc.remove_by_name(f"/trial/estimates/{name}")
                     continue
-                self._points(f"/trial/estimates/{name}", np.asarray(est)[None, :], METHOD_COLORS.get(name, (0, 0, 0)),
-                             0.04, 0.035, shape="diamond")
+                self._points(
+                    f"/trial/estimates/{name}",
+                    np.asarray(est)[None, :],
+                    METHOD_COLORS.get(name, (0, 0, 0)),
+                    0.04,
+                    0.035,
+                    shape="diamond",
+                )
                 at.setdefault((round(float(est[0]), 1), round(float(est[1]), 1)), []).append(name)
             for (ey, ep), names in at.items():
-                sc.add_label(f"/trial/estimates/{names[0]}_label", ", ".join(names),
-                             position=tuple(geo.project(ey, ep, v, 0.035)), anchor="top-left")
+                sc.add_label(
+                    f"/trial/estimates/{names[0]}_label",
+                    ", ".join(names),
+                    position=tuple(geo.project(ey, ep, v, 0.035)),
+                    anchor="top-left",
+                )
             if tr.truth is not None:
                 self._points("/trial/truth", np.asarray(tr.truth)[None, :], (0, 0, 0), 0.022, 0.04, shape="circle")
             else:
@@ -341,8 +435,12 @@ class Dashboard:
         disp = geo.belief_display(vals, True, self.map_scale) if top > 0 else np.zeros(g.shape)
         colors = geo.colormap(np.where(np.isfinite(img), disp, np.nan)).reshape(-1, 3)
         lo = f"≤ {top / 1000:.2g}" if self.map_scale == "log" else "0"
-        self.show_colors(colors, f"raster: {len(recs)} cells, brightest {top:.0f} counts",
-                         bar=(lo, f"{top:.0f} counts"), empty=not top > 0)
+        self.show_colors(
+            colors,
+            f"raster: {len(recs)} cells, brightest {top:.0f} counts",
+            bar=(lo, f"{top:.0f} counts"),
+            empty=not top > 0,
+        )
 
     def _show_map(self, belief: np.ndarray | None, label: str, normalized: bool = True) -> None:
         if self.map_method == ADAPTIVE_MAP:  # the Locate tab's belief instead of a trial method's
@@ -353,8 +451,9 @@ class Dashboard:
             colors = geo.colormap(geo.belief_display(belief, normalized, self.map_scale)).reshape(-1, 3)
         self.show_colors(colors, label, empty=belief is None)
 
-    def show_colors(self, colors: np.ndarray, label: str, bar: tuple[str, str] | None = None,
-                    empty: bool = False) -> int:
+    def show_colors(
+        self, colors: np.ndarray, label: str, bar: tuple[str, str] | None = None, empty: bool = False
+    ) -> int:
         """Push one heat-map update (``colors`` (n_cells, 3) uint8, ``[i_yaw, i_pitch]`` row-major) and its
         sequence number. Returns the sequence number. ``bar``: the colour bar's end labels (default: those
         of the chosen method and scale); ``empty``: no map (no colour bar).
@@ -414,15 +513,19 @@ class Dashboard:
         ``#seres-belief-seq``'s ``data-seq`` (for tests and bench/ui.py), not in the text."""
         more = f" ({html.escape(scale)})" if ends and scale else ""
         box = "box-sizing:border-box;width:100%;padding:0 1.5em 0 0.75em;"
-        cap = (f'<div style="{box}font-size:0.8em;color:#555">Heat map: {html.escape(label)}{more}'
-               f'<span id="seres-belief-seq" data-seq="{seq}"></span></div>')
+        cap = (
+            f'<div style="{box}font-size:0.8em;color:#555">Heat map: {html.escape(label)}{more}'
+            f'<span id="seres-belief-seq" data-seq="{seq}"></span></div>'
+        )
         if not ends:
             return cap
         stops = ", ".join(f"rgb{tuple(int(v) for v in c)}" for c in geo.colormap(np.linspace(0.0, 1.0, 9)))
-        return cap + (f'<div id="seres-colorbar" style="{box}display:flex;align-items:center;gap:6px;'
-                      f'font-size:0.72em;color:#555"><span>{html.escape(ends[0])}</span><div style="flex:1;height:10px;'
-                      f'border:1px solid #999;background:linear-gradient(to right, {stops})"></div>'
-                      f'<span>{html.escape(ends[1])}</span></div>')
+        return cap + (
+            f'<div id="seres-colorbar" style="{box}display:flex;align-items:center;gap:6px;'
+            f'font-size:0.72em;color:#555"><span>{html.escape(ends[0])}</span><div style="flex:1;height:10px;'
+            f'border:1px solid #999;background:linear-gradient(to right, {stops})"></div>'
+            f"<span>{html.escape(ends[1])}</span></div>"
+        )
 
     # ==================================================================================== GUI
     def _setup_gui(self, port_hint: str | None, model_path: str, title: str) -> None:
@@ -433,8 +536,9 @@ class Dashboard:
         gui.main_panel.set_width(400)
         self.status_md = gui.add_markdown("**Idle.** Connect to a module to begin.")
         g = self.grid
-        self.flat_map = gui.add_image(self._flat_image(np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))),
-                                      label="flat map", format="png")
+        self.flat_map = gui.add_image(
+            self._flat_image(np.tile(np.array(EMPTY_TILE, np.uint8), (g.n_cells, 1))), label="flat map", format="png"
+        )
         self.belief_seq_html = gui.add_html(self._seq_html(0, "none yet"))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Connection", viser.Icon.PLUG):
@@ -463,8 +567,12 @@ class Dashboard:
     def _gui_connection(self, port_hint: str | None) -> None:
         gui = self.server.gui
         opts = self._port_options(port_hint)
-        self.port_dd = gui.add_dropdown("Ports", tuple(opts), initial_value=opts[0],
-                                        hint="serial ports that exist (ptys are not listed) and a mock URL")
+        self.port_dd = gui.add_dropdown(
+            "Ports",
+            tuple(opts),
+            initial_value=opts[0],
+            hint="serial ports that exist (ptys are not listed) and a mock URL",
+        )
         self.port_text = gui.add_text("Port or URL", initial_value=opts[0])
         refresh = gui.add_button("Refresh ports", icon=viser.Icon.REFRESH)
         self.connect_btn = gui.add_button("Connect", icon=viser.Icon.PLUG_CONNECTED, color="green")
@@ -474,7 +582,7 @@ class Dashboard:
 
         @self.port_dd.on_update
         def _(_e: viser.GuiEvent) -> None:
-            self.port_text.value = self.port_dd.value
+            self.port_text.value = self.port_dd.value  # type: ignore[misc]  # viser 1.1.1 types this setter read-only
 
         @refresh.on_click
         def _(_e: viser.GuiEvent) -> None:
@@ -492,35 +600,55 @@ class Dashboard:
     # -- calibration -----------------------------------------------------------------------------------
     def _gui_calibration(self, model_path: str) -> None:
         gui = self.server.gui
-        self.sweep_dd = gui.add_dropdown("Sweep", ("yaw + pitch", "yaw", "pitch", "raster", "yaw + pitch + raster"),
-                                         initial_value="yaw + pitch")
-        self.step_num = gui.add_number("Step (°)", DEFAULT_STEP_DEG, min=0.25, max=10.0, step=0.25,
-                                       hint="as seres-hil sweep's --step (default 1°)")
+        self.sweep_dd = gui.add_dropdown(
+            "Sweep", ("yaw + pitch", "yaw", "pitch", "raster", "yaw + pitch + raster"), initial_value="yaw + pitch"
+        )
+        self.step_num = gui.add_number(
+            "Step (°)", DEFAULT_STEP_DEG, min=0.25, max=10.0, step=0.25, hint="as seres-hil sweep's --step (default 1°)"
+        )
         self.cal_samples = gui.add_number("Samples per point", 8, min=1, max=24, step=1)
         start = gui.add_button("Start sweep", icon=viser.Icon.PLAYER_PLAY, color="green")
         # three buttons (a button group has one enabled state): each enabled only when it can act
-        self.pause_btn = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE, disabled=True,
-                                        hint="hold a running sweep between points")
+        self.pause_btn = gui.add_button(
+            "Pause", icon=viser.Icon.PLAYER_PAUSE, disabled=True, hint="hold a running sweep between points"
+        )
         self.resume_btn = gui.add_button("Resume", icon=viser.Icon.PLAYER_PLAY, disabled=True)
-        self.abort_btn = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True,
-                                        hint="stop the running job and park the servos")
+        self.abort_btn = gui.add_button(
+            "Abort",
+            icon=viser.Icon.PLAYER_STOP,
+            color="red",
+            disabled=True,
+            hint="stop the running job and park the servos",
+        )
         self.progress = gui.add_progress_bar(0.0, animated=False)
         self.progress_md = gui.add_markdown("No sweep yet.")
         x0 = np.array([-50.0, 50.0])
         series = (
             viser.uplot.Series(label="offset (°)"),
-            viser.uplot.Series(label="measured", stroke="#1f77b4", width=0,
-                               points={"show": True, "size": 5, "fill": "#1f77b4"}),
+            viser.uplot.Series(
+                label="measured", stroke="#1f77b4", width=0, points={"show": True, "size": 5, "fill": "#1f77b4"}
+            ),
             viser.uplot.Series(label="model", stroke="#d62728", width=2, points={"show": False}),
         )
-        scales = {"x": {"time": False, "auto": False, "range": (-50.0, 50.0)}, "y": {"auto": True}}
+        scales: dict[str, viser.uplot.Scale] = {
+            "x": {"time": False, "auto": False, "range": (-50.0, 50.0)},
+            "y": {"auto": True},
+        }
         self.plots = {}
         for axis in ("yaw", "pitch"):
-            axes = (viser.uplot.Axis(label=f"{axis} offset (°)", labelSize=18),
-                    viser.uplot.Axis(label="brightness (ADC counts)", labelSize=18, size=48))
-            self.plots[axis] = gui.add_uplot((x0, np.zeros(2), np.zeros(2)), series, scales=scales, axes=axes,
-                                             legend={"show": True, "live": False}, title=f"{axis} sweep",
-                                             aspect=1.4)
+            axes = (
+                viser.uplot.Axis(label=f"{axis} offset (°)", labelSize=18),
+                viser.uplot.Axis(label="brightness (ADC counts)", labelSize=18, size=48),
+            )
+            self.plots[axis] = gui.add_uplot(
+                (x0, np.zeros(2), np.zeros(2)),
+                series,
+                scales=scales,
+                axes=axes,
+                legend={"show": True, "live": False},
+                title=f"{axis} sweep",
+                aspect=1.4,
+            )
         self.fit_md = gui.add_markdown("No fit yet.")
         self.model_text = gui.add_text("Model file", initial_value=model_path)
         fit_bg = gui.add_button_group("Model", ("Fit now", "Save model", "Load model"))
@@ -529,8 +657,12 @@ class Dashboard:
         @start.on_click
         def _(e: viser.GuiEvent) -> None:
             axes = [a.strip() for a in self.sweep_dd.value.split("+")]
-            self._tell(e, self.session.calibrate(axes, float(self.step_num.value), int(self.cal_samples.value),
-                                                 client=e.client_id))
+            self._tell(
+                e,
+                self.session.calibrate(
+                    axes, float(self.step_num.value), int(self.cal_samples.value), client=e.client_id
+                ),
+            )
 
         @self.pause_btn.on_click
         def _(_e: viser.GuiEvent) -> None:
@@ -561,13 +693,15 @@ class Dashboard:
         self.method_dd = gui.add_dropdown("Method", ("all", *METHOD_NAMES), initial_value="all")
         self.plan_dd = gui.add_dropdown("Plan", tuple(PLANS), initial_value="paper", hint="; ".join(PLANS.values()))
         self.trial_samples = gui.add_number("Samples per point", 8, min=1, max=28, step=1)
-        self.truth_text = gui.add_text("Truth (yaw, pitch °)", initial_value="",
-                                       hint="the beacon direction you measured on the bench; empty = unknown")
+        self.truth_text = gui.add_text(
+            "Truth (yaw, pitch °)",
+            initial_value="",
+            hint="the beacon direction you measured on the bench; empty = unknown",
+        )
         self.truth_md = gui.add_markdown("")
         run = gui.add_button("Run trial", icon=viser.Icon.PLAYER_PLAY, color="green")
         step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
-        abort = self.trial_abort_btn = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red",
-                                                      disabled=True)
+        abort = self.trial_abort_btn = gui.add_button("Abort", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
         self.trial_md = gui.add_markdown("No trial yet.")
         self.results_html = gui.add_html(self._results_html([]))
 
@@ -581,8 +715,17 @@ class Dashboard:
             from ..trials import METHOD_NAMES as ALL
 
             methods = list(ALL) if self.method_dd.value == "all" else [self.method_dd.value]
-            self._tell(e, self.session.start_trial(methods, self.plan_dd.value, int(self.trial_samples.value),
-                                                   self.truth_text.value, step=stepping, client=e.client_id))
+            self._tell(
+                e,
+                self.session.start_trial(
+                    methods,
+                    self.plan_dd.value,
+                    int(self.trial_samples.value),
+                    self.truth_text.value,
+                    step=stepping,
+                    client=e.client_id,
+                ),
+            )
 
         @run.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -608,35 +751,50 @@ class Dashboard:
             for m, d in tr["methods"].items():
                 err = "" if d.get("error_deg") is None else f"{d['error_deg']:.1f}° / {d['error_cells']} c"
                 est = _fmt_deg(d.get("estimate_deg")) if d.get("estimate_deg") else html.escape(d.get("status", ""))
-                rows.append(f"<tr><td>{html.escape(tr['name'])}</td><td>{html.escape(m)}</td>"
-                            f"<td>{_fmt_deg(truth)}</td><td>{est}</td><td>{err}</td></tr>")
-        head = ("<tr><th>trial</th><th>method</th><th>truth</th><th>estimate</th><th>error</th></tr>")
+                rows.append(
+                    f"<tr><td>{html.escape(tr['name'])}</td><td>{html.escape(m)}</td>"
+                    f"<td>{_fmt_deg(truth)}</td><td>{est}</td><td>{err}</td></tr>"
+                )
+        head = "<tr><th>trial</th><th>method</th><th>truth</th><th>estimate</th><th>error</th></tr>"
         body = "".join(rows) if rows else "<tr><td colspan=5><i>no trials yet</i></td></tr>"
-        return ('<table id="seres-results" style="font-size:0.75em;border-collapse:collapse;width:100%">'
-                f"<thead>{head}</thead><tbody>{body}</tbody></table>"
-                f'<div style="font-size:0.7em;color:#666">{len(history)} trial(s); errors in degrees / cells '
-                "(Chebyshev); newest first, last 20 shown</div>")
+        return (
+            '<table id="seres-results" style="font-size:0.75em;border-collapse:collapse;width:100%">'
+            f"<thead>{head}</thead><tbody>{body}</tbody></table>"
+            f'<div style="font-size:0.7em;color:#666">{len(history)} trial(s); errors in degrees / cells '
+            "(Chebyshev); newest first, last 20 shown</div>"
+        )
 
     # -- view --------------------------------------------------------------------------------------------
     def _gui_view(self) -> None:
         gui = self.server.gui
         proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
-        heat = self.heat_dd = gui.add_dropdown("Heat map", (*GRID_METHODS, RASTER_MAP, ADAPTIVE_MAP),
-                                               initial_value=self.map_method,
-                                               hint="Bayes maps are scaled to their maximum; the Elfes map shows "
-                                               "P(cell) as is; the raster map shows the mean counts of the last raster "
-                                               "sweep at each cell; adaptive shows the Locate tab's belief")
+        heat = self.heat_dd = gui.add_dropdown(
+            "Heat map",
+            (*GRID_METHODS, RASTER_MAP, ADAPTIVE_MAP),
+            initial_value=self.map_method,
+            hint="Bayes maps are scaled to their maximum; the Elfes map shows "
+            "P(cell) as is; the raster map shows the mean counts of the last raster "
+            "sweep at each cell; adaptive shows the Locate tab's belief",
+        )
         scale = gui.add_dropdown("Heat-map scale", ("log (3 decades)", "linear"), initial_value="log (3 decades)")
-        layers = {name: gui.add_checkbox(label, True) for name, label in (
-            ("/workspace/degree", "Degree grid (10°)"), ("/workspace/cells", "Cell grid (4.2°)"),
-            ("/trial/eim", "EIM ellipses, intersections, cluster"), ("/trial/estimates", "Estimates"),
-            ("/trial/samples", "Sample points"), ("/trial/labels", "Sample labels"))}
+        layers = {
+            name: gui.add_checkbox(label, True)
+            for name, label in (
+                ("/workspace/degree", "Degree grid (10°)"),
+                ("/workspace/cells", "Cell grid (4.2°)"),
+                ("/trial/eim", "EIM ellipses, intersections, cluster"),
+                ("/trial/estimates", "Estimates"),
+                ("/trial/samples", "Sample points"),
+                ("/trial/labels", "Sample labels"),
+            )
+        }
         gui.add_markdown(
             "Legend: <span style='color:#ff2828'>●</span> pose · ○ samples (mean counts) · "
             "<span style='color:#ff7838'>—</span> EIM ellipses · <span style='color:#ffbe46'>●</span> intersections · "
             "<span style='color:#e61e1e'>●</span> kept cluster · ◆ estimates: "
             + ", ".join(f"<span style='color:rgb{c}'>{m}</span>" for m, c in METHOD_COLORS.items())
-            + " · ● black: operator's truth. Cell (0,0) lower west, (23,23) upper east.")
+            + " · ● black: operator's truth. Cell (0,0) lower west, (23,23) upper east."
+        )
 
         @proj.on_update
         def _(_e: viser.GuiEvent) -> None:
@@ -660,10 +818,12 @@ class Dashboard:
             self._draw_trial(self.session.trial)
 
         for name, cb in layers.items():
+
             def toggle(_e: viser.GuiEvent, name: str = name, cb: Any = cb) -> None:
                 h = self.server.scene.get_handle_by_name(name)
                 if h is not None:
                     h.visible = cb.value
+
             cb.on_update(toggle)
 
     # ==================================================================================== events
@@ -672,8 +832,9 @@ class Dashboard:
         if not msg or e is None or e.client is None:
             return
         refused = not info or msg.startswith(("No ", "Could not"))
-        e.client.add_notification("Refused" if refused else "Done", msg, auto_close_seconds=8.0,
-                                  color="red" if refused else "green")
+        e.client.add_notification(
+            "Refused" if refused else "Done", msg, auto_close_seconds=8.0, color="red" if refused else "green"
+        )
 
     def _on_event(self, event: str, data: dict) -> None:
         if event in ("run", "record"):
@@ -707,7 +868,9 @@ class Dashboard:
             self._dirty.update(names)
 
     def _broadcast(self, text: str, level: str) -> None:
-        color = {"error": "red", "warning": "yellow"}.get(level, "blue")
+        color: Literal["red", "yellow", "blue"] = (
+            "red" if level == "error" else "yellow" if level == "warning" else "blue"
+        )
         for c in self.server.get_clients().values():
             c.add_notification(level.capitalize(), text, auto_close_seconds=10.0, color=color)
 
@@ -785,7 +948,7 @@ class Dashboard:
         # the calibration progress bar: the whole job (every sweep in it), not one axis
         if st["busy"] and st["job"].startswith("calibrate") and st["progress"]:
             d, n = st["progress"]
-            self.progress.value = min(100.0, 100.0 * d / max(n, 1))
+            self.progress.value = min(100.0, 100.0 * d / max(n, 1))  # type: ignore[misc]  # viser 1.1.1 types the progress bar's setter read-only
             eta = f", about {st['eta_s']:.0f} s left" if st["eta_s"] is not None and d < n else ""
             axis = self.session.cal_axis
             now = f" ({axis} sweep)" if axis else (" (fitting)" if d >= n else "")
@@ -793,12 +956,16 @@ class Dashboard:
         elif not st["busy"] and st["last_status"].startswith("calibrate"):
             self.progress_md.content = st["last_status"]
             if st["last_status"].endswith("complete"):
-                self.progress.value = 100.0
+                self.progress.value = 100.0  # type: ignore[misc]  # (as above)
 
     def _set_enabled(self, st: dict) -> None:
         """Pause only while a sweep runs unpaused, Resume only while paused, Abort only while a job runs."""
-        want = ((self.pause_btn, st["can_pause"] and not st["paused"]), (self.resume_btn, st["can_pause"] and st["paused"]),
-                (self.abort_btn, st["busy"]), (self.trial_abort_btn, st["busy"]))
+        want = (
+            (self.pause_btn, st["can_pause"] and not st["paused"]),
+            (self.resume_btn, st["can_pause"] and st["paused"]),
+            (self.abort_btn, st["busy"]),
+            (self.trial_abort_btn, st["busy"]),
+        )
         for btn, on in want:
             if btn.disabled == on:  # assigned only on a change: every assignment is a message to each browser
                 btn.disabled = not on
@@ -822,7 +989,8 @@ class Dashboard:
             f"| frames tx / rx | {c.frames_tx} / {c.frames_rx} |\n| CRC errors | {c.crc_errors} |\n"
             f"| framing errors | {c.framing_errors} |\n| retries | {c.retries} |\n| timeouts | {c.timeouts} |\n"
             f"| lost samples | {c.lost_samples} |\n| sweep restarts | {c.sweep_restarts} |\n"
-            f"| resets seen | {c.resets_seen} |")
+            f"| resets seen | {c.resets_seen} |"
+        )
 
     def _render_plots(self) -> None:
         model = self.session.model
@@ -849,16 +1017,20 @@ class Dashboard:
         if model is None:
             self.model_md.content = "No model."
             return
-        self.model_md.content = (f"Model: {html.escape(self.session.model_source)}; floor {model.floor_counts:.1f}, "
-                                 f"saturation {model.saturation_counts:.1f} counts; out of range at "
-                                 f"{model.out_of_range_deg[0]:.1f}° yaw, {model.out_of_range_deg[1]:.1f}° pitch")
+        self.model_md.content = (
+            f"Model: {html.escape(self.session.model_source)}; floor {model.floor_counts:.1f}, "
+            f"saturation {model.saturation_counts:.1f} counts; out of range at "
+            f"{model.out_of_range_deg[0]:.1f}° yaw, {model.out_of_range_deg[1]:.1f}° pitch"
+        )
         if cal is None:
             return
         s = cal.summary_dict()
         lines = ["| axis | model | RMS (counts) | χ²/dof | out of range (°) |", "|---|---|---|---|---|"]
         for a, d in s["axes"].items():
-            lines.append(f"| {a} | {d['model']} | {d['rms_counts']:.2f} | {d['chi2_per_dof']:.2f} | "
-                         f"{d['out_of_range_deg']:.1f} |")
+            lines.append(
+                f"| {a} | {d['model']} | {d['rms_counts']:.2f} | {d['chi2_per_dof']:.2f} | "
+                f"{d['out_of_range_deg']:.1f} |"
+            )
         st = s.get("stats", {})
         extra = f"  \nfit took {st['fit_s'] * 1000:.0f} ms" if "fit_s" in st else ""
         self.fit_md.content = "\n".join(lines) + extra
@@ -868,8 +1040,10 @@ class Dashboard:
         if tr is None:
             self.trial_md.content = "No trial yet."
             return
-        head = (f"**Trial #{tr.number}** ({tr.plan}, {tr.samples} samples/point): reading "
-                f"{len(tr.readings)}/{len(tr.poses)}" + (" — complete" if tr.done else ""))
+        head = (
+            f"**Trial #{tr.number}** ({tr.plan}, {tr.samples} samples/point): reading "
+            f"{len(tr.readings)}/{len(tr.poses)}" + (" — complete" if tr.done else "")
+        )
         rows = ["| method | status | estimate |", "|---|---|---|"]
         for m in tr.methods:
             r = tr.results.get(m)

@@ -25,12 +25,25 @@ RADIUS = 1.0
 FLAT_SCALE = 0.8
 
 # matplotlib's viridis at 9 stops (0, 1/8, ..., 1), sRGB 0..255
-_VIRIDIS = np.array([[68, 1, 84], [71, 45, 123], [59, 82, 139], [44, 114, 142], [33, 145, 140],
-                     [40, 174, 128], [94, 201, 98], [173, 220, 48], [253, 231, 37]], dtype=float)
+_VIRIDIS = np.array(
+    [
+        [68, 1, 84],
+        [71, 45, 123],
+        [59, 82, 139],
+        [44, 114, 142],
+        [33, 145, 140],
+        [40, 174, 128],
+        [94, 201, 98],
+        [173, 220, 48],
+        [253, 231, 37],
+    ],
+    dtype=float,
+)
 
 
-def project(yaw_deg: np.ndarray | float, pitch_deg: np.ndarray | float, view: View = "sphere",
-            lift: float = 0.0) -> np.ndarray:
+def project(
+    yaw_deg: np.ndarray | float, pitch_deg: np.ndarray | float, view: View = "sphere", lift: float = 0.0
+) -> np.ndarray:
     """Scene coordinates (..., 3) of directions (degrees) in the given view."""
     y = np.radians(np.asarray(yaw_deg, dtype=float))
     p = np.radians(np.asarray(pitch_deg, dtype=float))
@@ -58,8 +71,9 @@ def _concat(segs: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(segs, axis=0) if segs else np.zeros((0, 2, 3))
 
 
-def grid_lines(values_deg: np.ndarray, span_deg: tuple[float, float], view: View, lift: float,
-               step_deg: float = 1.0) -> np.ndarray:
+def grid_lines(
+    values_deg: np.ndarray, span_deg: tuple[float, float], view: View, lift: float, step_deg: float = 1.0
+) -> np.ndarray:
     """Segments of the lines yaw = v and pitch = v for each v, drawn across ``span_deg`` (degrees)."""
     lo, hi = span_deg
     n = max(int(math.ceil((hi - lo) / step_deg)), 1) + 1
@@ -71,8 +85,9 @@ def grid_lines(values_deg: np.ndarray, span_deg: tuple[float, float], view: View
     return _concat(segs)
 
 
-def ellipse_segments(ellipses: np.ndarray, view: View, lift: float,
-                     extent_deg: tuple[float, float, float, float], n: int = 96) -> list[np.ndarray]:
+def ellipse_segments(
+    ellipses: np.ndarray, view: View, lift: float, extent_deg: tuple[float, float, float, float], n: int = 96
+) -> list[np.ndarray]:
     """Segments of each ellipse (h, k, a, b) in degrees, clipped to ``extent_deg``
     (yaw_min, yaw_max, pitch_min, pitch_max, degrees: ``Grid.extent_deg``).
 
@@ -92,8 +107,9 @@ def ellipse_segments(ellipses: np.ndarray, view: View, lift: float,
     return out
 
 
-def cell_points(yaw_centres: np.ndarray, pitch_centres: np.ndarray, cell_deg: float, view: View,
-                sub: int = 4, lift: float = 0.0) -> tuple[np.ndarray, float]:
+def cell_points(
+    yaw_centres: np.ndarray, pitch_centres: np.ndarray, cell_deg: float, view: View, sub: int = 4, lift: float = 0.0
+) -> tuple[np.ndarray, float]:
     """A heat map as a square-point cloud: ``sub`` × ``sub`` points per cell, cell-major in ``[i_yaw, i_pitch]``
     order (so ``np.repeat(cell_colors, sub * sub, axis=0)`` colours it). Returns (points (N, 3), point size).
 

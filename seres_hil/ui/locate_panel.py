@@ -31,14 +31,15 @@ if TYPE_CHECKING:
 
     from .session import Session
 
-__all__ = ["ADAPTIVE_MAP", "LiveLocate", "Locator", "LocatePanel", "explain_step", "paper_map",
-           "light_threshold"]
+__all__ = ["ADAPTIVE_MAP", "LiveLocate", "Locator", "LocatePanel", "explain_step", "paper_map", "light_threshold"]
 
 ADAPTIVE_MAP = "adaptive (Locate)"  # the heat-map choice that shows the Locate belief
 PRIOR_NOTE = "nothing measured yet"
 STEP_KEYS_OMITTED = ("gains_nats", "cells")  # arrays of a live step, not kept in records
-NO_RASTER_NOTE = ("the model was fitted without a raster sweep, so it knows nothing of the response off the two "
-                  "axes (side lobes): Locate can then be confidently wrong. Sweep yaw + pitch + raster first.")
+NO_RASTER_NOTE = (
+    "the model was fitted without a raster sweep, so it knows nothing of the response off the two "
+    "axes (side lobes): Locate can then be confidently wrong. Sweep yaw + pitch + raster first."
+)
 
 
 @dataclass
@@ -72,8 +73,15 @@ def light_threshold(model: Any, samples: int) -> float:
     return float(mn + 3.0 * np.sqrt(reading_variance(model, mn, samples)))
 
 
-def explain_step(rec: dict, prev: dict | None, candidates: int, lit_before: list[bool], stop_deg: float,
-                 prior_area_deg2: float, p_none_prior: float) -> str:
+def explain_step(
+    rec: dict,
+    prev: dict | None,
+    candidates: int,
+    lit_before: list[bool],
+    stop_deg: float,
+    prior_area_deg2: float,
+    p_none_prior: float,
+) -> str:
     """Why the pose of step ``rec`` was chosen, in one or two sentences.
 
     Args:
@@ -91,26 +99,34 @@ def explain_step(rec: dict, prev: dict | None, candidates: int, lit_before: list
     if gains is not None:
         gains = np.asarray(gains, float)
         above = int((gains > g + 1e-12).sum())
-        rank = (f", the most of {candidates} candidates" if above == 0 else
-                f", rank {above + 1} of {candidates} candidates") + f" (median {float(np.median(gains)):.2f})"
+        rank = (
+            f", the most of {candidates} candidates" if above == 0 else f", rank {above + 1} of {candidates} candidates"
+        ) + f" (median {float(np.median(gains)):.2f})"
     head = f"pose ({y:+.0f}°, {p:+.0f}°): expected gain {g:.2f} nats{rank}"
     if prev is None:
-        return (f"{head}; {PRIOR_NOTE}: the belief is uniform over {prior_area_deg2:.0f} deg² with P(no beacon) "
-                f"{p_none_prior:.2f}, and this reading splits it the most.")
+        return (
+            f"{head}; {PRIOR_NOTE}: the belief is uniform over {prior_area_deg2:.0f} deg² with P(no beacon) "
+            f"{p_none_prior:.2f}, and this reading splits it the most."
+        )
     c = prev["credible90"]
     area, parts, modes, pn = c["area_deg2"], c["parts"], prev.get("modes", 1), prev["p_none"]
     if not any(lit_before):
-        return (f"{head}; no light seen in {len(lit_before)} reading(s) (P(no beacon) {pn:.2f}): the beacon is "
-                f"away from the poses read so far, and the belief, still spread over {area:.0f} deg², is there.")
+        return (
+            f"{head}; no light seen in {len(lit_before)} reading(s) (P(no beacon) {pn:.2f}): the beacon is "
+            f"away from the poses read so far, and the belief, still spread over {area:.0f} deg², is there."
+        )
     last = "at the last pose" if lit_before[-1] else "so far"
     if modes >= 2 or parts >= 2:
-        return (f"{head}; the light seen {last} leaves {max(modes, parts)} separate regions ({area:.0f} deg² in "
-                f"all) that this pose tells apart.")
+        return (
+            f"{head}; the light seen {last} leaves {max(modes, parts)} separate regions ({area:.0f} deg² in "
+            f"all) that this pose tells apart."
+        )
     if prev["status"] == "ambiguous":
-        return (f"{head}; the light seen {last} leaves a ring or arc of {area:.0f} deg²: this pose cuts "
-                f"across it.")
-    return (f"{head}; the belief is one region of {area:.0f} deg²; this pose narrows it toward the stop at "
-            f"{stop_deg ** 2:.1f} deg².")
+        return f"{head}; the light seen {last} leaves a ring or arc of {area:.0f} deg²: this pose cuts across it."
+    return (
+        f"{head}; the belief is one region of {area:.0f} deg²; this pose narrows it toward the stop at "
+        f"{stop_deg**2:.1f} deg²."
+    )
 
 
 def paper_map(cells: np.ndarray, fine: Any, paper: Any) -> np.ndarray:
@@ -129,16 +145,21 @@ class Locator:
     ``on_step(live, rec)`` and ``on_done(live)`` are called on the session's worker thread.
     """
 
-    def __init__(self, session: Session, on_step: Callable[[LiveLocate, dict], None] | None = None,
-                 on_done: Callable[[LiveLocate], None] | None = None):
+    def __init__(
+        self,
+        session: Session,
+        on_step: Callable[[LiveLocate, dict], None] | None = None,
+        on_done: Callable[[LiveLocate], None] | None = None,
+    ):
         self.session = session
         self.on_step = on_step
         self.on_done = on_done
         self.live: LiveLocate | None = None
         self._count = 0
 
-    def start(self, samples: int = 8, max_readings: int = 12, stop_deg: float = 4.2, truth_text: str = "",
-              client: Any = None) -> str | None:
+    def start(
+        self, samples: int = 8, max_readings: int = 12, stop_deg: float = 4.2, truth_text: str = "", client: Any = None
+    ) -> str | None:
         """Start a Locate run. Returns None, or why it was refused (one line)."""
         from .session import parse_truth
 
@@ -172,14 +193,21 @@ class Locator:
         self.live = live
         if getattr(model, "raster", None) is None:
             live.note = NO_RASTER_NOTE
-        s.operator_prompt("Place the beacon for this Locate run, measure its direction (yaw, pitch) and enter it "
-                          "as the truth in the Trial tab; then press Continue.", {"beacon": "trial"})
+        s.operator_prompt(
+            "Place the beacon for this Locate run, measure its direction (yaw, pitch) and enter it "
+            "as the truth in the Trial tab; then press Continue.",
+            {"beacon": "trial"},
+        )
         ident = mod.identity
-        policy = adaptive_policy(model, live.samples, ident.yaw_limits if ident else (-50.0, 50.0),
-                                 ident.pitch_limits if ident else (-50.0, 50.0))
+        policy = adaptive_policy(
+            model,
+            live.samples,
+            ident.yaw_limits if ident else (-50.0, 50.0),
+            ident.pitch_limits if ident else (-50.0, 50.0),
+        )
         live.candidates, live.grid = policy.candidates, policy.grid
         prior = Belief(policy.grid)
-        prior_area = float((np.isfinite(prior.log_cells)).sum() * policy.grid.cell_deg ** 2)
+        prior_area = float((np.isfinite(prior.log_cells)).sum() * policy.grid.cell_deg**2)
         lit_at = light_threshold(model, live.samples)
         lit: list[bool] = []
         taken: list[list[int]] = []
@@ -198,15 +226,21 @@ class Locator:
             prev = live.steps[-1]["posterior"] if live.steps else None
             why = explain_step(rec, prev, len(policy.candidates), lit, live.stop_deg, prior_area, P_NONE_PRIOR)
             lit.append(rec["counts"] > lit_at)
-            clean = {"record": "step", **{k: v for k, v in rec.items() if k not in STEP_KEYS_OMITTED},
-                     "samples": taken[-1], "why": why, "saw_light": lit[-1]}
+            clean = {
+                "record": "step",
+                **{k: v for k, v in rec.items() if k not in STEP_KEYS_OMITTED},
+                "samples": taken[-1],
+                "why": why,
+                "saw_light": lit[-1],
+            }
             live.steps.append(clean)
             live.gains, live.cells = np.asarray(rec["gains_nats"]), np.asarray(rec["cells"])
             if self.on_step is not None:
                 self.on_step(live, clean)
 
-        run = run_adaptive(policy, read, 1, max_readings=live.max_readings, stop_deg=live.stop_deg,
-                           on_step=step, detail=True)
+        run = run_adaptive(
+            policy, read, 1, max_readings=live.max_readings, stop_deg=live.stop_deg, on_step=step, detail=True
+        )
         res = dict(run.results[0])
         res.update(score_against_truth(res, live.truth))
         res["truth_deg"] = list(live.truth) if live.truth else None
@@ -220,18 +254,37 @@ class Locator:
         """Join the session's trial history (method ``adaptive``) and log to its data directory."""
         s, res = self.session, live.result
         assert res is not None
-        keys = ("status", "estimate_deg", "peak_cell", "p_peak", "p_none", "credible90", "readings_used",
-                "error_deg", "error_cells", "verdict")
-        rec = {"record": "trial", "name": f"locate #{live.number}", "host_time": round(time.time(), 3),
-               "port": s.port, "module_id": (s.identity or {}).get("module_id"), "plan": "adaptive",
-               "samples": live.samples, "truth_deg": res["truth_deg"],
-               "truth_cell": [int(v) for v in s.grid.deg_to_cell(*live.truth)] if live.truth else None,
-               "readings": [{"cmd": st["cmd"], "pose": st["pose"], "samples": st["samples"], "mean": st["counts"]}
-                            for st in live.steps],
-               "methods": {"adaptive": {k: res.get(k) for k in keys}}}
+        keys = (
+            "status",
+            "estimate_deg",
+            "peak_cell",
+            "p_peak",
+            "p_none",
+            "credible90",
+            "readings_used",
+            "error_deg",
+            "error_cells",
+            "verdict",
+        )
+        rec = {
+            "record": "trial",
+            "name": f"locate #{live.number}",
+            "host_time": round(time.time(), 3),
+            "port": s.port,
+            "module_id": (s.identity or {}).get("module_id"),
+            "plan": "adaptive",
+            "samples": live.samples,
+            "truth_deg": res["truth_deg"],
+            "truth_cell": [int(v) for v in s.grid.deg_to_cell(*live.truth)] if live.truth else None,
+            "readings": [
+                {"cmd": st["cmd"], "pose": st["pose"], "samples": st["samples"], "mean": st["counts"]}
+                for st in live.steps
+            ],
+            "methods": {"adaptive": {k: res.get(k) for k in keys}},
+        }
         with s._lock:
             s.history.append(rec)
-            del s.history[:-s.max_history]
+            del s.history[: -s.max_history]
         if s.data_dir is not None:
             from ..datafile import RecordWriter
 
@@ -240,8 +293,15 @@ class Locator:
                 new = not log.exists() or log.stat().st_size == 0
                 with RecordWriter(log, append=not new) as w:
                     if new:
-                        w.write({"record": "start", "kind": "trials", "schema": 1, "model": s.model_source,
-                                 "host_time": round(time.time(), 3)})
+                        w.write(
+                            {
+                                "record": "start",
+                                "kind": "trials",
+                                "schema": 1,
+                                "model": s.model_source,
+                                "host_time": round(time.time(), 3),
+                            }
+                        )
                     for st in live.steps:
                         w.write({**st, "name": rec["name"]})
                     w.write(rec)
@@ -257,20 +317,30 @@ def result_text(live: LiveLocate | None) -> str:
     elif live.result is None:
         n = len(live.steps)
         last = live.steps[-1]["posterior"] if n else None
-        now = "" if last is None else (f": {html.escape(last['status'])}, 90 % region "
-                                       f"{last['credible90']['area_deg2']:.0f} deg², P(no beacon) {last['p_none']:.2f}")
+        now = (
+            ""
+            if last is None
+            else (
+                f": {html.escape(last['status'])}, 90 % region "
+                f"{last['credible90']['area_deg2']:.0f} deg², P(no beacon) {last['p_none']:.2f}"
+            )
+        )
         body = f"<b>Locate #{live.number} running</b> — reading {n}/{live.max_readings}{now}"
     else:
         r = live.result
         c = r["credible90"]
         if r["status"] == "not-found":
-            body = (f"<b>not-found</b>: no beacon in view (P = {r['p_none']:.3f}) after {r['readings_used']} "
-                    "readings; no cell is named")
+            body = (
+                f"<b>not-found</b>: no beacon in view (P = {r['p_none']:.3f}) after {r['readings_used']} "
+                "readings; no cell is named"
+            )
         else:
             e = r["estimate_deg"]
-            body = (f"<b>{html.escape(r['status'])}</b>: beacon at ({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell "
-                    f"{tuple(r['peak_cell'])} (P = {r['p_peak']:.2f}), 90 % region {c['area_deg2']:.1f} deg² in "
-                    f"{c['parts']} part(s), {r['readings_used']} readings")
+            body = (
+                f"<b>{html.escape(r['status'])}</b>: beacon at ({e[0]:+.1f}°, {e[1]:+.1f}°), peak cell "
+                f"{tuple(r['peak_cell'])} (P = {r['p_peak']:.2f}), 90 % region {c['area_deg2']:.1f} deg² in "
+                f"{c['parts']} part(s), {r['readings_used']} readings"
+            )
         if r.get("verdict"):
             t = r["truth_deg"]
             err = "" if r.get("error_deg") is None else f": {r['error_deg']:.1f}°, {r['error_cells']} cell(s) off"
@@ -285,11 +355,13 @@ def result_text(live: LiveLocate | None) -> str:
 def steps_html(live: LiveLocate | None) -> str:
     """Every step with its reading and why its pose was chosen (``#seres-locate-steps``), newest last."""
     rows = []
-    for st in (live.steps if live else []):
+    for st in live.steps if live else []:
         post = st["posterior"]
-        rows.append(f'<li class="seres-locate-step">{st["counts"]:.1f} counts '
-                    f'{"(light)" if st["saw_light"] else "(dark)"} → {html.escape(post["status"])}, '
-                    f'{post["credible90"]["area_deg2"]:.0f} deg²<br><i>{html.escape(st["why"])}</i></li>')
+        rows.append(
+            f'<li class="seres-locate-step">{st["counts"]:.1f} counts '
+            f"{'(light)' if st['saw_light'] else '(dark)'} → {html.escape(post['status'])}, "
+            f"{post['credible90']['area_deg2']:.0f} deg²<br><i>{html.escape(st['why'])}</i></li>"
+        )
     body = "".join(rows) if rows else "<i>no steps yet</i>"
     return f'<ol id="seres-locate-steps" style="font-size:0.72em;padding-left:1.4em">{body}</ol>'
 
@@ -323,8 +395,8 @@ def gain_image(candidates: np.ndarray, gains: np.ndarray, chosen: tuple[float, f
         r = len(ps) - 1 - int(np.argmin(np.abs(ps - chosen[1])))
         c = int(np.argmin(np.abs(ys - chosen[0])))
         y0, x0 = r * GAIN_PX, c * GAIN_PX
-        big[y0:y0 + GAIN_PX, [x0, x0 + GAIN_PX - 1]] = 255
-        big[[y0, y0 + GAIN_PX - 1], x0:x0 + GAIN_PX] = 255
+        big[y0 : y0 + GAIN_PX, [x0, x0 + GAIN_PX - 1]] = 255
+        big[[y0, y0 + GAIN_PX - 1], x0 : x0 + GAIN_PX] = 255
     return big
 
 
@@ -338,25 +410,39 @@ class LocatePanel:
         self.server: viser.ViserServer = dash.server
         self.locator = Locator(dash.session, on_step=self._on_step, on_done=self._on_done)
         gui = self.server.gui
-        gui.add_markdown("Find the beacon with readings chosen one at a time: each pose is the candidate whose "
-                         "next reading is expected to tell the most about the beacon's cell. Needs a connected "
-                         "module and a model; the verdict uses the Trial tab's truth. Workspace: "
-                         "<span style='color:#00c8e6'>●</span> Locate poses, circles dark → red → yellow: expected "
-                         "gain of each candidate pose, white outline: 90 % credible region, "
-                         "<span style='color:#e600c8'>◆</span> estimate; heat map: *adaptive (Locate)*.")
+        gui.add_markdown(
+            "Find the beacon with readings chosen one at a time: each pose is the candidate whose "
+            "next reading is expected to tell the most about the beacon's cell. Needs a connected "
+            "module and a model; the verdict uses the Trial tab's truth. Workspace: "
+            "<span style='color:#00c8e6'>●</span> Locate poses, circles dark → red → yellow: expected "
+            "gain of each candidate pose, white outline: 90 % credible region, "
+            "<span style='color:#e600c8'>◆</span> estimate; heat map: *adaptive (Locate)*."
+        )
         self.samples = gui.add_number("Samples per reading", 8, min=1, max=28, step=1)
         self.max_readings = gui.add_number("Max readings", 12, min=1, max=100, step=1)
-        self.stop_deg = gui.add_number("Stop at region ≤ D² (D °)", 4.2, min=0.5, max=50.0, step=0.1,
-                                       hint="stop when the 90 % credible region is one part of at most D² deg²")
+        self.stop_deg = gui.add_number(
+            "Stop at region ≤ D² (D °)",
+            4.2,
+            min=0.5,
+            max=50.0,
+            step=0.1,
+            hint="stop when the 90 % credible region is one part of at most D² deg²",
+        )
         run = gui.add_button("Locate", icon=viser.Icon.FOCUS_CENTERED, color="green")
         abort = gui.add_button("Abort Locate", icon=viser.Icon.PLAYER_STOP, color="red")
-        self.show_gain = gui.add_checkbox("Expected-gain map (candidate poses)", True,
-                                          hint="the gain of every candidate pose when the latest pose was chosen")
+        self.show_gain = gui.add_checkbox(
+            "Expected-gain map (candidate poses)",
+            True,
+            hint="the gain of every candidate pose when the latest pose was chosen",
+        )
         self.show_region = gui.add_checkbox("90 % credible region outline", True)
         self.show_poses = gui.add_checkbox("Locate poses and estimate", True)
         self.result_html = gui.add_html(result_text(None))
-        self.gain_img = gui.add_image(np.full((21 * GAIN_PX, 21 * GAIN_PX, 3), 40, np.uint8),
-                                      label="expected gain per candidate pose (white: chosen)", format="png")
+        self.gain_img = gui.add_image(
+            np.full((21 * GAIN_PX, 21 * GAIN_PX, 3), 40, np.uint8),
+            label="expected gain per candidate pose (white: chosen)",
+            format="png",
+        )
         self.steps_html = gui.add_html(steps_html(None))
 
         @run.on_click
@@ -372,8 +458,13 @@ class LocatePanel:
 
     def start(self, client: Any = None) -> str | None:
         """Start Locate with the tab's settings; shows the Locate belief in the heat map."""
-        refused = self.locator.start(int(self.samples.value), int(self.max_readings.value),
-                                     float(self.stop_deg.value), self.dash.truth_text.value, client)
+        refused = self.locator.start(
+            int(self.samples.value),
+            int(self.max_readings.value),
+            float(self.stop_deg.value),
+            self.dash.truth_text.value,
+            client,
+        )
         if refused is None:
             heat = getattr(self.dash, "heat_dd", None)
             if heat is not None:
@@ -421,29 +512,59 @@ class LocatePanel:
         with self.server.atomic():
             if live.gains is not None and len(live.candidates):
                 pts = geo.project(live.candidates[:, 0], live.candidates[:, 1], v, 0.02).astype(np.float32)
-                sc.add_point_cloud("/locate/gain", pts, gain_colors(live.gains), point_size=0.018,
-                                   point_shape="circle", point_shading="flat", visible=self.show_gain.value)
+                sc.add_point_cloud(
+                    "/locate/gain",
+                    pts,
+                    gain_colors(live.gains),
+                    point_size=0.018,
+                    point_shape="circle",
+                    point_shading="flat",
+                    visible=self.show_gain.value,
+                )
             poly = np.asarray(live.steps[-1]["posterior"]["credible90"]["polygon"], float)
             segs = _outline(poly, v, 0.035)
             if len(segs):
-                sc.add_line_segments("/locate/region", segs, REGION_COLOR, thickness=2.4, thickness_units="screen",
-                                     visible=self.show_region.value)
+                sc.add_line_segments(
+                    "/locate/region",
+                    segs,
+                    REGION_COLOR,
+                    thickness=2.4,
+                    thickness_units="screen",
+                    visible=self.show_region.value,
+                )
             else:
                 sc.remove_by_name("/locate/region")
             poses = np.array([st["pose"] for st in live.steps], float)
             pp = geo.project(poses[:, 0], poses[:, 1], v, 0.04).astype(np.float32)
-            sc.add_point_cloud("/locate/poses", pp, np.tile(np.array(POSE_COLOR, np.uint8), (len(pp), 1)),
-                               point_size=0.03, point_shape="circle", point_shading="flat",
-                               visible=self.show_poses.value)
+            sc.add_point_cloud(
+                "/locate/poses",
+                pp,
+                np.tile(np.array(POSE_COLOR, np.uint8), (len(pp), 1)),
+                point_size=0.03,
+                point_shape="circle",
+                point_shading="flat",
+                visible=self.show_poses.value,
+            )
             res = live.result
             if res is not None and res.get("estimate_deg"):
                 e = res["estimate_deg"]
                 p = geo.project(e[0], e[1], v, 0.045)
-                sc.add_point_cloud("/locate/estimate", p[None, :].astype(np.float32),
-                                   np.array([ESTIMATE_COLOR], np.uint8), point_size=0.045, point_shape="diamond",
-                                   point_shading="flat", visible=self.show_poses.value)
-                sc.add_label("/locate/estimate_label", f"adaptive: {res['status']}", position=tuple(p),
-                             anchor="top-right", visible=self.show_poses.value)
+                sc.add_point_cloud(
+                    "/locate/estimate",
+                    p[None, :].astype(np.float32),
+                    np.array([ESTIMATE_COLOR], np.uint8),
+                    point_size=0.045,
+                    point_shape="diamond",
+                    point_shading="flat",
+                    visible=self.show_poses.value,
+                )
+                sc.add_label(
+                    "/locate/estimate_label",
+                    f"adaptive: {res['status']}",
+                    position=tuple(p),
+                    anchor="top-right",
+                    visible=self.show_poses.value,
+                )
             else:
                 sc.remove_by_name("/locate/estimate")
                 sc.remove_by_name("/locate/estimate_label")

@@ -20,11 +20,18 @@ NOISE_CHOICES = {"preset": 1.0, "none": 0.0, "half": 0.5, "double": 2.0}
 
 def _registry():
     from mock_device import get_instance, register_instance, unregister_instance
+
     return register_instance, unregister_instance, get_instance
 
 
-def build_mock(preset: str = "bench", source: tuple[float, float] = (0.0, 0.0), seed: int | None = 1,
-               time_scale: float = 0.0, noise: str = "preset", **kw: Any) -> Any:
+def build_mock(
+    preset: str = "bench",
+    source: tuple[float, float] = (0.0, 0.0),
+    seed: int | None = 1,
+    time_scale: float = 0.0,
+    noise: str = "preset",
+    **kw: Any,
+) -> Any:
     """A started ``MockModule`` with the noise of its preset scaled by ``NOISE_CHOICES[noise]``."""
     from mock_device.device import MockModule
     from mock_device.physics import from_preset
@@ -32,8 +39,9 @@ def build_mock(preset: str = "bench", source: tuple[float, float] = (0.0, 0.0), 
     physics = from_preset(preset, source, kw.pop("distance_cm", 30.0), kw.pop("response_table", None))
     f = NOISE_CHOICES[noise]
     if f != 1.0:
-        physics = dataclasses.replace(physics, noise_floor_counts=physics.noise_floor_counts * f,
-                                      noise_shot=physics.noise_shot * f)
+        physics = dataclasses.replace(
+            physics, noise_floor_counts=physics.noise_floor_counts * f, noise_shot=physics.noise_shot * f
+        )
     return MockModule(preset, seed=seed, time_scale=time_scale, physics=physics, **kw).start()
 
 
@@ -56,8 +64,17 @@ def mock_from_url(url: str, name: str) -> tuple[Any, str] | None:
 class MockPanel:
     """GUI tab that controls an in-process mock and shows its truth (clearly labelled)."""
 
-    def __init__(self, server: viser.ViserServer, dashboard: Any, device: Any, instance: str,
-                 preset: str = "bench", seed: int | None = 1, time_scale: float = 0.0, tab_group: Any = None):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        dashboard: Any,
+        device: Any,
+        instance: str,
+        preset: str = "bench",
+        seed: int | None = 1,
+        time_scale: float = 0.0,
+        tab_group: Any = None,
+    ):
         self.server = server
         self.dash = dashboard
         self.device = device
@@ -69,19 +86,29 @@ class MockPanel:
         tabs = tab_group if tab_group is not None else dashboard.tabs
         t = device.truth()
         with tabs.add_tab("Mock", viser.Icon.FLASK):
-            gui.add_markdown("**The mock's truth** — simulation only. The host code (link, trials, localizers) "
-                             "never sees it; only this panel reads it from the mock's Python API.")
+            gui.add_markdown(
+                "**The mock's truth** — simulation only. The host code (link, trials, localizers) "
+                "never sees it; only this panel reads it from the mock's Python API."
+            )
             self.show = gui.add_checkbox("Show the mock's truth in the workspace", True)
-            self.yaw = gui.add_slider("Beacon yaw (°)", min=-50.0, max=50.0, step=0.5,
-                                      initial_value=float(t["source_yaw_deg"]))
-            self.pitch = gui.add_slider("Beacon pitch (°)", min=-50.0, max=50.0, step=0.5,
-                                        initial_value=float(t["source_pitch_deg"]))
+            self.yaw = gui.add_slider(
+                "Beacon yaw (°)", min=-50.0, max=50.0, step=0.5, initial_value=float(t["source_yaw_deg"])
+            )
+            self.pitch = gui.add_slider(
+                "Beacon pitch (°)", min=-50.0, max=50.0, step=0.5, initial_value=float(t["source_pitch_deg"])
+            )
             self.preset = gui.add_dropdown("Preset", ("bench", "ideal"), initial_value=preset)
-            self.noise = gui.add_dropdown("Noise", tuple(NOISE_CHOICES), initial_value="preset",
-                                          hint="the preset's ADC noise scaled: none, half, as is, double")
+            self.noise = gui.add_dropdown(
+                "Noise",
+                tuple(NOISE_CHOICES),
+                initial_value="preset",
+                hint="the preset's ADC noise scaled: none, half, as is, double",
+            )
             rebuild = gui.add_button("Rebuild mock with this preset and noise (reconnects)")
-            copy = gui.add_button("Use the mock's truth as the trial truth",
-                                  hint="copies the beacon sliders into the Trial panel's truth field")
+            copy = gui.add_button(
+                "Use the mock's truth as the trial truth",
+                hint="copies the beacon sliders into the Trial panel's truth field",
+            )
             self.truth_md = gui.add_markdown("")
 
         @self.show.on_update

@@ -50,8 +50,10 @@ def confine(root: str | Path, name: str, what: str = "file") -> Path:
     p = Path(text)
     target = (p if p.is_absolute() else base / p).resolve()
     if target != base and base not in target.parents:
-        raise Refused(f"{what} {text} refused: the dashboard reads and writes only inside the data directory "
-                      f"{base}; give a name inside it, e.g. model.json")
+        raise Refused(
+            f"{what} {text} refused: the dashboard reads and writes only inside the data directory "
+            f"{base}; give a name inside it, e.g. model.json"
+        )
     if target == base:
         raise Refused(f"{what} {text} refused: that is the data directory itself; give a file name")
     return target
@@ -90,14 +92,17 @@ class ConnectPolicy:
             return self._socket(port)
         if "://" in port:
             scheme = port.split("://", 1)[0]
-            raise Refused(f"port {port} refused: the dashboard opens device paths, mock:// and socket:// "
-                          f"(loopback) only, not {scheme}://; start seres-hil ui --port {scheme}://... to use it")
+            raise Refused(
+                f"port {port} refused: the dashboard opens device paths, mock:// and socket:// "
+                f"(loopback) only, not {scheme}://; start seres-hil ui --port {scheme}://... to use it"
+            )
         return self._device(port)
 
     def _device(self, port: str) -> str:
         if not port.startswith("/"):
-            raise Refused(f"port {port} refused: give a device path such as /dev/ttyUSB0, or a mock:// or "
-                          "socket:// URL")
+            raise Refused(
+                f"port {port} refused: give a device path such as /dev/ttyUSB0, or a mock:// or socket:// URL"
+            )
         real = os.path.realpath(port)
         if not real.startswith("/dev/"):
             raise Refused(f"port {port} refused: it is not a device (it resolves to {real}, outside /dev/)")
@@ -106,9 +111,11 @@ class ConnectPolicy:
     def _socket(self, port: str) -> str:
         host = urlsplit(port).hostname or ""
         if not self.allow_remote_socket and not is_loopback_host(host):
-            raise Refused(f"port {port} refused: the dashboard opens socket:// to this machine only "
-                          "(127.0.0.1, ::1, localhost); start seres-hil ui --allow-remote-socket to allow "
-                          "other hosts")
+            raise Refused(
+                f"port {port} refused: the dashboard opens socket:// to this machine only "
+                "(127.0.0.1, ::1, localhost); start seres-hil ui --allow-remote-socket to allow "
+                "other hosts"
+            )
         return port
 
     def _mock(self, port: str) -> str:

@@ -39,25 +39,38 @@ def _inside(path: Path, root: Path) -> bool:
 
 def badge(outcome: str | None) -> str:
     o = outcome or "—"
-    return (f'<span class="seres-badge" data-outcome="{html.escape(o)}" style="background:{BADGE.get(o, "#9e9e9e")};'
-            f'color:white;border-radius:4px;padding:0 5px;font-size:0.8em">{html.escape(o)}</span>')
+    return (
+        f'<span class="seres-badge" data-outcome="{html.escape(o)}" style="background:{BADGE.get(o, "#9e9e9e")};'
+        f'color:white;border-radius:4px;padding:0 5px;font-size:0.8em">{html.escape(o)}</span>'
+    )
 
 
 def measurements_html(ms: list[dict]) -> str:
     from ..procedure.engine import format_value
 
-    rows = "".join(f"<tr><td>{html.escape(m['name'])}</td><td style='text-align:right'>{format_value(m['value'])}"
-                   f" {html.escape(m['unit'])}</td><td>{badge(m['outcome'])}</td></tr>" for m in ms)
-    return (f"<table id='seres-measurements' style='font-size:0.8em;width:100%'>{rows}</table>" if ms
-            else "<p style='font-size:0.85em'>No measurements yet.</p>")
+    rows = "".join(
+        f"<tr><td>{html.escape(m['name'])}</td><td style='text-align:right'>{format_value(m['value'])}"
+        f" {html.escape(m['unit'])}</td><td>{badge(m['outcome'])}</td></tr>"
+        for m in ms
+    )
+    return (
+        f"<table id='seres-measurements' style='font-size:0.8em;width:100%'>{rows}</table>"
+        if ms
+        else "<p style='font-size:0.85em'>No measurements yet.</p>"
+    )
 
 
 def runs_html(rows: list[dict]) -> str:
-    body = "".join(f"<tr class='seres-run'><td style='font-family:monospace'>{html.escape(r['id'])}</td>"
-                   f"<td>{html.escape(r['kind'] or '')}</td><td>{'' if r['module_id'] is None else r['module_id']}</td>"
-                   f"<td>{badge(r['outcome'])}</td></tr>" for r in rows)
-    return (f"<div style='max-height:360px;overflow-y:auto'><table id='seres-runs' data-rows='{len(rows)}' "
-            f"style='font-size:0.75em;width:100%'>{body}</table></div>")
+    body = "".join(
+        f"<tr class='seres-run'><td style='font-family:monospace'>{html.escape(r['id'])}</td>"
+        f"<td>{html.escape(r['kind'] or '')}</td><td>{'' if r['module_id'] is None else r['module_id']}</td>"
+        f"<td>{badge(r['outcome'])}</td></tr>"
+        for r in rows
+    )
+    return (
+        f"<div style='max-height:360px;overflow-y:auto'><table id='seres-runs' data-rows='{len(rows)}' "
+        f"style='font-size:0.75em;width:100%'>{body}</table></div>"
+    )
 
 
 class ProcedurePanel:
@@ -70,8 +83,10 @@ class ProcedurePanel:
         self.live: list[dict] = []
         self._lock = threading.Lock()
         gui = dash.server.gui
-        gui.add_markdown("The whole bench session: link check, sweeps (with the raster), fit, model checks, "
-                         "verification trials after operator prompts, and a test record (docs/PROCEDURE.md).")
+        gui.add_markdown(
+            "The whole bench session: link check, sweeps (with the raster), fit, model checks, "
+            "verification trials after operator prompts, and a test record (docs/PROCEDURE.md)."
+        )
         self.operator = gui.add_text("Operator", os.environ.get("USER", ""))
         self.station = gui.add_text("Station", os.environ.get("SERES_STATION") or socket.gethostname())
         self.raster = gui.add_checkbox("Raster sweep", True)
@@ -124,8 +139,13 @@ class ProcedurePanel:
             if resume:
                 rec = self.record
             else:
-                rec = new_procedure_record(ddir, load_limits(), Options(raster=bool(self.raster.value), port=s.port or ""),
-                                           self.operator.value, self.station.value)
+                rec = new_procedure_record(
+                    ddir,
+                    load_limits(),
+                    Options(raster=bool(self.raster.value), port=s.port or ""),
+                    self.operator.value,
+                    self.station.value,
+                )
                 write_record(rec, ddir)
                 with self._lock:
                     self.live = []
@@ -212,15 +232,19 @@ class RunsPanel:
         try:
             mod = self.module.value.strip()
             with self._catalog() as cat:
-                rows = cat.runs(module=int(mod) if mod else None,
-                                outcome=None if self.outcome.value == "all" else self.outcome.value,
-                                kind=None if self.kind.value == "all" else self.kind.value, limit=MAX_ROWS)
+                rows = cat.runs(
+                    module=int(mod) if mod else None,
+                    outcome=None if self.outcome.value == "all" else self.outcome.value,
+                    kind=None if self.kind.value == "all" else self.kind.value,
+                    limit=MAX_ROWS,
+                )
         except ValueError as e:
             self.count_md.content = f"Runs: {e}"
             return str(e)
         self.table.content = runs_html(rows)
         self.count_md.content = f"{len(rows)} run{'s' if len(rows) != 1 else ''}" + (
-            f" (the newest {MAX_ROWS})" if len(rows) == MAX_ROWS else "")
+            f" (the newest {MAX_ROWS})" if len(rows) == MAX_ROWS else ""
+        )
         return self.count_md.content
 
     def _record(self, ref: str) -> dict:
@@ -246,8 +270,10 @@ class RunsPanel:
             rec = self._record(ref)
         except ValueError as e:
             return f"Open: {e}"
-        self.detail.content = (f"<pre style='font-size:0.7em;white-space:pre-wrap'>{html.escape(format_record(rec))}</pre>"
-                               + measurements_html(rec.get("measurements") or []))
+        self.detail.content = (
+            f"<pre style='font-size:0.7em;white-space:pre-wrap'>{html.escape(format_record(rec))}</pre>"
+            + measurements_html(rec.get("measurements") or [])
+        )
         if rec.get("model"):
             return f"Opened {rec['id']}; " + self.session.load_model(rec["model"]["path"], confined=False)
         return f"Opened {rec['id']} (no model)"

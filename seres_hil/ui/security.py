@@ -84,8 +84,11 @@ class Guard:
         if self.host in WILDCARD_HOSTS:
             names.update(LOOPBACK_NAMES)
             if host_header:
-                names.add(host_header.strip().lower().rsplit(":", 1)[0] if not host_header.strip().endswith("]")
-                          else host_header.strip().lower())
+                names.add(
+                    host_header.strip().lower().rsplit(":", 1)[0]
+                    if not host_header.strip().endswith("]")
+                    else host_header.strip().lower()
+                )
         else:
             names.add(_url_host(self.host).lower())
             if is_loopback_host(self.host):
@@ -138,21 +141,26 @@ class Guard:
             given = [v for k, v in query if k == TOKEN_PARAM]
             if given:
                 if not self.token_ok(given[-1]):
-                    return connection.respond(http.HTTPStatus.FORBIDDEN, "Wrong token: open the URL that "
-                                              "seres-hil ui (or demo) printed when it started, with its "
-                                              "?token=; the token changes at every launch.\n")
+                    return connection.respond(
+                        http.HTTPStatus.FORBIDDEN,
+                        "Wrong token: open the URL that "
+                        "seres-hil ui (or demo) printed when it started, with its "
+                        "?token=; the token changes at every launch.\n",
+                    )
                 rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
                 resp = connection.respond(http.HTTPStatus.SEE_OTHER, "Opening the dashboard.\n")
                 resp.headers["Location"] = (parts.path or "/") + (f"?{rest}" if rest else "")
-                resp.headers["Set-Cookie"] = (f"{self.cookie_name(port)}={self.token}; Path=/; HttpOnly; "
-                                              "SameSite=Strict")
+                resp.headers["Set-Cookie"] = f"{self.cookie_name(port)}={self.token}; Path=/; HttpOnly; SameSite=Strict"
                 resp.headers["Cache-Control"] = "no-store"
                 resp.headers["Referrer-Policy"] = "no-referrer"
                 return resp
             if parts.path in ("", "/", "/index.html") and not self.token_ok(self._cookie_token(request.headers, port)):
-                return connection.respond(http.HTTPStatus.UNAUTHORIZED, "This seres-hil dashboard needs its "
-                                          "token: open the URL printed by seres-hil ui (or demo) when it "
-                                          "started, the one with ?token=.\n")
+                return connection.respond(
+                    http.HTTPStatus.UNAUTHORIZED,
+                    "This seres-hil dashboard needs its "
+                    "token: open the URL printed by seres-hil ui (or demo) when it "
+                    "started, the one with ?token=.\n",
+                )
             return inner(connection, request)
 
         return process_request
@@ -191,8 +199,10 @@ def start_guarded(factory: Callable[[], Any], guard: Guard) -> Any:
             ws_server.serve = original  # type: ignore[misc]
     if not guard.installed:
         server.stop()
-        raise RuntimeError("could not put the origin and token check in front of viser's websocket "
-                           "(viser no longer starts through websockets.asyncio.server.serve); refusing to serve")
+        raise RuntimeError(
+            "could not put the origin and token check in front of viser's websocket "
+            "(viser no longer starts through websockets.asyncio.server.serve); refusing to serve"
+        )
     _guards[server] = guard
     return server
 

@@ -29,9 +29,10 @@ import tempfile
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Literal
 
 import numpy as np
 
@@ -97,8 +98,10 @@ def parse_truth(text: str) -> tuple[tuple[float, float] | None, str | None]:
     if not (math.isfinite(y) and math.isfinite(p)):
         return None, f"Truth {t!r} refused: angles must be finite numbers."
     if abs(y) > WORKSPACE_LIMIT_DEG or abs(p) > WORKSPACE_LIMIT_DEG:
-        return None, (f"Truth ({y:g}°, {p:g}°) refused: outside the ±{WORKSPACE_LIMIT_DEG:g}° workspace. "
-                      "Measure the beacon direction again.")
+        return None, (
+            f"Truth ({y:g}°, {p:g}°) refused: outside the ±{WORKSPACE_LIMIT_DEG:g}° workspace. "
+            "Measure the beacon direction again."
+        )
     return (y, p), None
 
 
@@ -111,11 +114,16 @@ def plan_poses(name: str, grid: Grid) -> list[tuple[float, float]]:
     if name == "triangle":
         from ..localize import EIM_TRIANGLE_CELLS
 
-        return [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in EIM_TRIANGLE_CELLS]
+        return [_pair(grid.cell_to_deg(i, j)) for i, j in EIM_TRIANGLE_CELLS]
     if name == "grid3x3":
         cells = [(i, j) for j in (5, 12, 19) for i in (5, 12, 19)]
-        return [tuple(float(v) for v in grid.cell_to_deg(i, j)) for i, j in cells]
+        return [_pair(grid.cell_to_deg(i, j)) for i, j in cells]
     raise ValueError(f"unknown plan {name!r}; choose one of {', '.join(PLANS)}")
+
+
+def _pair(v: Any) -> tuple[float, float]:
+    """Two numbers as a (yaw, pitch) tuple of floats, degrees."""
+    return float(v[0]), float(v[1])
 
 
 def fit_sweeps(points: dict[str, list[dict]], provenance: dict | None = None) -> Any:
@@ -126,9 +134,10 @@ def fit_sweeps(points: dict[str, list[dict]], provenance: dict | None = None) ->
     """
     from calibration import PointSet, calibrate
 
-    def ps(recs: list[dict]) -> "PointSet":
-        return PointSet.from_samples([r["yaw_offset"] for r in recs], [r["pitch_offset"] for r in recs],
-                                     [r["samples"] for r in recs])
+    def ps(recs: list[dict]) -> PointSet:
+        return PointSet.from_samples(
+            [r["yaw_offset"] for r in recs], [r["pitch_offset"] for r in recs], [r["samples"] for r in recs]
+        )
 
     missing = [a for a in ("yaw", "pitch") if not points.get(a)]
     if missing:
@@ -140,9 +149,16 @@ def fit_sweeps(points: dict[str, list[dict]], provenance: dict | None = None) ->
 class Session:
     """One module, one job at a time. Thread-safe; see the module docstring for events."""
 
-    def __init__(self, grid: Grid | None = None, data_dir: str | Path | None = None, auto_prompts: bool = False,
-                 max_history: int = 200, baudrate: int = 115200, files_dir: str | Path | None = None,
-                 allow_remote_socket: bool = False):
+    def __init__(
+        self,
+        grid: Grid | None = None,
+        data_dir: str | Path | None = None,
+        auto_prompts: bool = False,
+        max_history: int = 200,
+        baudrate: int = 115200,
+        files_dir: str | Path | None = None,
+        allow_remote_socket: bool = False,
+    ):
         self.grid = grid or Grid()
         self.baudrate = baudrate  # for device paths the page connects to (ptys and URLs ignore it)
         self.data_dir = Path(data_dir) if data_dir else None
@@ -216,12 +232,20 @@ class Session:
 
     def run_state(self) -> dict:
         with self._lock:
-            return {"job": self.job if self.busy else "idle", "busy": self.busy, "client": self.job_client,
-                    "elapsed_s": time.monotonic() - self.job_started if self.busy else 0.0,
-                    "progress": self.progress, "eta_s": self.eta_s, "paused": self._paused,
-                    "can_pause": self.busy and self._runner is not None,
-                    "last_status": self.last_status, "port": self.port, "connected": self.module is not None,
-                    "prompt": self.prompt_text}
+            return {
+                "job": self.job if self.busy else "idle",
+                "busy": self.busy,
+                "client": self.job_client,
+                "elapsed_s": time.monotonic() - self.job_started if self.busy else 0.0,
+                "progress": self.progress,
+                "eta_s": self.eta_s,
+                "paused": self._paused,
+                "can_pause": self.busy and self._runner is not None,
+                "last_status": self.last_status,
+                "port": self.port,
+                "connected": self.module is not None,
+                "prompt": self.prompt_text,
+            }
 
     def _set_progress(self, done: int, total: int, eta_s: float | None) -> None:
         self.progress = (done, total)
@@ -237,8 +261,7 @@ class Session:
             self._abort.clear()
             self.job, self.job_client, self.job_started = name, client, time.monotonic()
             self.progress, self.eta_s, self._paused = None, None, False
-            self._thread = threading.Thread(target=self._run_job, args=(name, fn), name=f"seres-ui-{name}",
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._run_job, args=(name, fn), name=f"seres-ui-{name}", daemon=True)
             self._thread.start()
         self.emit("run", **self.run_state())
         return None
@@ -300,7 +323,12 @@ class Session:
         self._prompt_ok = False
         self._prompt_event.set()
         if not self.busy and self.module is not None:
-            self.submit("park", lambda: self._park() or "parked")
+
+            def park() -> str:
+                self._park()
+                return "parked"
+
+            self.submit("park", park)
 
     def pause(self) -> None:
         with self._lock:
@@ -370,8 +398,10 @@ class Session:
                 if "response_table=" not in target:
                     raise
                 self.console(f"seres-hil ui: connect {target}: {e}")  # may quote the table: terminal only
-                raise LinkError(f"cannot open {port}: its response_table is missing or not a valid response "
-                                "table (details in the dashboard's terminal)") from None
+                raise LinkError(
+                    f"cannot open {port}: its response_table is missing or not a valid response "
+                    "table (details in the dashboard's terminal)"
+                ) from None
             with self._lock:
                 self.module, self.port = mod, port
                 self.identity = mod.identity.to_dict() if mod.identity else None
@@ -422,22 +452,48 @@ class Session:
         self.emit("pose", yaw=self.pose[0], pitch=self.pose[1])
 
     # -- calibration --------------------------------------------------------------------------------------------
-    def calibrate(self, axes: list[str], step_deg: float = 1.0, samples: int = 8, settle_ms: int = 20,
-                  fit: bool = True, client: Any = None) -> str | None:
+    def calibrate(
+        self,
+        axes: list[str],
+        step_deg: float = 1.0,
+        samples: int = 8,
+        settle_ms: int = 20,
+        fit: bool = True,
+        client: Any = None,
+    ) -> str | None:
         """Sweep each axis in ``axes`` (``yaw``, ``pitch``, ``raster``) past the beacon at (0°, 0°), then fit.
 
         The progress (``run_state()["progress"]``) counts the points of the whole job, every sweep in it."""
         if self.module is None:
             return "Not connected: connect to a module first."
         try:
-            plans = [SweepPlan(axis=a, start=-50.0, stop=50.0, step=step_deg, samples=samples, settle_ms=settle_ms,
-                               n_cells=self.grid.n_yaw, cell_deg=self.grid.cell_deg) for a in axes]
+            known: dict[str, Literal["yaw", "pitch", "raster"]] = {"yaw": "yaw", "pitch": "pitch", "raster": "raster"}
+            names: list[Literal["yaw", "pitch", "raster"]] = []
+            for a in axes:
+                if a not in known:
+                    raise ValueError(f"unknown sweep axis {a!r} (yaw, pitch, raster)")
+                names.append(known[a])
+            plans = [
+                SweepPlan(
+                    axis=a,
+                    start=-50.0,
+                    stop=50.0,
+                    step=step_deg,
+                    samples=samples,
+                    settle_ms=settle_ms,
+                    n_cells=self.grid.n_yaw,
+                    cell_deg=self.grid.cell_deg,
+                )
+                for a in names
+            ]
         except ValueError as e:
             return f"Sweep refused: {e}"
 
         def job() -> str:
-            self.operator_prompt("Place the beacon at 0°, 0° (straight ahead of the detector) at 30 cm, "
-                                 "then press Continue.", {"beacon": (0.0, 0.0), "distance_cm": 30.0})
+            self.operator_prompt(
+                "Place the beacon at 0°, 0° (straight ahead of the detector) at 30 cm, then press Continue.",
+                {"beacon": (0.0, 0.0), "distance_cm": 30.0},
+            )
             status = "complete"
             self._job_points = (0, sum(p.n_points for p in plans))
             speed = max(self._need_module().speed_cdeg_s, 1) / 100.0
@@ -505,11 +561,21 @@ class Session:
     def fit(self, client: Any = None) -> str | None:
         if not (self.cal_points["yaw"] and self.cal_points["pitch"]):
             return "Nothing to fit yet: run a yaw and a pitch sweep first."
-        return self.submit("fit", lambda: self._fit() or "fitted", client)
+
+        def fit_job() -> str:
+            self._fit()
+            return "fitted"
+
+        return self.submit("fit", fit_job, client)
 
     def _fit(self) -> None:
-        prov = {"port": self.port, "module_id": (self.identity or {}).get("module_id"), "distance_cm": 30.0,
-                "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "source": "seres-hil ui"}
+        prov = {
+            "port": self.port,
+            "module_id": (self.identity or {}).get("module_id"),
+            "distance_cm": 30.0,
+            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "source": "seres-hil ui",
+        }
         res = fit_sweeps(self.cal_points, prov)
         with self._lock:
             self.calibration = res
@@ -581,8 +647,9 @@ class Session:
         return f"Loaded the model from {p}"
 
     # -- trials ----------------------------------------------------------------------------------------------------
-    def start_trial(self, methods: list[str], plan: str, samples: int, truth_text: str, step: bool = False,
-                    client: Any = None) -> str | None:
+    def start_trial(
+        self, methods: list[str], plan: str, samples: int, truth_text: str, step: bool = False, client: Any = None
+    ) -> str | None:
         """Run (``step`` False) or take the next reading of (``step`` True) a trial. Returns a refusal or None."""
         truth, err = parse_truth(truth_text)
         if err:
@@ -597,22 +664,31 @@ class Session:
             poses = plan_poses(plan, self.grid)
         except (ValueError, ImportError) as e:
             return str(e)
-        cur = self.trial
-        resume = (cur is not None and not cur.done and not cur.abandoned and cur.plan == plan
-                  and cur.samples == int(samples))
-        if not resume:
-            self._trial_count += 1
-            cur = LiveTrial(self._trial_count, poses, int(samples), list(methods), truth, plan)
+        prev = self.trial
+        if (
+            prev is not None
+            and not prev.done
+            and not prev.abandoned
+            and prev.plan == plan
+            and prev.samples == int(samples)
+        ):
+            live = prev  # resume it
+            live.methods, live.truth = list(methods), truth
         else:
-            cur.methods, cur.truth = list(methods), truth
+            self._trial_count += 1
+            live = LiveTrial(self._trial_count, poses, int(samples), list(methods), truth, plan)
 
         def job() -> str:
+            cur = live
             with self._lock:
                 self.trial = cur
             self.emit("trial", trial=cur)
             if not cur.readings:
-                self.operator_prompt("Place the beacon for this trial, measure its direction (yaw, pitch) and "
-                                     "enter it as the truth; then press Continue.", {"beacon": "trial"})
+                self.operator_prompt(
+                    "Place the beacon for this trial, measure its direction (yaw, pitch) and "
+                    "enter it as the truth; then press Continue.",
+                    {"beacon": "trial"},
+                )
             while not cur.done:
                 self.check_abort()
                 self._trial_step(cur)
@@ -632,8 +708,8 @@ class Session:
         i = len(tr.readings)
         self._set_progress(i, len(tr.poses), None)
         r = measure(mod, [tr.poses[i]], tr.samples)
-        tr.commanded.append(tuple(map(float, r.commanded[0])))
-        tr.reported.append(tuple(map(float, r.reported[0])))
+        tr.commanded.append(_pair(r.commanded[0]))
+        tr.reported.append(_pair(r.reported[0]))
         tr.readings.append(list(r.samples[0]))
         self._set_pose(*tr.reported[-1])
         readings = TrialReadings(np.array(tr.commanded, float), np.array(tr.reported, float), list(tr.readings))
@@ -662,17 +738,31 @@ class Session:
             if name in tr.results:
                 methods[name] = summarize(name, tr.results[name], self.grid, tr.truth)
             else:
-                methods[name] = {"status": "error", "error": tr.errors.get(name, "not run"), "estimate_deg": None,
-                                 "error_deg": None, "error_cells": None}
-        rec = {"record": "trial", "name": f"#{tr.number}", "number": tr.number, "host_time": round(time.time(), 3),
-               "port": self.port, "module_id": (self.identity or {}).get("module_id"), "plan_name": tr.plan,
-               "plan": [list(p) for p in tr.poses], "samples": tr.samples,
-               "truth_deg": list(tr.truth) if tr.truth else None,
-               "truth_cell": [int(v) for v in self.grid.deg_to_cell(*tr.truth)] if tr.truth else None,
-               "readings": readings.to_dict(), "methods": methods}
+                methods[name] = {
+                    "status": "error",
+                    "error": tr.errors.get(name, "not run"),
+                    "estimate_deg": None,
+                    "error_deg": None,
+                    "error_cells": None,
+                }
+        rec = {
+            "record": "trial",
+            "name": f"#{tr.number}",
+            "number": tr.number,
+            "host_time": round(time.time(), 3),
+            "port": self.port,
+            "module_id": (self.identity or {}).get("module_id"),
+            "plan_name": tr.plan,
+            "plan": [list(p) for p in tr.poses],
+            "samples": tr.samples,
+            "truth_deg": list(tr.truth) if tr.truth else None,
+            "truth_cell": [int(v) for v in self.grid.deg_to_cell(*tr.truth)] if tr.truth else None,
+            "readings": readings.to_dict(),
+            "methods": methods,
+        }
         with self._lock:
             self.history.append(rec)
-            del self.history[:-self.max_history]
+            del self.history[: -self.max_history]
         if self.data_dir is not None:
             self._log_trial(rec, tr)
         self.emit("trials", record=rec)
@@ -687,8 +777,15 @@ class Session:
             new = not log.exists() or log.stat().st_size == 0
             with RecordWriter(log, append=not new) as w:
                 if new:
-                    w.write({"record": "start", "kind": "trials", "schema": 1, "model": self.model_source,
-                             "host_time": round(time.time(), 3)})
+                    w.write(
+                        {
+                            "record": "start",
+                            "kind": "trials",
+                            "schema": 1,
+                            "model": self.model_source,
+                            "host_time": round(time.time(), 3),
+                        }
+                    )
                 details = {n: detail(n, r) for n, r in tr.results.items() if n in tr.methods}
                 w.write({**rec, "details": details})
         except (OSError, ValueError) as e:
