@@ -70,6 +70,33 @@ def adaptive_policy(
     return _POLICIES[key]
 
 
+def module_reader(
+    module: Module,
+    samples: int,
+    taken: list[list[int]],
+    before: Callable[[], None] | None = None,
+    on_pose: Callable[[float, float], None] | None = None,
+) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """The `run_adaptive` read callback for one module: move to the pose (degrees), read ``samples`` ADC
+    samples, append them to ``taken``, and return the pose the reading is proven to come from (re-established
+    after a module reset) and the mean (counts). ``before`` runs first (an abort check, progress); ``on_pose``
+    gets the pose the module reported after the move."""
+
+    def read(_idx: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if before is not None:
+            before()
+        got = module.move(float(poses[0, 0]), float(poses[0, 1]))
+        if on_pose is not None:
+            on_pose(got.yaw, got.pitch)
+        r = module.read(samples)
+        assert r.samples is not None
+        taken.append(list(r.samples))
+        at = (got.yaw, got.pitch) if r.yaw is None or r.pitch is None else (r.yaw, r.pitch)
+        return np.array([at]), np.array([float(np.mean(r.samples))])
+
+    return read
+
+
 def locate_on_module(
     module: Module,
     model: Any,
@@ -93,15 +120,7 @@ def locate_on_module(
     taken: list[list[int]] = []
     steps: list[dict] = []
 
-    def read(_idx: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        y, p = float(poses[0, 0]), float(poses[0, 1])
-        got = module.move(y, p)
-        r = module.read(samples)
-        assert r.samples is not None
-        taken.append(list(r.samples))
-        # the pose the reading is proven to come from (re-established after a module reset)
-        at = (got.yaw, got.pitch) if r.yaw is None or r.pitch is None else (r.yaw, r.pitch)
-        return np.array([at]), np.array([float(np.mean(r.samples))])
+    read = module_reader(module, samples, taken)
 
     def step(_t: int, rec: dict) -> None:
         rec = {"record": "step", **rec, "samples": taken[-1]}

@@ -184,7 +184,7 @@ class Locator:
     def _job(self, live: LiveLocate) -> str:
         from ..localize.adaptive import run_adaptive
         from ..localize.sequential import P_NONE_PRIOR, Belief
-        from ..locate import adaptive_policy, score_against_truth
+        from ..locate import adaptive_policy, module_reader, score_against_truth
 
         s = self.session
         mod, model = s.module, s.model
@@ -212,15 +212,11 @@ class Locator:
         lit: list[bool] = []
         taken: list[list[int]] = []
 
-        def read(_idx: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def before() -> None:
             s.check_abort()
             s._set_progress(len(taken), live.max_readings, None)
-            got = mod.move(float(poses[0, 0]), float(poses[0, 1]))
-            s._set_pose(got.yaw, got.pitch)
-            r = mod.read(live.samples)
-            assert r.samples is not None
-            taken.append(list(r.samples))
-            return np.array([[got.yaw, got.pitch]]), np.array([float(np.mean(r.samples))])
+
+        read = module_reader(mod, live.samples, taken, before=before, on_pose=s._set_pose)
 
         def step(_t: int, rec: dict) -> None:
             prev = live.steps[-1]["posterior"] if live.steps else None
