@@ -84,7 +84,7 @@ def test_gain_tells_two_cells_apart_only_where_they_look_different(lobe_policy):
     assert gains[far] < 0.05
 
 
-def test_choice_is_fast_enough_to_be_interactive_and_deterministic(lobe_policy):
+def test_first_choice_is_the_uniform_prior_choice_and_deterministic(lobe_policy):
     pol = lobe_policy
     i1, g1 = pol.first_choice
     i2, g2 = pol.choose(np.exp(Belief(pol.grid).log_cells), float(Belief(pol.grid).p_none))
