@@ -159,16 +159,19 @@ SIN_Q14 = np.array([_r(16384 * math.sin(math.radians(k))) for k in range(92)], d
 _CENT = [(i - 12) * 4.2 for i in range(N)]
 CC_Q14 = np.array([_r(16384 * math.cos(math.radians(a))) for a in _CENT], dtype=np.int64)
 SS_Q14 = np.array([_r(16384 * math.sin(math.radians(a))) for a in _CENT], dtype=np.int64)
-F_N = 96  # acos(fw)/sqrt(1 - fw²) in Q8 degrees at fw = 1 - k·128/16384
+CC_Q16 = np.array([min(_r(65536 * math.cos(math.radians(a))), 65535) for a in _CENT], dtype=np.int64)  # u16
+F_N = 48  # acos(fw)/sqrt(1 - fw²) in Q8 degrees at fw = 1 - k·256/16384 (k = the high byte of 16384 - fw)
 
 
 def _f(k: int) -> int:
-    fw = (16384 - 128 * k) / 16384
+    fw = (16384 - 256 * k) / 16384
     return _r(256 * 180 / math.pi) if k == 0 else _r(256 * math.degrees(math.acos(fw)) / math.sqrt(1 - fw * fw))
 
 
 F_Q8 = np.array([_f(k) for k in range(F_N + 1)], dtype=np.int64)
-N_VI = 18 * 8  # variance bins: 8 per octave of var_q4 from 4 to 2^20
+VAR_MAX = 65535  # variances are u16 (Q4 counts²); the knots are kept <= KNOT_MAX so their steps fit an i16
+KNOT_MAX = 32767
+N_VI = 14 * 8  # variance bins: 8 per octave of var_q4 from 4 to 2^16
 
 
 def _vrep(vi: int) -> float:
@@ -177,7 +180,7 @@ def _vrep(vi: int) -> float:
 
 
 RZ = np.array([_r(2**15 / math.sqrt(2 * _vrep(v))) for v in range(N_VI)], dtype=np.int64)
-NORM = np.array([_r(32768 * math.sqrt(_vrep(0) / _vrep(v))) for v in range(N_VI)], dtype=np.int64)
+NORM = np.array([min(_r(65536 * math.sqrt(_vrep(0) / _vrep(v))), 65535) for v in range(N_VI)], dtype=np.int64)
 TT = np.array([_r(65535 * (1 + 2 * (k / 16) ** 2 / NU) ** (-(NU + 1) / 2)) for k in range(257)], dtype=np.int64)
 
 
@@ -195,44 +198,54 @@ def icos(cdeg: int) -> int:
 
 # --- the per-cell expectation ----------------------------------------------------------------------------
 def vt_table(img: ModelImage, samples: int) -> np.ndarray:
-    """Variance knots of an n-sample mean: vn/n + vm (Q4 counts²), computed once per LOCATE."""
-    return np.array([img.vn_q4[k] // samples + img.vm_q4[k] for k in range(N_KNOTS)], dtype=np.int64)
+    """Variance knots of an n-sample mean: min(vn/n + vm, KNOT_MAX) (Q4 counts²), once per LOCATE."""
+    return np.array([min(img.vn_q4[k] // samples + img.vm_q4[k], KNOT_MAX) for k in range(N_KNOTS)], dtype=np.int64)
 
 
 def _var_at(vt: np.ndarray, e16: np.ndarray, e_shift: int) -> np.ndarray:
+    """The knots interpolated at E (Q4 counts) with an 8-bit fraction of the knot spacing."""
     k = e16 >> e_shift
     kc = np.minimum(k, N_KNOTS - 2)
-    v = vt[kc] + (((vt[kc + 1] - vt[kc]) * (e16 & ((1 << e_shift) - 1))) >> e_shift)
+    fr = e16 & ((1 << e_shift) - 1)
+    fr8 = (fr << (8 - e_shift)) if e_shift <= 8 else (fr >> (e_shift - 8))
+    v = vt[kc] + (((vt[kc + 1] - vt[kc]) * fr8) >> 8)
     return np.where(k >= N_KNOTS - 1, vt[N_KNOTS - 1], v)
+
+
+def pose_rows(yaw_cdeg: int, pitch_cdeg: int) -> tuple[np.ndarray, ...]:
+    """Per pose: (sd, A, B) per yaw row i and (C, D) per pitch column j, Q14 (the firmware's ob_pose)."""
+    ct, st = icos(pitch_cdeg), isin(pitch_cdeg)
+    cy, sy = icos(yaw_cdeg), isin(yaw_cdeg)
+    cd = (CC_Q14 * cy + SS_Q14 * sy) >> 14  # cos(by_i - ty), per row
+    sd = (SS_Q14 * cy - CC_Q14 * sy) >> 14  # sin(by_i - ty)
+    return sd, (ct * cd) >> 14, (st * cd) >> 14, (st * SS_Q14) >> 14, (ct * SS_Q14) >> 14
 
 
 def expect(
     img: ModelImage, vt: np.ndarray, yaw_cdeg: int, pitch_cdeg: int, cells: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Expected reading E (Q4 counts) and its variance (Q4 counts², clamped to 4..2^20-1) of the given
-    cells (flat indices i·24 + j) seen from a pose (cdeg), exactly as the firmware computes them."""
+    """Expected reading E (Q4 counts) and its variance (Q4 counts², clamped to 4..VAR_MAX) of the given
+    cells (flat indices i·24 + j) seen from a pose (cdeg), exactly as the firmware computes them.
+
+    Products that the firmware takes the high 16 bits of are ``>> 16`` here; the detector offset comes out
+    directly in table steps (Q8): f·(2^24/step) >> 14 scales the projection, so one product per axis."""
     cells = np.asarray(cells, dtype=np.int64)
     i, j = cells // N, cells % N
-    ct, st = icos(pitch_cdeg), isin(pitch_cdeg)
-    cy, sy = icos(yaw_cdeg), isin(yaw_cdeg)
-    cd = (CC_Q14 * cy + SS_Q14 * sy) >> 14  # cos(by_i - ty), per row
-    sd = (SS_Q14 * cy - CC_Q14 * sy) >> 14  # sin(by_i - ty)
-    A, B = (ct * cd) >> 14, (st * cd) >> 14
-    C, D = (st * SS_Q14) >> 14, (ct * SS_Q14) >> 14
-    cb = CC_Q14[j]
-    fw = ((cb * A[i]) >> 14) + C[j]
-    up = D[j] - ((cb * B[i]) >> 14)
-    right = (cb * sd[i]) >> 14
+    sd, A, B, C, D = pose_rows(yaw_cdeg, pitch_cdeg)
+    cb = CC_Q16[j]
+    fw = ((A[i] * cb) >> 16) + C[j]
+    up = D[j] - ((B[i] * cb) >> 16)
+    right = (sd[i] * cb) >> 16
     g = np.maximum(16384 - fw, 0)
-    k, fr = g >> 7, g & 127
+    k, fr = g >> 8, g & 255
     kc = np.minimum(k, F_N - 1)
-    f = F_Q8[kc] + (((F_Q8[kc + 1] - F_Q8[kc]) * fr) >> 7)
-    oy, op = (right * f) >> 14, (up * f) >> 14
+    f = F_Q8[kc] + (((F_Q8[kc + 1] - F_Q8[kc]) * fr) >> 8)
     inv = (1 << 24) // img.step_q8
-    dy, dp = oy - img.org_yaw_q8, op - img.org_pitch_q8
-    py, pp = (np.maximum(dy, 0) * inv) >> 16, (np.maximum(dp, 0) * inv) >> 16
+    fs = (f * inv) >> 14
+    py = ((right * fs) >> 16) - ((img.org_yaw_q8 * inv) >> 16)
+    pp = ((up * fs) >> 16) - ((img.org_pitch_q8 * inv) >> 16)
     iy, fy, ip, fp = py >> 8, py & 255, pp >> 8, pp & 255
-    inside = (k < F_N) & (dy >= 0) & (dp >= 0) & (iy < img.n_yaw - 1) & (ip < img.n_pitch - 1)
+    inside = (k < F_N) & (py >= 0) & (pp >= 0) & (iy < img.n_yaw - 1) & (ip < img.n_pitch - 1)
     iy, ip = np.where(inside, iy, 0), np.where(inside, ip, 0)
     t = np.asarray(img.table, dtype=np.int64)
     t00, t10, t01, t11 = t[iy, ip], t[iy + 1, ip], t[iy, ip + 1], t[iy + 1, ip + 1]
@@ -243,9 +256,8 @@ def expect(
     gy, gp = t10 - t00 + t11 - t01, t01 - t00 + t11 - t10
     g2 = np.minimum(gy * gy + gp * gp, 65535)
     var = _var_at(vt, e16, img.e_shift) + ((g2 * img.blur_q16) >> 16)
-    far_var = int(_var_at(vt, np.array([img.far_q4]), img.e_shift)[0])
     e16 = np.where(inside, e16, img.far_q4)
-    var = np.clip(np.where(inside, var, far_var), 4, (1 << 20) - 1)
+    var = np.where(inside, np.clip(var, 4, VAR_MAX), expect_none(img, vt))
     return e16, var
 
 
@@ -261,7 +273,7 @@ def _bit_length(v: np.ndarray) -> np.ndarray:
 
 def likelihood(b16: int, e16: np.ndarray, var: np.ndarray) -> np.ndarray:
     """Likelihood (Q0.16 scale, >= 1) of a reading b16 (Q4 counts): a Student-t (`NU`) of that spread,
-    from the variance bin's reciprocal and normalization tables."""
+    from the variance bin's reciprocal and normalization tables (var 4..VAR_MAX)."""
     msb = _bit_length(var) - 1
     vi = (msb - 2) * 8 + (((var << 3) >> msb) & 7)
     d = np.abs(b16 - e16)
@@ -270,7 +282,7 @@ def likelihood(b16: int, e16: np.ndarray, var: np.ndarray) -> np.ndarray:
     k, fr = zc >> 4, zc & 15
     lt = TT[k] - (((TT[k] - TT[k + 1]) * fr) >> 4)
     lt = np.where(z >= 4096, 0, lt)
-    return np.maximum((lt * NORM[vi]) >> 15, 1)
+    return np.maximum((lt * NORM[vi]) >> 16, 1)
 
 
 # --- belief, update, policy ------------------------------------------------------------------------------
@@ -305,7 +317,7 @@ def update(img: ModelImage, vt: np.ndarray, bel: np.ndarray, yaw_cdeg: int, pitc
 
 def expect_none(img: ModelImage, vt: np.ndarray) -> int:
     """Variance (Q4 counts²) of the far-field reading: the "no beacon" hypothesis."""
-    return int(np.clip(_var_at(vt, np.array([img.far_q4]), img.e_shift)[0], 4, (1 << 20) - 1))
+    return int(np.clip(_var_at(vt, np.array([img.far_q4]), img.e_shift)[0], 4, VAR_MAX))
 
 
 def summary(bel: np.ndarray) -> tuple[int, int, int, int]:
@@ -384,6 +396,7 @@ def c_tables() -> str:
         + arr("int16_t", "OB_SIN", SIN_Q14)
         + arr("int16_t", "OB_CC", CC_Q14)
         + arr("int16_t", "OB_SS", SS_Q14)
+        + arr("uint16_t", "OB_CQ", CC_Q16)
         + arr("uint16_t", "OB_F", F_Q8)
         + arr("uint16_t", "OB_RZ", RZ)
         + arr("uint16_t", "OB_NORM", NORM)

@@ -1,43 +1,86 @@
 #include <avr/eeprom.h>
+#include <avr/io.h>
 #include <avr/pgmspace.h>
 
 #include "onboard.h"
 #include "onboard_tables.h"
 
+/* protocol/onboard.py in C, integer for integer. The per-cell work is kept to 16-bit operands and
+ * byte-aligned shifts: a product's high word ((a * b) >> 16) costs one multiply, a shift by 14 or 11 of a
+ * 32-bit value would be a loop. */
 #define RD(a) eeprom_read_byte((const uint8_t *)(a))
 #define RD16(a) ((uint16_t)RD(a) | ((uint16_t)RD((a) + 1) << 8))
 #define NCELLS (BAYES_N * BAYES_N)
-#define VAR_MAX ((1UL << 20) - 1)
+#define VAR_MAX 65535U
+#define KNOT_MAX 32767U
+#define INLINE static inline __attribute__((always_inline))
 
 static uint16_t bel_none;
+/* the last flat node square's value and its (E, var): they depend on the model only */
+static uint8_t flat_ok, flat_t;
+static uint16_t flat_e, flat_v;
 
 int16_t ob_cand_yaw(uint8_t c) { return (int16_t)pgm_read_word(&OB_CAND_YAW[c]); }
 int16_t ob_cand_pitch(uint8_t c) { return (int16_t)pgm_read_word(&OB_CAND_PITCH[c]); }
 
-static uint32_t var_at(const ob_model_t *m, uint16_t e16)
+/* (a * b) >> 16 */
+INLINE int16_t mulsu_hi(int16_t a, uint16_t b) { return (int16_t)(((int32_t)a * b) >> 16); }
+INLINE uint16_t mulu_hi(uint16_t a, uint16_t b) { return (uint16_t)(((uint32_t)a * b) >> 16); }
+/* (a * b) >> 14 of two Q14 values (|a * b| <= 2^29, so the product's << 2 stays in 32 bits) */
+INLINE int16_t mul14(int16_t a, int16_t b)
+{
+    union { uint32_t u; uint16_t w[2]; } p;
+    p.u = (uint32_t)((int32_t)a * b) << 2;
+    return (int16_t)p.w[1];
+}
+
+/* EEPROM byte without the library's busy wait (LOCATE writes nothing; ob_update/ob_choose wait once) */
+INLINE uint8_t ee_rd(uint16_t a)
+{
+    EEAR = a;
+    EECR |= _BV(EERE);
+    return EEDR;
+}
+
+static void ee_idle(void)
+{
+    while (EECR & _BV(EEWE)) {}
+}
+
+static uint16_t var_at(const ob_model_t *m, uint16_t e16)
 {
     uint16_t k = e16 >> m->e_shift;
     if (k >= 16) return m->vt[16];
-    int32_t d = (int32_t)m->vt[k + 1] - (int32_t)m->vt[k];
-    return (uint32_t)((int32_t)m->vt[k] + ((d * (int32_t)(e16 & ((1U << m->e_shift) - 1))) >> m->e_shift));
+    uint8_t fr8 = (uint8_t)(((e16 & ((1U << m->e_shift) - 1)) << m->fr_l) >> m->fr_r);
+    return (uint16_t)(m->vt[k] + (int16_t)(((int32_t)m->dv[k] * fr8) >> 8));
 }
 
-static uint32_t clampv(uint32_t v) { return v < 4 ? 4 : v > VAR_MAX ? VAR_MAX : v; }
+static uint16_t clampv(uint16_t v) { return v < 4 ? 4 : v; }
 
 void ob_load(ob_model_t *m, uint16_t a, uint8_t n)
 {
-    m->ny = RD(a + 3);
+    uint8_t ny = RD(a + 3);
     m->np = RD(a + 4);
-    m->org_y = (int16_t)RD16(a + 5);
-    m->org_p = (int16_t)RD16(a + 7);
+    m->ny1 = (uint8_t)(ny - 1);
+    m->np1 = (uint8_t)(m->np - 1);
     m->inv = (uint16_t)((1UL << 24) / RD16(a + 9));
-    m->scale = RD16(a + 11);
+    m->oyi = (int16_t)(((int32_t)(int16_t)RD16(a + 5) * m->inv) >> 16);
+    m->opi = (int16_t)(((int32_t)(int16_t)RD16(a + 7) * m->inv) >> 16);
+    m->scale16 = (uint16_t)(RD16(a + 11) << 4);
     m->far = RD16(a + 13);
-    m->e_shift = RD(a + 15);
+    uint8_t es = RD(a + 15);
+    m->e_shift = es;
+    m->fr_l = es <= 8 ? (uint8_t)(8 - es) : 0;
+    m->fr_r = es > 8 ? (uint8_t)(es - 8) : 0;
     m->blur = RD16(a + 16);
-    for (uint8_t k = 0; k < 17; k++) m->vt[k] = (uint32_t)RD16(a + 18 + 2 * k) / n + RD16(a + 52 + 2 * k);
+    for (uint8_t k = 0; k < 17; k++) {
+        uint32_t v = (uint32_t)RD16(a + 18 + 2 * k) / n + RD16(a + 52 + 2 * k);
+        m->vt[k] = v > KNOT_MAX ? KNOT_MAX : (uint16_t)v;
+    }
+    for (uint8_t k = 0; k < 16; k++) m->dv[k] = (int16_t)(m->vt[k + 1] - m->vt[k]);
     m->base = a + 86;
     m->far_var = clampv(var_at(m, m->far));
+    flat_ok = 0;
 }
 
 void ob_reset(void)
@@ -58,59 +101,80 @@ static int16_t isin(int16_t cdeg)
 
 static int16_t icos(int16_t cdeg) { return isin((int16_t)(9000 - (cdeg < 0 ? -cdeg : cdeg))); }
 
-#define MUL14(a, b) ((int16_t)(((int32_t)(a) * (b)) >> 14))
-
 void ob_pose(ob_pose_t *p, int16_t yaw, int16_t pitch)
 {
     int16_t ct = icos(pitch), st = isin(pitch), cy = icos(yaw), sy = isin(yaw);
     for (uint8_t i = 0; i < BAYES_N; i++) {
         int16_t cc = (int16_t)pgm_read_word(&OB_CC[i]), ss = (int16_t)pgm_read_word(&OB_SS[i]);
-        int16_t cd = (int16_t)(((int32_t)cc * cy + (int32_t)ss * sy) >> 14);
-        p->sd[i] = (int16_t)(((int32_t)ss * cy - (int32_t)cc * sy) >> 14);
-        p->A[i] = MUL14(ct, cd);
-        p->B[i] = MUL14(st, cd);
-        p->C[i] = MUL14(st, ss);
-        p->D[i] = MUL14(ct, ss);
+        union { uint32_t u; uint16_t w[2]; } x;
+        x.u = (uint32_t)((int32_t)cc * cy + (int32_t)ss * sy) << 2;
+        int16_t cd = (int16_t)x.w[1];
+        x.u = (uint32_t)((int32_t)ss * cy - (int32_t)cc * sy) << 2;
+        p->sd[i] = (int16_t)x.w[1];
+        p->A[i] = mul14(ct, cd);
+        p->B[i] = mul14(st, cd);
+        p->C[i] = mul14(st, ss);
+        p->D[i] = mul14(ct, ss);
     }
 }
 
-/* Expected reading (Q4 counts) and its variance (Q4 counts^2) of cell (i, j) from the pose in p. */
-static uint16_t expect(const ob_model_t *m, const ob_pose_t *p, uint8_t i, uint8_t j, uint32_t *var)
+/* Expected reading (Q4 counts) and its variance (Q4 counts^2) of the cell in yaw row (A, B, sd) and pitch
+ * column (C, D, cb) of the pose. */
+INLINE uint16_t expect(const ob_model_t *m, int16_t A, int16_t B, int16_t sd, int16_t C, int16_t D, uint16_t cb,
+                       uint16_t *var)
 {
-    int16_t cb = (int16_t)pgm_read_word(&OB_CC[j]);
-    int16_t fw = (int16_t)(MUL14(cb, p->A[i]) + p->C[j]);
-    int16_t upv = (int16_t)(p->D[j] - MUL14(cb, p->B[i]));
-    int16_t right = MUL14(cb, p->sd[i]);
-    int16_t g = (int16_t)(16384 - fw);
+    int16_t g = (int16_t)(16384 - (int16_t)(mulsu_hi(A, cb) + C));
     if (g < 0) g = 0;
-    uint8_t k = (uint8_t)((uint16_t)g >> 7);
+    uint8_t k = (uint8_t)((uint16_t)g >> 8);
     if (k >= OB_F_N) goto outside;
     {
         uint16_t f0 = pgm_read_word(&OB_F[k]), f1 = pgm_read_word(&OB_F[k + 1]);
-        uint16_t f = (uint16_t)(f0 + (uint16_t)(((uint16_t)(f1 - f0) * (uint8_t)(g & 127)) >> 7));
-        int32_t dy = (((int32_t)right * (int32_t)f) >> 14) - m->org_y;
-        int32_t dp = (((int32_t)upv * (int32_t)f) >> 14) - m->org_p;
-        if (dy < 0 || dp < 0 || dy > 65535 || dp > 65535) goto outside;
-        uint32_t py = ((uint32_t)(uint16_t)dy * m->inv) >> 16, pp = ((uint32_t)(uint16_t)dp * m->inv) >> 16;
-        uint16_t iy = (uint16_t)(py >> 8), ip = (uint16_t)(pp >> 8);
-        if (iy >= (uint16_t)(m->ny - 1) || ip >= (uint16_t)(m->np - 1)) goto outside;
-        int16_t fy = (int16_t)(py & 255), fp = (int16_t)(pp & 255);
-        uint16_t a0 = m->base + iy * m->np + ip;
-        int16_t t00 = RD(a0), t01 = RD(a0 + 1), t10 = RD(a0 + m->np), t11 = RD(a0 + m->np + 1);
-        uint16_t e;
-        uint16_t g2 = 0;
+        uint16_t f = (uint16_t)(f0 + (uint16_t)(((uint16_t)(f1 - f0) * (uint8_t)g) >> 8));
+        union { uint32_t u; uint16_t w[2]; } x;
+        x.u = ((uint32_t)f * m->inv) << 2; /* (f * inv) >> 14 */
+        uint16_t fs = x.w[1];
+        int16_t py = (int16_t)(mulsu_hi(mulsu_hi(sd, cb), fs) - m->oyi);
+        int16_t pp = (int16_t)(mulsu_hi((int16_t)(D - mulsu_hi(B, cb)), fs) - m->opi);
+        if (py < 0 || pp < 0) goto outside;
+        uint8_t iy = (uint8_t)((uint16_t)py >> 8), ip = (uint8_t)((uint16_t)pp >> 8);
+        if (iy >= m->ny1 || ip >= m->np1) goto outside;
+        uint8_t fy = (uint8_t)py, fp = (uint8_t)pp;
+        uint16_t a0 = (uint16_t)(m->base + (uint16_t)(iy * m->np) + ip);
+        uint8_t t00 = ee_rd(a0), t01 = ee_rd(a0 + 1);
+        a0 += m->np;
+        uint8_t t10 = ee_rd(a0), t11 = ee_rd(a0 + 1);
+        uint16_t e16, v;
         if (t00 == t01 && t00 == t10 && t00 == t11) {
-            e = (uint16_t)(t00 << 8); /* a flat square: no interpolation, no gradient */
+            /* a flat square: E is the node's, no gradient */
+            if (flat_ok && flat_t == t00) {
+                *var = flat_v;
+                return flat_e;
+            }
+            e16 = mulu_hi((uint16_t)(t00 << 8), m->scale16);
+            v = clampv(var_at(m, e16));
+            flat_ok = 1;
+            flat_t = t00;
+            flat_e = e16;
+            flat_v = v;
         } else {
-            int32_t a = (int32_t)t00 * 256 + (int32_t)((int16_t)(t10 - t00) * fy);
-            int32_t b = (int32_t)t01 * 256 + (int32_t)((int16_t)(t11 - t01) * fy);
-            e = (uint16_t)(a + (((b - a) * fp) >> 8));
+            uint16_t a = (uint16_t)((uint16_t)(t00 << 8) + (uint16_t)((uint16_t)(int16_t)(t10 - t00) * fy));
+            uint16_t b = (uint16_t)((uint16_t)(t01 << 8) + (uint16_t)((uint16_t)(int16_t)(t11 - t01) * fy));
+            uint16_t e = (uint16_t)((int32_t)a + (((int32_t)b - (int32_t)a) * fp >> 8));
+            e16 = mulu_hi(e, m->scale16);
             int16_t gy = (int16_t)(t10 - t00 + t11 - t01), gp = (int16_t)(t01 - t00 + t11 - t10);
-            uint32_t gg = (uint32_t)((int32_t)gy * gy) + (uint32_t)((int32_t)gp * gp);
-            g2 = gg > 65535UL ? 65535U : (uint16_t)gg;
+            uint16_t ay = (uint16_t)(gy < 0 ? -gy : gy), ap = (uint16_t)(gp < 0 ? -gp : gp);
+            uint16_t g2 = 65535U;
+            if (ay < 256 && ap < 256) {
+                uint16_t s1 = (uint16_t)((uint8_t)ay * (uint8_t)ay), s2 = (uint16_t)((uint8_t)ap * (uint8_t)ap);
+                g2 = (uint16_t)(s1 + s2);
+                if (g2 < s1) g2 = 65535U;
+            }
+            uint16_t v0 = var_at(m, e16);
+            v = (uint16_t)(v0 + mulu_hi(g2, m->blur));
+            if (v < v0) v = VAR_MAX;
+            v = clampv(v);
         }
-        uint16_t e16 = (uint16_t)(((uint32_t)e * m->scale) >> 12);
-        *var = clampv(var_at(m, e16) + (((uint32_t)g2 * m->blur) >> 16));
+        *var = v;
         return e16;
     }
 outside:
@@ -118,43 +182,62 @@ outside:
     return m->far;
 }
 
-static uint16_t likelihood(uint16_t b16, uint16_t e16, uint32_t var)
+static uint16_t likelihood(uint16_t b16, uint16_t e16, uint16_t var)
 {
-    /* variance bin: 8 per octave, vi = (msb - 2) * 8 + the 3 bits after the leading one */
-    uint8_t vi;
-    if (var < 8) {
-        vi = (uint8_t)((var * 2) & 7);
-    } else {
-        uint8_t s = 0;
-        uint32_t x = var;
-        if (x >= 4096) { x >>= 8; s = 8; }
-        uint16_t x16 = (uint16_t)x;
-        while (x16 >= 16) { x16 >>= 1; s++; }
-        vi = (uint8_t)((s + 1) * 8 + (x16 & 7));
+    /* variance bin: 8 per octave, vi = (msb - 2) * 8 + the 3 bits after the leading one (var >= 4) */
+    uint8_t msb = 15;
+    uint16_t x = var;
+    if (x < 256) {
+        x <<= 8;
+        msb = 7;
     }
+    while (!(x & 0x8000U)) {
+        x <<= 1;
+        msb--;
+    }
+    uint8_t vi = (uint8_t)((uint8_t)(msb - 2) * 8 + ((uint8_t)(x >> 12) & 7));
     uint16_t d = b16 > e16 ? b16 - e16 : e16 - b16;
-    uint32_t z = ((uint32_t)d * pgm_read_word(&OB_RZ[vi])) >> 11;
-    if (z >= 4096) return 1;
-    uint16_t zz = (uint16_t)z;
+    uint32_t z32 = (uint32_t)d * pgm_read_word(&OB_RZ[vi]); /* z = z32 >> 11: Q8 of |B - E| / sqrt(2 var) */
+    if (z32 >= (4096UL << 11)) return 1;
+    uint16_t zz = (uint16_t)(z32 >> 8) >> 3;
     uint8_t k = (uint8_t)(zz >> 4);
     uint16_t t0 = pgm_read_word(&OB_TT[k]), t1 = pgm_read_word(&OB_TT[k + 1]);
     uint16_t lt = (uint16_t)(t0 - (uint16_t)(((uint16_t)(t0 - t1) * (uint8_t)(zz & 15)) >> 4));
-    uint16_t l = (uint16_t)(((uint32_t)lt * pgm_read_word(&OB_NORM[vi])) >> 15);
+    uint16_t l = mulu_hi(lt, pgm_read_word(&OB_NORM[vi]));
     return l ? l : 1;
+}
+
+/* q * 2^-t (t > 0) or q * 2^u, for q <= the peak product: the peak lands in [2^15, 2^16) */
+INLINE uint16_t rescale(uint32_t q, uint8_t t, uint8_t u)
+{
+    if (t >= 16) return (uint16_t)(q >> 16) >> (uint8_t)(t - 16);
+    if (t >= 8) {
+        __uint24 x = (__uint24)(q >> 8);
+        return (uint16_t)(x >> (uint8_t)(t - 8));
+    }
+    if (t) return (uint16_t)(q >> t);
+    return (uint16_t)((uint16_t)q << u);
 }
 
 void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
 {
+    ee_idle();
     uint16_t lfar = likelihood(b16, m->far, m->far_var);
     uint32_t pmax = (uint32_t)bel_none * lfar;
-    uint16_t c = 0;
+    uint16_t me = m->far, mv = m->far_var, ml = lfar; /* the last (E, var) and its likelihood */
+    uint16_t *bp = bel, *lp = lik;
     for (uint8_t i = 0; i < BAYES_N; i++) {
-        for (uint8_t j = 0; j < BAYES_N; j++, c++) {
-            uint32_t v;
-            uint16_t e = expect(m, p, i, j, &v);
-            uint16_t l = (e == m->far && v == m->far_var) ? lfar : likelihood(b16, e, v);
-            lik[c] = l;
-            uint32_t q = (uint32_t)bel[c] * l;
+        int16_t A = p->A[i], B = p->B[i], sd = p->sd[i];
+        for (uint8_t j = 0; j < BAYES_N; j++) {
+            uint16_t v;
+            uint16_t e = expect(m, A, B, sd, p->C[j], p->D[j], pgm_read_word(&OB_CQ[j]), &v);
+            if (e != me || v != mv) {
+                me = e;
+                mv = v;
+                ml = likelihood(b16, e, v);
+            }
+            *lp++ = ml;
+            uint32_t q = (uint32_t)*bp++ * ml;
             if (q > pmax) pmax = q;
         }
     }
@@ -162,13 +245,14 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
     uint32_t qm = pmax;
     while (qm >= 65536UL) { qm >>= 1; t++; }
     while (qm < 32768UL) { qm <<= 1; u++; }
-    for (c = 0; c <= NCELLS; c++) {
-        uint32_t q = c < NCELLS ? (uint32_t)bel[c] * lik[c] : (uint32_t)bel_none * lfar;
-        q = t ? q >> t : q << u;
-        uint16_t v = q ? (uint16_t)q : 1;
-        if (c < NCELLS) bel[c] = v;
-        else bel_none = v;
+    bp = bel;
+    lp = lik;
+    for (uint16_t c = 0; c < NCELLS; c++) {
+        uint16_t v = rescale((uint32_t)*bp * *lp++, t, u);
+        *bp++ = v ? v : 1;
     }
+    uint16_t v = rescale((uint32_t)bel_none * lfar, t, u);
+    bel_none = v ? v : 1;
 }
 
 void ob_summary(ob_summary_t *s)
@@ -190,7 +274,7 @@ void ob_summary(ob_summary_t *s)
 uint8_t ob_choose(const ob_model_t *m, ob_pose_t *ps, float *score, uint8_t (*poll)(void))
 {
     /* the cells: live (within 2^-10 of the largest), every m-th in row-major order; lik[] is free now:
-     * lik[0..K) their indices, lik[K..2K) their weights */
+     * lik[0..K) their (i << 8 | j), lik[K..2K) their weights */
     uint16_t mx = 0, live = 0;
     for (uint16_t c = 0; c < NCELLS; c++) if (bel[c] > mx) mx = bel[c];
     uint16_t thr = mx >> 10;
@@ -198,19 +282,26 @@ uint8_t ob_choose(const ob_model_t *m, ob_pose_t *ps, float *score, uint8_t (*po
     for (uint16_t c = 0; c < NCELLS; c++) live += bel[c] >= thr;
     uint16_t step = (uint16_t)((live + OB_K_CELLS - 1) / OB_K_CELLS);
     uint32_t total = bel_none;
-    uint16_t r = 0, np = 0;
-    for (uint16_t c = 0; c < NCELLS; c++) {
-        if (bel[c] < thr) continue;
-        if (r++ % step == 0) {
-            lik[np++] = c;
-            total += (uint32_t)bel[c] * step;
+    uint16_t np = 0, left = 0;
+    uint16_t *bp = bel;
+    for (uint8_t i = 0; i < BAYES_N; i++) {
+        for (uint8_t j = 0; j < BAYES_N; j++) {
+            uint16_t b = *bp++;
+            if (b < thr) continue;
+            if (left == 0) { /* every step-th live cell, the first one included */
+                lik[OB_K_CELLS + np] = b;
+                lik[np++] = (uint16_t)((uint16_t)i << 8 | j);
+                total += (uint32_t)b * step;
+                left = step;
+            }
+            left--;
         }
     }
     uint8_t sh = 0;
     while ((total >> sh) > 65535UL) sh++;
     uint16_t nk = 0;
     for (uint16_t k = 0; k < np; k++) {
-        uint16_t w = (uint16_t)(((uint32_t)bel[lik[k]] * step) >> sh);
+        uint16_t w = (uint16_t)(((uint32_t)lik[OB_K_CELLS + k] * step) >> sh);
         if (w) {
             lik[nk] = lik[k];
             lik[OB_K_CELLS + nk] = w;
@@ -220,22 +311,29 @@ uint8_t ob_choose(const ob_model_t *m, ob_pose_t *ps, float *score, uint8_t (*po
     uint16_t wn = (uint16_t)(bel_none >> sh);
     uint8_t best = 0;
     float bs = -1.0f;
+    ee_idle();
     for (uint8_t cand = 0; cand < OB_N_CAND; cand++) {
         if (poll && poll()) return 0xFF;
         ob_pose(ps, ob_cand_yaw(cand), ob_cand_pitch(cand));
-        uint32_t s0 = wn, s1 = (uint32_t)wn * m->far;
-        uint64_t s2 = (uint64_t)s1 * m->far, sv = (uint64_t)wn * m->far_var;
+        uint32_t s0 = wn, s1 = (uint32_t)wn * m->far, sv = (uint32_t)wn * m->far_var;
+        uint32_t hi = 0, lo = 0; /* sum of w * e^2 besides "none"'s = hi * 2^16 + lo */
         for (uint16_t k = 0; k < nk; k++) {
             uint16_t c = lik[k], w = lik[OB_K_CELLS + k];
-            uint32_t v;
-            uint16_t e = expect(m, ps, (uint8_t)(c / BAYES_N), (uint8_t)(c % BAYES_N), &v);
-            uint32_t we = (uint32_t)w * e;
+            uint8_t i = (uint8_t)(c >> 8), j = (uint8_t)c;
+            uint16_t v;
+            uint16_t e = expect(m, ps->A[i], ps->B[i], ps->sd[i], ps->C[j], ps->D[j], pgm_read_word(&OB_CQ[j]), &v);
+            union { uint32_t u; uint16_t w[2]; } we;
+            we.u = (uint32_t)w * e;
             s0 += w;
-            s1 += we;
-            s2 += (uint64_t)we * e;
-            sv += (uint64_t)w * v;
+            s1 += we.u;
+            uint32_t l = (uint32_t)we.w[0] * e;
+            lo += l;
+            if (lo < l) hi += 65536UL;
+            hi += (uint32_t)we.w[1] * e;
+            sv += (uint32_t)w * v;
         }
-        uint64_t vv = (uint64_t)s0 * s2 - (uint64_t)s1 * s1;
+        uint64_t sq = ((uint64_t)hi << 16) + lo + (uint64_t)((uint32_t)wn * m->far) * m->far;
+        uint64_t vv = (uint64_t)s0 * sq - (uint64_t)s1 * s1;
         uint64_t dd = (uint64_t)s0 * sv;
         float sc = (float)vv / (float)dd;
         if (sc > bs) {

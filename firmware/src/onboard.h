@@ -6,14 +6,18 @@
 
 #include "bayes.h"
 
+/* The image's header, turned at LOCATE's start into what the per-cell loop needs (ob_load). */
 typedef struct {
     uint16_t base;               /* EEPROM address of the table */
-    uint8_t ny, np, e_shift;
-    int16_t org_y, org_p;        /* Q8 degrees */
-    uint16_t scale, far, blur;
+    uint8_t np, ny1, np1;        /* n_pitch, n_yaw - 1, n_pitch - 1 */
+    uint8_t e_shift, fr_l, fr_r; /* knot spacing 2^e_shift; its 8-bit fraction: << fr_l or >> fr_r */
+    int16_t oyi, opi;            /* the table's origin in Q8 table steps (floor(org_q8 * inv / 2^16)) */
+    uint16_t scale16;            /* scale_q8 << 4: e16 = e * scale16 >> 16 */
+    uint16_t far, blur;
     uint16_t inv;                /* 2^24 / step_q8 (<= 43690) */
-    uint32_t vt[17];             /* variance knots of an n-sample mean, Q4 counts^2 */
-    uint32_t far_var;
+    uint16_t far_var;            /* Q4 counts^2 */
+    uint16_t vt[17];             /* variance knots of an n-sample mean, Q4 counts^2, <= 32767 */
+    int16_t dv[16];              /* vt[k + 1] - vt[k] */
 } ob_model_t;
 
 typedef struct {
