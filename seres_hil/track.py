@@ -80,10 +80,16 @@ def track_on_module(
     """Track the beacon on a module. Returns the summary record with ``records`` (every reading).
 
     ``truth``: the in-process mock's ``truth`` method, for the simulation-only score (None on a real port).
+    ``model``: a `SensorModel`, or a `SensorModelSet`, whose reference model (the calibration distance nearest
+    30 cm) is then used: the tracker follows the direction only.
     """
+    from calibration.model_set import is_model_set
+
     from .localize.track import Tracker, run_track
     from .locate import adaptive_policy
 
+    if is_model_set(model):  # the filter and the policy are direction-only (a set's policy is over range too)
+        model = model.reference
     ident = module.identity
     pol = adaptive_policy(
         model, samples, ident.yaw_limits if ident else (-50.0, 50.0), ident.pitch_limits if ident else (-50.0, 50.0)

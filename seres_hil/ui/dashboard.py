@@ -15,6 +15,7 @@ import html
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -120,6 +121,7 @@ class Dashboard:
         self._prompt_modal: Any = None
         self.extra_status = ""  # e.g. the mock panel's note
         self.truth_marker: tuple[float, float] | None = None  # the mock panel's truth (labelled as such)
+        self.redraw_hooks: list[Callable[[], None]] = []  # panels' layers, redrawn on a projection switch
         self._setup_gui(port_hint, model_path, title)
         self._setup_scene()
         session.on(self._on_event)
@@ -250,6 +252,8 @@ class Dashboard:
         self._draw_truth()
         if getattr(self, "locate", None) is not None:
             self.locate.redraw()
+        for redraw in self.redraw_hooks:  # the Track tab, the mock panel's true path
+            redraw()
 
     def _draw_pose_unlocked(self) -> None:
         sc, v = self.server.scene, self.view
@@ -549,6 +553,10 @@ class Dashboard:
             self._gui_trial()
         with tabs.add_tab("Locate", viser.Icon.CURRENT_LOCATION):
             self.locate = LocatePanel(self)
+        from .track_panel import TrackPanel
+
+        with tabs.add_tab("Track", viser.Icon.RADAR):
+            self.track = TrackPanel(self)
         with tabs.add_tab("View", viser.Icon.EYE):
             self._gui_view()
         from .procedure_panel import ProcedurePanel, RunsPanel  # the procedure and the run catalog

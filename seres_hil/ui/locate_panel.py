@@ -25,13 +25,23 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import geometry as geo
+from .range_view import RangeView, model_range_info
 
 if TYPE_CHECKING:
     import viser
 
     from .session import Session
 
-__all__ = ["ADAPTIVE_MAP", "LiveLocate", "Locator", "LocatePanel", "explain_step", "paper_map", "light_threshold"]
+__all__ = [
+    "ADAPTIVE_MAP",
+    "LiveLocate",
+    "Locator",
+    "LocatePanel",
+    "explain_step",
+    "paper_map",
+    "light_threshold",
+    "outline_segments",
+]
 
 ADAPTIVE_MAP = "adaptive (Locate)"  # the heat-map choice that shows the Locate belief
 PRIOR_NOTE = "nothing measured yet"
@@ -58,6 +68,8 @@ class LiveLocate:
     grid: Any = None  # the fine belief grid
     result: dict | None = None  # locate's result dict (+ error_deg, error_cells, verdict with a truth)
     note: str = ""  # a caveat about the model, shown with the result
+    ranged: bool | None = None  # the model is a set: the policy estimates range too (range_view.py)
+    model_distance_cm: float | None = None  # a single model's calibration distance, if recorded
     started: float = field(default_factory=time.time)
 
     @property
@@ -191,6 +203,7 @@ class Locator:
         if mod is None or model is None:
             raise ValueError("not connected or no model")
         self.live = live
+        live.ranged, live.model_distance_cm = model_range_info(model)
         if getattr(model, "raster", None) is None:
             live.note = NO_RASTER_NOTE
         s.operator_prompt(
@@ -261,6 +274,7 @@ class Locator:
             "error_deg",
             "error_cells",
             "verdict",
+            *(("range_cm", "range_interval_cm") if live.ranged else ()),
         )
         rec = {
             "record": "trial",
@@ -434,6 +448,7 @@ class LocatePanel:
         self.show_region = gui.add_checkbox("90 % credible region outline", True)
         self.show_poses = gui.add_checkbox("Locate poses and estimate", True)
         self.result_html = gui.add_html(result_text(None))
+        self.range_view = RangeView(self.server)  # the range readout and posterior (a model set)
         self.gain_img = gui.add_image(
             np.full((21 * GAIN_PX, 21 * GAIN_PX, 3), 40, np.uint8),
             label="expected gain per candidate pose (white: chosen)",
@@ -472,6 +487,7 @@ class LocatePanel:
     def _on_step(self, live: LiveLocate, rec: dict) -> None:
         self.result_html.content = result_text(live)
         self.steps_html.content = steps_html(live)
+        self.range_view.update(rec["posterior"], live.ranged, live.model_distance_cm)
         if live.gains is not None:
             self.gain_img.image = gain_image(live.candidates, live.gains, tuple(rec["cmd"]))
         self.redraw()
@@ -480,6 +496,7 @@ class LocatePanel:
 
     def _on_done(self, live: LiveLocate) -> None:
         self.result_html.content = result_text(live)
+        self.range_view.update(live.result, live.ranged, live.model_distance_cm)
         self.redraw()
 
     def show_belief(self) -> None:
@@ -518,7 +535,7 @@ class LocatePanel:
                     visible=self.show_gain.value,
                 )
             poly = np.asarray(live.steps[-1]["posterior"]["credible90"]["polygon"], float)
-            segs = _outline(poly, v, 0.035)
+            segs = outline_segments(poly, v, 0.035)
             if len(segs):
                 sc.add_line_segments(
                     "/locate/region",
@@ -566,7 +583,7 @@ class LocatePanel:
                 sc.remove_by_name("/locate/estimate_label")
 
 
-def _outline(poly: np.ndarray, view: Any, lift: float, step_deg: float = 1.0) -> np.ndarray:
+def outline_segments(poly: np.ndarray, view: Any, lift: float, step_deg: float = 1.0) -> np.ndarray:
     """Closed outline of a [yaw, pitch] polygon (degrees) as (N, 2, 3) segments, edges cut into ≤ 1° pieces."""
     if len(poly) < 2:
         return np.zeros((0, 2, 3))

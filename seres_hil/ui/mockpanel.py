@@ -4,18 +4,30 @@ It exists only when this process created the mock itself (``seres-hil demo``, or
 ``mock://`` URL, which it turns into an in-process module registered as ``mock://?instance=NAME``). The host
 side — ``Session`` and the link — still only talks to the module over the protocol; this panel moves the
 beacon (``MockModule.set_source``) and draws ``MockModule.truth()`` labelled as *the mock's truth*.
+
+While the Track tab runs (session events ``track``), the panel reads the truth after each reading and draws the
+beacon's true path (a moving beacon: ``mock://?path=...``) beside the estimated track, labelled "the mock's
+truth (simulation only)".
 """
 
 from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from typing import Any
 from urllib.parse import parse_qs, urlparse
 
+import numpy as np
 import viser
 
+from . import geometry as geo
+
 NOISE_CHOICES = {"preset": 1.0, "none": 0.0, "half": 0.5, "double": 2.0}
+TRUE_PATH_LABEL = "the mock's truth (simulation only)"
+TRUE_PATH_COLOR = (255, 215, 0)  # the truth marker's gold
+MAX_TRUE_PATH = 5000  # points kept of the true path
+DRAW_PERIOD_S = 0.1
 
 
 def _registry():
@@ -82,6 +94,8 @@ class MockPanel:
         self.seed = seed
         self.time_scale = time_scale
         self._lock = threading.Lock()
+        self.true_path: list[tuple[float, float]] = []  # the beacon's truth at each Track reading, degrees
+        self._last_draw = 0.0
         gui = server.gui
         tabs = tab_group if tab_group is not None else dashboard.tabs
         t = device.truth()
@@ -114,6 +128,7 @@ class MockPanel:
         @self.show.on_update
         def _(_e: viser.GuiEvent) -> None:
             self.update_truth()
+            self.draw_true_path()
 
         def move(_e: viser.GuiEvent) -> None:
             self.trial_source = (float(self.yaw.value), float(self.pitch.value))
@@ -136,7 +151,40 @@ class MockPanel:
 
         self.trial_source = self.truth_deg()  # where the sliders put the beacon for trials
         dashboard.session.auto_operator = self.operate
+        dashboard.session.on(self._on_session)
+        dashboard.redraw_hooks.append(self.draw_true_path)
         self.update_truth()
+
+    def _on_session(self, event: str, data: dict) -> None:
+        """Track events: read the truth at each reading (this panel only) and draw the true path."""
+        if event != "track":
+            return
+        phase = data.get("phase")
+        if phase == "start":
+            self.true_path = []
+        elif phase == "reading":
+            self.true_path.append(self.truth_deg())
+            del self.true_path[:-MAX_TRUE_PATH]
+        now = time.monotonic()
+        if phase != "reading" or now - self._last_draw >= DRAW_PERIOD_S:
+            self._last_draw = now
+            self.update_truth()
+            self.draw_true_path()
+
+    def draw_true_path(self) -> None:
+        """The true path of the last Track run, with its label, in the dashboard's projection."""
+        sc = self.server.scene
+        with self.dash._lock:
+            pts = np.asarray(self.true_path, float).reshape(-1, 2)
+            if len(pts) < 2 or not self.show.value:
+                sc.remove_by_name("/mock/true_path")
+                sc.remove_by_name("/mock/true_path_label")
+                return
+            xyz = geo.project(pts[:, 0], pts[:, 1], self.dash.view, 0.042)
+            sc.add_line_segments(
+                "/mock/true_path", geo.polyline_segments(xyz), TRUE_PATH_COLOR, thickness=2.0, thickness_units="screen"
+            )
+            sc.add_label("/mock/true_path_label", TRUE_PATH_LABEL, position=tuple(xyz[-1]), anchor="bottom-left")
 
     def operate(self, action: dict) -> None:
         """Do what a prompt asks the operator (the mock's stand-in for a person): place the beacon."""
@@ -156,7 +204,14 @@ class MockPanel:
         self.dash.truth_marker = (y, p) if self.show.value else None
         self.dash._draw_truth()
         cell = self.dash.grid.deg_to_cell(y, p)
-        self.truth_md.content = f"Mock's truth: beacon at ({y:+.1f}°, {p:+.1f}°) = cell {tuple(int(c) for c in cell)}"
+        self.truth_md.content = (
+            f"Mock's truth: beacon at ({y:+.1f}°, {p:+.1f}°) = cell {tuple(int(c) for c in cell)}"
+            + (
+                f"; true path of the last Track run: {len(self.true_path)} points (simulation only)"
+                if self.true_path
+                else ""
+            )
+        )
         self.dash.extra_status = f"Mock's truth (simulation only): ({y:+.1f}°, {p:+.1f}°)"
         self.dash._mark("status")
 
