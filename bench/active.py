@@ -122,7 +122,7 @@ def main() -> int:
     slop, quant = servo_error_deg("bench")
     out: dict[str, object] = {"trials": T}
     t0 = time.perf_counter()
-    policy = ActivePolicy(model, 8)
+    policy = ActivePolicy(model, 8, servo_model=False)  # the simulated servo has no move history
     _ = policy.first_choice
     out["policy_setup_s"] = round(time.perf_counter() - t0, 3)
 

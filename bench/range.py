@@ -15,8 +15,10 @@ Keys and targets:
     range_median_rel_err    median |range - truth| / truth                                      <= 0.10
     range_p90_rel_err       p90 of the same                                                      <= 0.25
     single_model_p90_cells  the same beacons with the 30 cm model only (no target)             reported
-    slop_gain_median_deg    median error of the fine estimate with pose_sigma_deg = 0 minus with
-                            the calibrated one (same beacons, same readings' seeds)              >= 0
+    slop_gain_median_deg    median error of the fine estimate without the servo term (the reported
+                            pose taken as exact: no play, no blur) minus with it (the calibrated
+                            play applied to the commanded poses, `seres_hil.localize.servo_play`,
+                            and the slop's blur); same beacons, same readings' seeds              >= 0
     locate_step_ms          one policy choice with the range axis: 441 candidates x 13 table
                             ranges x 5625 cells, at most 400 (range, cell) states after pruning
                             1e-3 of the mass; median over the beliefs of real trials after 1-6
@@ -124,7 +126,7 @@ def main() -> int:
     rng = np.random.default_rng(a.seed)  # the beacons evaluate_range drew
     src = rng.uniform(-50, 50, size=(trials, 2))
     dist = rng.uniform(20, 60, size=trials)
-    noslop, _ = _adaptive(RangedPolicy(mset, 8, pose_sigma_deg=0.0), from_preset("bench"), src, dist, 8, a.seed + 1,
+    noslop, _ = _adaptive(RangedPolicy(mset, 8, pose_sigma_deg=0.0, servo_model=False), from_preset("bench"), src, dist, 8, a.seed + 1,
                           (0.6, 0.1, 0.1), 12, 4.2)
     say("timing one policy step")
     ch, up, setup = step_ms(mset, a.seed)

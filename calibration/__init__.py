@@ -20,7 +20,7 @@ from .fit import (
     fit_curve,
     oblique_mask,
 )
-from .model import KIND, SCHEMA_VERSION, CalibrationFileError, SensorModel, load_model
+from .model import KIND, SCHEMA_VERSION, CalibrationFileError, SensorModel, ServoPlay, load_model, servo_play_of
 from .noise import NoiseModel, fit_noise
 from .points import PointSet
 from .raster import ResponseMap
@@ -39,6 +39,7 @@ __all__ = [
     "PointSet",
     "ResponseMap",
     "SensorModel",
+    "ServoPlay",
     "calibrate",
     "evaluate",
     "fit_axis",
@@ -46,6 +47,7 @@ __all__ = [
     "fit_noise",
     "load_model",
     "oblique_mask",
+    "servo_play_of",
 ]
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,32 @@ class CalibrationFileError(ValueError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{path}: {problem}")
+
+
+@dataclass(frozen=True)
+class ServoPlay:
+    """A hobby servo's pose error, calibrated from sweeps in both directions (degrees).
+
+    The shaft follows the commanded pose through a play of ``backlash_deg`` (it lags the command by half of
+    it, on the side it came from) and lands with a random error of std-dev ``slop_deg``."""
+
+    backlash_deg: float
+    slop_deg: float
+
+
+def servo_play_of(meta: dict[str, Any]) -> ServoPlay | None:
+    """The `ServoPlay` a calibration recorded in its ``stats.pose`` (``backlash_deg``, ``slop_deg``), or None
+    if it has none or they are not finite non-negative numbers."""
+    pose = (meta.get("stats") or {}).get("pose") if isinstance(meta.get("stats"), dict) else None
+    if not isinstance(pose, dict):
+        return None
+    try:
+        b, s = float(pose["backlash_deg"]), float(pose["slop_deg"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (math.isfinite(b) and math.isfinite(s) and b >= 0 and s >= 0):
+        return None
+    return ServoPlay(b, s)
 
 
 class SensorModel:
@@ -138,6 +165,12 @@ class SensorModel:
     def boresight_deg(self) -> tuple[float, float]:
         """Offset (yaw, pitch) degrees of the brightness maximum; (0, 0) for a perfectly aligned detector."""
         return (self.yaw.center_deg, self.pitch.center_deg)
+
+    @property
+    def servo_play(self) -> ServoPlay | None:
+        """The servo's calibrated play (backlash and slop, degrees), or None when the calibration had no
+        sweeps in both directions (see `servo_play_of`)."""
+        return servo_play_of(self.meta)
 
     @property
     def has_raster(self) -> bool:

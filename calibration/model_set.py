@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .model import CalibrationFileError, SensorModel
+from .model import CalibrationFileError, SensorModel, ServoPlay, servo_play_of
 
 __all__ = ["SET_KIND", "SET_SCHEMA_VERSION", "SensorModelSet", "is_model_set"]
 
@@ -125,6 +125,11 @@ class SensorModelSet:
         if name.startswith("__") or name in ("reference", "models"):
             raise AttributeError(name)
         return getattr(self.reference, name)
+
+    @property
+    def servo_play(self) -> ServoPlay | None:
+        """The servo's play calibrated over every distance (``stats.pose``), else the reference model's."""
+        return servo_play_of(self.meta) or self.reference.servo_play
 
     @property
     def fingerprint(self) -> str:

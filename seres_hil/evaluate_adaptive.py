@@ -82,7 +82,9 @@ def run_adaptive_trials(
     from .localize.adaptive import run_adaptive
     from .localize.bayes import credible_region
 
-    policy = ActivePolicy(model, samples)
+    # The simulated servo has no move history (its backlash is folded into the random error), so the
+    # localizer must not apply the model's servo play either: it blurs by the model's pose_sigma_deg.
+    policy = ActivePolicy(model, samples, servo_model=False)
     run = run_adaptive(
         policy,
         simulated_reader(physics, sources, samples, rng, slop_deg, quant_deg),

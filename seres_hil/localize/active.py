@@ -85,6 +85,9 @@ class ActivePolicy:
         grid: belief grid (default `fine_grid`).
         prune_mass: belief mass the gain may leave out.
         max_cells: most cells the gain looks at.
+        pose_sigma_deg: the pose blur of the belief updates, degrees (None: the servo play's or the model's).
+        servo_model: apply the model's calibrated servo play (``model.servo_play``) to the reported poses
+            (`seres_hil.localize.servo_play`); False takes the reported pose as where the detector points.
     """
 
     model: Any
@@ -94,6 +97,8 @@ class ActivePolicy:
     prune_mass: float = 1e-3
     max_cells: int = 400
     bin_sd: float = 0.5
+    pose_sigma_deg: float | None = None
+    servo_model: bool = True
 
     def __post_init__(self) -> None:
         self.candidates = np.asarray(self.candidates, dtype=float).reshape(-1, 2)

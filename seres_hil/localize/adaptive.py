@@ -24,6 +24,7 @@ from seres_hil.grid import Grid
 from seres_hil.localize.active import ActivePolicy
 from seres_hil.localize.bayes import credible_region
 from seres_hil.localize.sequential import Belief, summarize
+from seres_hil.localize.servo_play import ShaftEstimate
 
 __all__ = ["FOUND_P_NONE", "NOT_FOUND_P_NONE", "AdaptiveRun", "run_adaptive", "region_area_deg2"]
 
@@ -102,6 +103,7 @@ def run_adaptive(
     used = np.zeros(T, dtype=int)
     active = np.ones(T, dtype=bool)
     second: dict[int, tuple[int, float, np.ndarray]] = {}
+    play = ShaftEstimate.for_model(policy.model, T) if getattr(policy, "servo_model", True) else None
     first_idx, first_gains = policy.first_choice
     chosen = 0  # poses chosen so far, over all trials (for on_progress)
     for r in range(R):
@@ -131,16 +133,19 @@ def run_adaptive(
         rep, cnt = read(idx, cmd)
         rep = np.asarray(rep, float).reshape(-1, 2)
         cnt = np.asarray(cnt, float).ravel()
+        at, sd = (rep, None) if play is None else play.move(idx, rep)
         sub = _new_belief(policy, idx.size)
         sub.log_cells, sub.log_none = bel.log_cells[idx], bel.log_none[idx]
+        if sub.pose_sigma_deg is None:  # no fixed blur given to the policy: the play's, else the model's
+            sub.pose_sigma_deg = sd
         table = None
         tabulated = getattr(policy, "mu", None)  # a range-aware policy keeps no direction-only table
-        if tabulated is not None and np.all(np.abs(rep - cmd) < 1e-9):  # reported at the commanded candidates
+        if tabulated is not None and np.all(np.abs(at - cmd) < 1e-9):  # read at the commanded candidates
             table = tabulated[choice].reshape((idx.size,) + grid.shape)
         if table is None:
-            sub.update(policy.model, rep, cnt, n)
+            sub.update(policy.model, at, cnt, n)
         else:
-            sub.update(policy.model, rep, cnt, n, mu=table)
+            sub.update(policy.model, at, cnt, n, mu=table)
         bel.log_cells[idx], bel.log_none[idx] = sub.log_cells, sub.log_none
         poses[idx, r], reported[idx, r], counts[idx, r], gains[idx, r] = cmd, rep, cnt, gain
         used[idx] += 1
@@ -157,6 +162,7 @@ def run_adaptive(
                     "reading": r + 1,
                     "cmd": cmd[j].tolist(),
                     "pose": rep[j].tolist(),
+                    **({} if play is None else {"shaft_deg": [round(float(v), 3) for v in at[j]]}),
                     "counts": float(cnt[j]),
                     "expected_gain_nats": float(gain[j]),
                     "posterior": summarize(cells[j], float(pn[j]), grid),
@@ -182,7 +188,9 @@ def run_adaptive(
 def _new_belief(policy: ActivePolicy, trials: int | None) -> Belief:
     """The policy's own belief if it has one (``new_belief``: e.g. direction x range), else a `Belief`."""
     make = getattr(policy, "new_belief", None)
-    return make(trials) if make is not None else Belief(policy.grid, trials)
+    if make is not None:
+        return make(trials)
+    return Belief(policy.grid, trials, pose_sigma_deg=getattr(policy, "pose_sigma_deg", None))
 
 
 def single_mode(cells: np.ndarray, grid: Grid, mass: float = 0.9) -> bool:

@@ -211,8 +211,10 @@ class RangedPolicy(ActivePolicy):
         ranges: np.ndarray | None = None,
         range_step: int = POLICY_RANGE_STEP,
         pose_sigma_deg: float | None = None,
+        servo_model: bool = True,
     ):
         self.model, self.samples = model, int(samples)
+        self.servo_model = bool(servo_model)
         self.candidates = np.asarray(candidate_poses() if candidates is None else candidates, float).reshape(-1, 2)
         self.grid = grid or fine_grid()
         self.prune_mass, self.max_cells = prune_mass, max_cells

@@ -61,11 +61,16 @@ class Belief:
         grid: the direction grid.
         log_cells: (*T, n_yaw, n_pitch) log P(cell, beacon in view).
         log_none: (*T,) log P(no beacon in view).
+        pose_sigma_deg: the pose blur of the update, degrees (None: the model's, see
+            `seres_hil.localize.reading.pose_sigma_of`).
     """
 
-    def __init__(self, grid: Grid, trials: int | None = None, p_none: float = P_NONE_PRIOR):
+    def __init__(
+        self, grid: Grid, trials: int | None = None, p_none: float = P_NONE_PRIOR, pose_sigma_deg: float | None = None
+    ):
         lead = () if trials is None else (int(trials),)
         self.grid = grid
+        self.pose_sigma_deg = pose_sigma_deg
         inside = workspace_mask(grid)
         prior = np.where(inside, math.log((1.0 - p_none) / inside.sum()), -np.inf)
         self.log_cells = np.array(np.broadcast_to(prior, lead + grid.shape))
@@ -93,9 +98,11 @@ class Belief:
         c = check_readings(counts)
         g = self.grid
         if mu is None:
-            mu, var = expected_counts(model, pose_deg, g.yaw_deg, g.pitch_deg, g.cell_deg, samples)
+            mu, var = expected_counts(
+                model, pose_deg, g.yaw_deg, g.pitch_deg, g.cell_deg, samples, pose_sigma_deg=self.pose_sigma_deg
+            )
         else:
-            var = variance_on_grid(model, mu, g.cell_deg, samples)
+            var = variance_on_grid(model, mu, g.cell_deg, samples, self.pose_sigma_deg)
         ex = (...,) + (None, None)
         adc_max = float(model.adc_max)
         self.log_cells = self.log_cells + log_likelihood(c[ex], mu, var, samples, adc_max)
