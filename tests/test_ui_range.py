@@ -1,7 +1,7 @@
 """The Locate tab's range readout and range posterior plot (a model set), Track with a model set, and the page.
 
 The session-level tests run `Locator` and `TrackRunner` on an in-process mock with a model set calibrated at
-20 and 45 cm (yaw and pitch sweeps each, no raster: fast). The browser test (``-m browser``) opens one real
+20 and 30 cm (yaw and pitch sweeps each, no raster: fast). The browser test (``-m browser``) opens one real
 ``seres-hil ui`` on a mock whose beacon moves, runs Track (the estimated track and the mock's true path must
 appear in the rendered workspace) and then Locate (the range readout and the posterior plot must appear).
 """
@@ -27,11 +27,12 @@ READOUT = re.compile(r"^range (\d+\.\d) cm \(90 %: (\d+\.\d)–(\d+\.\d) cm\)$")
 
 @pytest.fixture(scope="module")
 def set_file(tmp_path_factory) -> Path:
-    """Models at 20 and 45 cm calibrated on the bench mock (the beacon at 30 cm lies between them)."""
+    """Models at 20 and 30 cm calibrated on the bench mock; the mock's beacon is at 30 cm, the distance of
+    the set's reference model (the one Track uses)."""
     from seres_hil.calibrate_set import calibrate_set_on_mock
 
     path = tmp_path_factory.mktemp("ui-range") / "set.json"
-    calibrate_set_on_mock("bench", [20, 45], 1003, raster=False).save(path)
+    calibrate_set_on_mock("bench", [20, 30], 1003, raster=False).save(path)
     return path
 
 
@@ -138,15 +139,16 @@ def test_track_with_a_model_set_follows_the_direction_with_its_reference_model(s
         assert status.startswith("track: track done: "), status
         live = runner.live
         assert live.summary["readings"] == len(live.records) >= 10 and live.records[-1]["t_s"] >= 3.0
-        assert "tracking uses its reference model (45 cm), direction only" in track_text(live)
+        assert "tracking uses its reference model (30 cm), direction only" in track_text(live)
     finally:
         close()
 
 
 # ------------------------------------------------------------------------------------------- the browser
-def _colour_pixels(page, kind: str) -> int:
-    """Pixels of the workspace canvas (left of the panel, the top-left notification left out) of the Track
-    drawing's green or the mock truth's gold, as rendered (blended, so by hue rather than exact value)."""
+def _colour_pixels(page, kind: str) -> tuple[int, int]:
+    """(how many pixels, their extent in pixels: the larger of the two axes' spans) of the workspace canvas
+    (left of the panel, the top-left notification left out) in the Track drawing's green or the mock truth's
+    gold, as rendered (blended, so by hue rather than exact value). A marker is compact; a path is long."""
     from PIL import Image
 
     a = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)[:, :860]
@@ -155,8 +157,9 @@ def _colour_pixels(page, kind: str) -> int:
     if kind == "green":
         m = (g > r + 50) & (g > b + 40)
     else:
-        m = (r > 170) & (g > 150) & (b < 120) & (np.abs(r - g) < 50)
-    return int(m.sum())
+        m = (r > 150) & (g > 140) & (b < 110) & (r - b > 70) & (np.abs(r - g) < 40)
+    ys, xs = np.nonzero(m)
+    return int(m.sum()), int(max(np.ptp(ys), np.ptp(xs))) if len(ys) else 0
 
 
 @pytest.mark.browser
@@ -181,12 +184,12 @@ def test_track_and_range_in_the_page(set_file, tmp_path):
                                    ".innerText.includes('Track #1 done')", timeout=60000)
             status = page.locator("#seres-track-status").inner_text()
             assert "lock: locked since reading" in status and "velocity (" in status, status
-            assert "reference model (45 cm)" in status
+            assert "reference model (30 cm)" in status
             time.sleep(1.0)
             page.screenshot(path=str(ARTIFACTS / "ui-track.png"))
             green1, gold1 = _colour_pixels(page, "green"), _colour_pixels(page, "gold")
-            assert green0 == 0 and green1 > 300, (green0, green1)  # the estimated track, drawn
-            assert gold1 > gold0 + 100, (gold0, gold1)  # the mock's true path beside it
+            assert green0[0] == 0 and green1[0] > 300 and green1[1] > 100, (green0, green1)  # the estimated track
+            assert gold0[1] < 50 and gold1[1] > 80, (gold0, gold1)  # the truth marker alone; then its true path
             page.get_by_role("tab", name="Mock").click()
             page.get_by_text("true path of the last Track run", exact=False).wait_for(timeout=10000)
             assert "(simulation only)" in page.get_by_text("true path of the last Track run", exact=False).inner_text()
@@ -201,7 +204,7 @@ def test_track_and_range_in_the_page(set_file, tmp_path):
                                    ".innerText.includes('Verdict')", timeout=60000)
             text = readout.inner_text()
             m = READOUT.match(text)
-            assert m and 20.0 <= float(m.group(1)) <= 45.0, text
+            assert m and 24.0 <= float(m.group(1)) <= 36.0, text
             page.get_by_text("range posterior", exact=True).wait_for(timeout=10000)  # the plot, shown
             page.get_by_text("P(range)", exact=True).wait_for(timeout=10000)  # its legend
             page.get_by_text("range posterior", exact=True).scroll_into_view_if_needed()
