@@ -557,8 +557,10 @@ class Dashboard:
 
         with tabs.add_tab("Track", viser.Icon.RADAR):
             self.track = TrackPanel(self)
+        from .view_panel import build_view_tab
+
         with tabs.add_tab("View", viser.Icon.EYE):
-            self._gui_view()
+            build_view_tab(self)
         from .procedure_panel import ProcedurePanel, RunsPanel  # the procedure and the run catalog
 
         with tabs.add_tab("Procedure", viser.Icon.LIST_CHECK):
@@ -771,68 +773,6 @@ class Dashboard:
             f'<div style="font-size:0.7em;color:#666">{len(history)} trial(s); errors in degrees / cells '
             "(Chebyshev); newest first, last 20 shown</div>"
         )
-
-    # -- view --------------------------------------------------------------------------------------------
-    def _gui_view(self) -> None:
-        gui = self.server.gui
-        proj = gui.add_dropdown("Projection", ("spherical section", "flat"), initial_value="spherical section")
-        heat = self.heat_dd = gui.add_dropdown(
-            "Heat map",
-            (*GRID_METHODS, RASTER_MAP, ADAPTIVE_MAP),
-            initial_value=self.map_method,
-            hint="Bayes maps are scaled to their maximum; the Elfes map shows "
-            "P(cell) as is; the raster map shows the mean counts of the last raster "
-            "sweep at each cell; adaptive shows the Locate tab's belief",
-        )
-        scale = gui.add_dropdown("Heat-map scale", ("log (3 decades)", "linear"), initial_value="log (3 decades)")
-        layers = {
-            name: gui.add_checkbox(label, True)
-            for name, label in (
-                ("/workspace/degree", "Degree grid (10°)"),
-                ("/workspace/cells", "Cell grid (4.2°)"),
-                ("/trial/eim", "EIM ellipses, intersections, cluster"),
-                ("/trial/estimates", "Estimates"),
-                ("/trial/samples", "Sample points"),
-                ("/trial/labels", "Sample labels"),
-            )
-        }
-        gui.add_markdown(
-            "Legend: <span style='color:#ff2828'>●</span> pose · ○ samples (mean counts) · "
-            "<span style='color:#ff7838'>—</span> EIM ellipses · <span style='color:#ffbe46'>●</span> intersections · "
-            "<span style='color:#e61e1e'>●</span> kept cluster · ◆ estimates: "
-            + ", ".join(f"<span style='color:rgb{c}'>{m}</span>" for m, c in METHOD_COLORS.items())
-            + " · ● black: operator's truth. Cell (0,0) lower west, (23,23) upper east."
-        )
-
-        @proj.on_update
-        def _(_e: viser.GuiEvent) -> None:
-            with self._lock:
-                self.view = "sphere" if proj.value.startswith("spher") else "flat"
-            self._draw_static()
-            pos = CAMERA_POSITION[self.view]  # the flat map is seen head-on
-            self.server.initial_camera.position = pos
-            for c in self.server.get_clients().values():
-                c.camera.position = pos
-                c.camera.look_at = CAMERA_LOOK_AT
-
-        @heat.on_update
-        def _(_e: viser.GuiEvent) -> None:
-            self.map_method = heat.value
-            self._draw_trial(self.session.trial)
-
-        @scale.on_update
-        def _(_e: viser.GuiEvent) -> None:
-            self.map_scale = "log" if scale.value.startswith("log") else "linear"
-            self._draw_trial(self.session.trial)
-
-        for name, cb in layers.items():
-
-            def toggle(_e: viser.GuiEvent, name: str = name, cb: Any = cb) -> None:
-                h = self.server.scene.get_handle_by_name(name)
-                if h is not None:
-                    h.visible = cb.value
-
-            cb.on_update(toggle)
 
     # ==================================================================================== events
     def _tell(self, e: viser.GuiEvent | None, msg: str | None, info: bool = False) -> None:
