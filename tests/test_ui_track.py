@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -108,6 +109,21 @@ def test_stop_ends_the_run_with_its_summary_and_abort_keeps_the_readings(trackin
     assert s.run_sync(lambda: runner.start("info", 600.0, 4, 10.0)) == "track: aborted"
     assert runner.live.summary["readings"] == 3 and runner.live.summary["interrupted"] is True
     assert "Track #2 stopped" in track_text(runner.live)
+
+
+def test_cancel_at_the_operator_prompt_reads_nothing(tracking):
+    s = tracking[0]
+    s.auto_prompts = False  # a bench: the operator is asked to set the beacon moving
+    runner = TrackRunner(s)
+    assert runner.start("info", 5.0) is None
+    for _ in range(200):
+        if s.prompt_text:
+            break
+        time.sleep(0.01)
+    assert "Set the beacon moving" in s.prompt_text
+    s.answer_prompt(False)
+    assert s.wait(10) and s.last_status == "track: aborted"
+    assert runner.live is None and not list(tracking[4].glob("track-*.jsonl"))  # nothing read, nothing logged
 
 
 def test_track_refusals_name_the_problem():

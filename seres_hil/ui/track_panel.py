@@ -135,11 +135,11 @@ class TrackRunner:
         mod, model = s.module, s.model
         if mod is None or model is None:
             raise ValueError("not connected or no model")
-        self.live = live
+        s.operator_prompt("Set the beacon moving (or place it) for tracking; then press Continue.")
+        self.live = live  # shown from here on (a Cancel at the prompt leaves the last run on show)
         if is_model_set(model):
             ref = next(d for d, m in zip(model.distances_cm, model.models, strict=True) if m is model.reference)
             live.note = f"the model is a set: tracking uses its reference model ({ref:g} cm), direction only"
-        s.operator_prompt("Set the beacon moving (or place it) for tracking; then press Continue.")
         s.emit("track", phase="start", number=live.number)
         writer = self._open_log(live)
 
