@@ -228,7 +228,7 @@ def expect(
     cells (flat indices i·24 + j) seen from a pose (cdeg), exactly as the firmware computes them.
 
     Products that the firmware takes the high 16 bits of are ``>> 16`` here; the detector offset comes out
-    directly in table steps (Q8): f·(2^24/step) >> 14 scales the projection, so one product per axis."""
+    directly in table steps (Q8): f·(2^24/step) >> 15 scales the projection, so one product per axis."""
     cells = np.asarray(cells, dtype=np.int64)
     i, j = cells // N, cells % N
     sd, A, B, C, D = pose_rows(yaw_cdeg, pitch_cdeg)
@@ -241,9 +241,9 @@ def expect(
     kc = np.minimum(k, F_N - 1)
     f = F_Q8[kc] + (((F_Q8[kc + 1] - F_Q8[kc]) * fr) >> 8)
     inv = (1 << 24) // img.step_q8
-    fs = (f * inv) >> 14
-    py = ((right * fs) >> 16) - ((img.org_yaw_q8 * inv) >> 16)
-    pp = ((up * fs) >> 16) - ((img.org_pitch_q8 * inv) >> 16)
+    fs = (2 * f * inv) >> 16  # (f * inv) >> 15
+    py = ((2 * right * fs) >> 16) - ((img.org_yaw_q8 * inv) >> 16)
+    pp = ((2 * up * fs) >> 16) - ((img.org_pitch_q8 * inv) >> 16)
     iy, fy, ip, fp = py >> 8, py & 255, pp >> 8, pp & 255
     inside = (k < F_N) & (py >= 0) & (pp >= 0) & (iy < img.n_yaw - 1) & (ip < img.n_pitch - 1)
     iy, ip = np.where(inside, iy, 0), np.where(inside, ip, 0)

@@ -23,9 +23,117 @@ static uint16_t flat_e, flat_v;
 int16_t ob_cand_yaw(uint8_t c) { return (int16_t)pgm_read_word(&OB_CAND_YAW[c]); }
 int16_t ob_cand_pitch(uint8_t c) { return (int16_t)pgm_read_word(&OB_CAND_PITCH[c]); }
 
-/* (a * b) >> 16 */
-INLINE int16_t mulsu_hi(int16_t a, uint16_t b) { return (int16_t)(((int32_t)a * b) >> 16); }
-INLINE uint16_t mulu_hi(uint16_t a, uint16_t b) { return (uint16_t)(((uint32_t)a * b) >> 16); }
+/* (a * b) >> 16, the high word of the exact product (floor), in four hardware multiplies (AVR201) */
+INLINE int16_t mulsu_hi(int16_t a, uint16_t b)
+{
+    int16_t r;
+    uint8_t t, z;
+    __asm__("clr %[z]\n\t"
+            "mul %A[a], %A[b]\n\t"
+            "mov %[t], r1\n\t"
+            "mulsu %B[a], %B[b]\n\t"
+            "movw %A[r], r0\n\t"
+            "mul %A[a], %B[b]\n\t"
+            "add %[t], r0\n\t"
+            "adc %A[r], r1\n\t"
+            "adc %B[r], %[z]\n\t"
+            "mulsu %B[a], %A[b]\n\t"
+            "sbc %B[r], %[z]\n\t"
+            "add %[t], r0\n\t"
+            "adc %A[r], r1\n\t"
+            "adc %B[r], %[z]\n\t"
+            "clr r1"
+            : [r] "=&r"(r), [t] "=&r"(t), [z] "=&r"(z)
+            : [a] "a"(a), [b] "a"(b)
+            : "r0");
+    return r;
+}
+
+INLINE uint16_t mulu_hi(uint16_t a, uint16_t b)
+{
+    uint16_t r;
+    uint8_t t, z;
+    __asm__("clr %[z]\n\t"
+            "mul %A[a], %A[b]\n\t"
+            "mov %[t], r1\n\t"
+            "mul %B[a], %B[b]\n\t"
+            "movw %A[r], r0\n\t"
+            "mul %A[a], %B[b]\n\t"
+            "add %[t], r0\n\t"
+            "adc %A[r], r1\n\t"
+            "adc %B[r], %[z]\n\t"
+            "mul %B[a], %A[b]\n\t"
+            "add %[t], r0\n\t"
+            "adc %A[r], r1\n\t"
+            "adc %B[r], %[z]\n\t"
+            "clr r1"
+            : [r] "=&r"(r), [t] "=&r"(t), [z] "=&r"(z)
+            : [a] "r"(a), [b] "r"(b)
+            : "r0");
+    return r;
+}
+/* (d * f) >> 8 (floor) of a signed 16-bit and an 8-bit value, when it fits an i16 */
+INLINE int16_t mulsu8_hi(int16_t d, uint8_t f)
+{
+    int16_t r;
+    uint8_t z;
+    __asm__("clr %[z]\n\t"
+            "mul %A[d], %[f]\n\t"
+            "mov %A[r], r1\n\t"
+            "mulsu %B[d], %[f]\n\t"
+            "mov %B[r], r1\n\t"
+            "add %A[r], r0\n\t"
+            "adc %B[r], %[z]\n\t"
+            "clr r1"
+            : [r] "=&r"(r), [z] "=&r"(z)
+            : [d] "a"(d), [f] "a"(f)
+            : "r0");
+    return r;
+}
+
+/* a * f of a 16-bit and an 8-bit value (24 bits) */
+INLINE __uint24 mulu8(uint16_t a, uint8_t f)
+{
+    __uint24 r;
+    __asm__("mul %A[a], %[f]\n\t"
+            "mov %A[r], r0\n\t"
+            "mov %B[r], r1\n\t"
+            "mul %B[a], %[f]\n\t"
+            "clr %C[r]\n\t"
+            "add %B[r], r0\n\t"
+            "adc %C[r], r1\n\t"
+            "clr r1"
+            : [r] "=&r"(r)
+            : [a] "r"(a), [f] "r"(f)
+            : "r0");
+    return r;
+}
+
+/* a * b, the full product */
+INLINE uint32_t mulu32(uint16_t a, uint16_t b)
+{
+    uint32_t r;
+    uint8_t z;
+    __asm__("clr %[z]\n\t"
+            "mul %B[a], %B[b]\n\t"
+            "movw %C[r], r0\n\t"
+            "mul %A[a], %A[b]\n\t"
+            "movw %A[r], r0\n\t"
+            "mul %B[a], %A[b]\n\t"
+            "add %B[r], r0\n\t"
+            "adc %C[r], r1\n\t"
+            "adc %D[r], %[z]\n\t"
+            "mul %A[a], %B[b]\n\t"
+            "add %B[r], r0\n\t"
+            "adc %C[r], r1\n\t"
+            "adc %D[r], %[z]\n\t"
+            "clr r1"
+            : [r] "=&r"(r), [z] "=&r"(z)
+            : [a] "r"(a), [b] "r"(b)
+            : "r0");
+    return r;
+}
+
 /* (a * b) >> 14 of two Q14 values (|a * b| <= 2^29, so the product's << 2 stays in 32 bits) */
 INLINE int16_t mul14(int16_t a, int16_t b)
 {
@@ -47,12 +155,13 @@ static void ee_idle(void)
     while (EECR & _BV(EEWE)) {}
 }
 
-static uint16_t var_at(const ob_model_t *m, uint16_t e16)
+/* the knots at E: x = E in 1/256 of the knot spacing (k = x >> 8, the fraction its low byte) */
+INLINE uint16_t var_at(const ob_model_t *m, uint16_t e16)
 {
-    uint16_t k = e16 >> m->e_shift;
+    __uint24 x = m->fr_l ? (__uint24)e16 << m->fr_l : (__uint24)(e16 >> m->fr_r);
+    uint16_t k = (uint16_t)(x >> 8);
     if (k >= 16) return m->vt[16];
-    uint8_t fr8 = (uint8_t)(((e16 & ((1U << m->e_shift) - 1)) << m->fr_l) >> m->fr_r);
-    return (uint16_t)(m->vt[k] + (int16_t)(((int32_t)m->dv[k] * fr8) >> 8));
+    return (uint16_t)(m->vt[k] + mulsu8_hi(m->dv[k], (uint8_t)x));
 }
 
 static uint16_t clampv(uint16_t v) { return v < 4 ? 4 : v; }
@@ -130,11 +239,10 @@ INLINE uint16_t expect(const ob_model_t *m, int16_t A, int16_t B, int16_t sd, in
     {
         uint16_t f0 = pgm_read_word(&OB_F[k]), f1 = pgm_read_word(&OB_F[k + 1]);
         uint16_t f = (uint16_t)(f0 + (uint16_t)(((uint16_t)(f1 - f0) * (uint8_t)g) >> 8));
-        union { uint32_t u; uint16_t w[2]; } x;
-        x.u = ((uint32_t)f * m->inv) << 2; /* (f * inv) >> 14 */
-        uint16_t fs = x.w[1];
-        int16_t py = (int16_t)(mulsu_hi(mulsu_hi(sd, cb), fs) - m->oyi);
-        int16_t pp = (int16_t)(mulsu_hi((int16_t)(D - mulsu_hi(B, cb)), fs) - m->opi);
+        uint16_t fs = mulu_hi((uint16_t)(f << 1), m->inv); /* (f * inv) >> 15 */
+        /* |right|, |up| <= sin 75.5 deg here (k < F_N), so twice them fits an i16 */
+        int16_t py = (int16_t)(mulsu_hi((int16_t)(mulsu_hi(sd, cb) << 1), fs) - m->oyi);
+        int16_t pp = (int16_t)(mulsu_hi((int16_t)((int16_t)(D - mulsu_hi(B, cb)) << 1), fs) - m->opi);
         if (py < 0 || pp < 0) goto outside;
         uint8_t iy = (uint8_t)((uint16_t)py >> 8), ip = (uint8_t)((uint16_t)pp >> 8);
         if (iy >= m->ny1 || ip >= m->np1) goto outside;
@@ -159,7 +267,9 @@ INLINE uint16_t expect(const ob_model_t *m, int16_t A, int16_t B, int16_t sd, in
         } else {
             uint16_t a = (uint16_t)((uint16_t)(t00 << 8) + (uint16_t)((uint16_t)(int16_t)(t10 - t00) * fy));
             uint16_t b = (uint16_t)((uint16_t)(t01 << 8) + (uint16_t)((uint16_t)(int16_t)(t11 - t01) * fy));
-            uint16_t e = (uint16_t)((int32_t)a + (((int32_t)b - (int32_t)a) * fp >> 8));
+            /* e = a + ((b - a) * fp >> 8) = (a * (256 - fp) + b * fp) >> 8, all of it >= 0 */
+            __uint24 ee = ((__uint24)a << 8) - mulu8(a, fp) + mulu8(b, fp);
+            uint16_t e = (uint16_t)(ee >> 8);
             e16 = mulu_hi(e, m->scale16);
             int16_t gy = (int16_t)(t10 - t00 + t11 - t01), gp = (int16_t)(t01 - t00 + t11 - t10);
             uint16_t ay = (uint16_t)(gy < 0 ? -gy : gy), ap = (uint16_t)(gp < 0 ? -gp : gp);
@@ -182,7 +292,7 @@ outside:
     return m->far;
 }
 
-static uint16_t likelihood(uint16_t b16, uint16_t e16, uint16_t var)
+INLINE uint16_t likelihood_in(uint16_t b16, uint16_t e16, uint16_t var)
 {
     /* variance bin: 8 per octave, vi = (msb - 2) * 8 + the 3 bits after the leading one (var >= 4) */
     uint8_t msb = 15;
@@ -191,13 +301,12 @@ static uint16_t likelihood(uint16_t b16, uint16_t e16, uint16_t var)
         x <<= 8;
         msb = 7;
     }
-    while (!(x & 0x8000U)) {
-        x <<= 1;
-        msb--;
-    }
+    if (x < 0x1000U) { x <<= 4; msb -= 4; }
+    if (x < 0x4000U) { x <<= 2; msb -= 2; }
+    if (x < 0x8000U) { x <<= 1; msb -= 1; }
     uint8_t vi = (uint8_t)((uint8_t)(msb - 2) * 8 + ((uint8_t)(x >> 12) & 7));
     uint16_t d = b16 > e16 ? b16 - e16 : e16 - b16;
-    uint32_t z32 = (uint32_t)d * pgm_read_word(&OB_RZ[vi]); /* z = z32 >> 11: Q8 of |B - E| / sqrt(2 var) */
+    uint32_t z32 = mulu32(d, pgm_read_word(&OB_RZ[vi])); /* z = z32 >> 11: Q8 of |B - E| / sqrt(2 var) */
     if (z32 >= (4096UL << 11)) return 1;
     uint16_t zz = (uint16_t)(z32 >> 8) >> 3;
     uint8_t k = (uint8_t)(zz >> 4);
@@ -207,14 +316,11 @@ static uint16_t likelihood(uint16_t b16, uint16_t e16, uint16_t var)
     return l ? l : 1;
 }
 
+static uint16_t likelihood(uint16_t b16, uint16_t e16, uint16_t var) { return likelihood_in(b16, e16, var); }
+
 /* q * 2^-t (t > 0) or q * 2^u, for q <= the peak product: the peak lands in [2^15, 2^16) */
-INLINE uint16_t rescale(uint32_t q, uint8_t t, uint8_t u)
+static uint16_t rescale(uint32_t q, uint8_t t, uint8_t u)
 {
-    if (t >= 16) return (uint16_t)(q >> 16) >> (uint8_t)(t - 16);
-    if (t >= 8) {
-        __uint24 x = (__uint24)(q >> 8);
-        return (uint16_t)(x >> (uint8_t)(t - 8));
-    }
     if (t) return (uint16_t)(q >> t);
     return (uint16_t)((uint16_t)q << u);
 }
@@ -234,11 +340,14 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
             if (e != me || v != mv) {
                 me = e;
                 mv = v;
-                ml = likelihood(b16, e, v);
+                ml = likelihood_in(b16, e, v);
             }
-            *lp++ = ml;
-            uint32_t q = (uint32_t)*bp++ * ml;
-            if (q > pmax) pmax = q;
+            /* the product, whole: its high word in bel[], its low word in lik[] */
+            union { uint32_t u; uint16_t w[2]; } q;
+            q.u = mulu32(*bp, ml);
+            *bp++ = q.w[1];
+            *lp++ = q.w[0];
+            if (q.u > pmax) pmax = q.u;
         }
     }
     uint8_t t = 0, u = 0;
@@ -247,9 +356,24 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
     while (qm < 32768UL) { qm <<= 1; u++; }
     bp = bel;
     lp = lik;
-    for (uint16_t c = 0; c < NCELLS; c++) {
-        uint16_t v = rescale((uint32_t)*bp * *lp++, t, u);
-        *bp++ = v ? v : 1;
+    uint16_t *end = bel + NCELLS;
+    if (t >= 16) { /* the usual case: the high word, shifted by at most a few bits */
+        uint8_t s = (uint8_t)(t - 16);
+        do {
+            uint16_t v = *bp >> s;
+            *bp++ = v ? v : 1;
+        } while (bp != end);
+    } else if (t) { /* q >> t = bits 16..31 of q * 2^(16 - t) (q < 2^(16 + t), so they are all of it) */
+        uint16_t mul = (uint16_t)(1U << (16 - t));
+        do {
+            uint16_t v = (uint16_t)(*bp * mul + mulu_hi(*lp++, mul));
+            *bp++ = v ? v : 1;
+        } while (bp != end);
+    } else { /* the peak below 2^15: all of it in the low word */
+        do {
+            uint16_t v = (uint16_t)(*lp++ << u);
+            *bp++ = v ? v : 1;
+        } while (bp != end);
     }
     uint16_t v = rescale((uint32_t)bel_none * lfar, t, u);
     bel_none = v ? v : 1;
