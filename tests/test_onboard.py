@@ -68,6 +68,50 @@ def test_c_tables_header_is_generated_from_the_reference():
     assert header.read_text() == ob.c_tables(), "regenerate: python -m protocol.onboard > firmware/src/onboard_tables.h"
 
 
+def test_fixed_point_expectation_follows_the_float_geometry(image):
+    """The module's E (Q16 column cosines, the projection scaled straight to table steps) against the table
+    interpolated at the exact detector offsets of `mock_device.physics`: within half a count everywhere."""
+    from mock_device.physics import detector_frame_offsets
+
+    vt = ob.vt_table(image, 8)
+    t = image.table.astype(float)
+    step, rng = image.step_q8 / 256, np.random.default_rng(0)
+    i, j = ob.ALL_CELLS // ob.N, ob.ALL_CELLS % ob.N
+    worst, seen = 0.0, 0
+    for y, p in rng.integers(-5000, 5001, (30, 2)):
+        e16, _ = ob.expect(image, vt, int(y), int(p), ob.ALL_CELLS)
+        dy, dp = detector_frame_offsets(y / 100, p / 100, (i - 12) * 4.2, (j - 12) * 4.2)
+        fy, fp = (dy - image.org_yaw_q8 / 256) / step, (dp - image.org_pitch_q8 / 256) / step
+        ok = (fy >= 0.05) & (fp >= 0.05) & (fy < image.n_yaw - 1.05) & (fp < image.n_pitch - 1.05)
+        iy, ip = np.floor(fy[ok]).astype(int), np.floor(fp[ok]).astype(int)
+        ry, rp = fy[ok] - iy, fp[ok] - ip
+        units = (
+            t[iy, ip] * (1 - ry) * (1 - rp)
+            + t[iy + 1, ip] * ry * (1 - rp)
+            + t[iy, ip + 1] * (1 - ry) * rp
+            + t[iy + 1, ip + 1] * ry * rp
+        )
+        worst = max(worst, float(np.abs(e16[ok] - units * image.scale_q8 / 16).max()))
+        seen += int(ok.sum())
+    assert seen > 5000 and worst <= 8  # Q4: half a count
+
+
+def test_variances_stay_u16_and_the_knot_steps_fit_an_i16(image):
+    """The firmware keeps variances in u16 and the knots' steps in i16: a model with the noisiest fields
+    still gives knots <= KNOT_MAX and variances in 4..VAR_MAX, and every likelihood bin is in the tables."""
+    import dataclasses
+
+    noisy = dataclasses.replace(image, vn_q4=(65535,) * 17, vm_q4=(65535,) * 17, blur_q16=65535)
+    vt = ob.vt_table(noisy, 1)
+    assert vt.max() == ob.KNOT_MAX
+    cand = ob.CANDIDATES_CDEG[24]
+    e16, var = ob.expect(noisy, vt, int(cand[0]), int(cand[1]), ob.ALL_CELLS)
+    assert var.max() <= ob.VAR_MAX == 65535 and var.min() >= 4
+    lik = ob.likelihood(int(e16.max()), e16, var)
+    assert lik.min() >= 1 and lik.max() <= 65535
+    assert ob.N_VI == len(ob.RZ) == len(ob.NORM) == 112  # 4..2^16, 8 bins per octave
+
+
 def test_upload_info_and_a_torn_upload_leave_the_previous_model(mock_url, image):
     dev, url = mock_url()
     with Module(url) as mod:

@@ -265,8 +265,9 @@ INLINE uint16_t expect(const ob_model_t *m, int16_t A, int16_t B, int16_t sd, in
             flat_e = e16;
             flat_v = v;
         } else {
-            uint16_t a = (uint16_t)((uint16_t)(t00 << 8) + (uint16_t)((uint16_t)(int16_t)(t10 - t00) * fy));
-            uint16_t b = (uint16_t)((uint16_t)(t01 << 8) + (uint16_t)((uint16_t)(int16_t)(t11 - t01) * fy));
+            /* t00 * 256 + (t10 - t00) * fy in [0, 65280], from 8 x 8 products (mod 2^16) */
+            uint16_t a = (uint16_t)((uint16_t)(t00 << 8) - (uint16_t)t00 * fy + (uint16_t)t10 * fy);
+            uint16_t b = (uint16_t)((uint16_t)(t01 << 8) - (uint16_t)t01 * fy + (uint16_t)t11 * fy);
             /* e = a + ((b - a) * fp >> 8) = (a * (256 - fp) + b * fp) >> 8, all of it >= 0 */
             __uint24 ee = ((__uint24)a << 8) - mulu8(a, fp) + mulu8(b, fp);
             uint16_t e = (uint16_t)(ee >> 8);
