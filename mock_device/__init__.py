@@ -7,7 +7,10 @@ Modules, one concept each:
 * ``clock``         virtual time (``time_scale``: 1 real time, 0 instant)
 * ``faults``        seeded fault injection (drop, flip, dup, garbage, delay, jitter, reset, disconnect)
 * ``wire``          output path: UART buffer, wire time at a baud rate, latency
-* ``device``        ``MockModule``, the firmware logic
+* ``device``        ``MockModule``, the firmware: construction, power, transports, the truth; its parts:
+  ``state`` (identity, counters, firmware state), ``uart`` (receive ring, decoding, transmit),
+  ``mainloop`` (boot, waits, dispatch), ``info_requests`` and ``motion_requests`` (the core request
+  handlers), ``onboard`` (MODEL_* and LOCATE)
 * ``pty_server``, ``tcp_server``, ``protocol_mock`` (pyserial ``mock://``)   transports
 * ``options``, ``cli``   option parsing shared by the command line and the URL handler
 * ``registry``      named in-process modules for ``mock://?instance=NAME``
