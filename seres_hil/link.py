@@ -20,6 +20,11 @@
   every point exactly once, in order, each with the pose the module reported for it.
 
 Degrees in, degrees out; ADC counts as integers. The host never learns anything the wire does not carry.
+
+``Module`` is put together from parts, one file each: ``link_port`` (the port, its frames and the decoder),
+``link_requests`` (a request, its re-sends, reset detection and recovery), ``link_handshake`` (HELLO and the
+settings) and ``link_sweep`` (the on-board sweep); what it hands out (errors, results, counters) is in
+``link_types``. This module holds ``Module`` itself: its construction, lifecycle and the rest of its API.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict
-from typing import BinaryIO, TypeVar
+from typing import BinaryIO
 
 import numpy as np
 import serial
@@ -40,6 +45,12 @@ import serial
 import protocol as p
 from protocol import messages as m
 
+from .link_handshake import HandshakeMixin
+from .link_port import POLL_MS as POLL_MS
+from .link_port import POLL_S as POLL_S
+from .link_port import PortMixin
+from .link_requests import MAX_WAIT_FACTOR as MAX_WAIT_FACTOR
+from .link_requests import RequestMixin
 from .link_sweep import SweepMixin
 from .link_types import (
     DeviceError,
@@ -71,26 +82,14 @@ __all__ = [
 DEFAULT_TIMEOUT_S = 0.25
 DEFAULT_RETRIES = 5
 DEFAULT_BACKOFF = 1.5
-MAX_WAIT_FACTOR = 8.0  # a re-send waits at most this many times ``timeout``
 DEFAULT_RECONNECT_S = 10.0  # the commands' default (the library's is 0: fail at once)
 ON_BUSY = ("refuse", "abort", "ignore")
 DEFAULT_SPEED_CDEG_S = 20000
 DEFAULT_SETTLE_MS = 30
-POLL_S = 0.02  # longest a read blocks before the deadline is checked again
-POLL_MS = round(POLL_S * 1000)
-_WRAP_MS = 1 << 32  # uptime_ms is a uint32: it wraps after 49.7 days
-_HOUR_MS = 3_600_000
-
-T = TypeVar("T")
-_REDONE_BY_CALLER = (m.Move, m.Read)  # after a reset, move() and read() re-establish the pose themselves
-
-if "mock_device" not in serial.protocol_handler_packages:
-    # lets serial_for_url open mock:// URLs; pyserial imports mock_device.protocol_mock only when asked.
-    serial.protocol_handler_packages.append("mock_device")
 
 
 # --- the module -----------------------------------------------------------------------------------------
-class Module(SweepMixin):
+class Module(PortMixin, RequestMixin, HandshakeMixin, SweepMixin):
     """A SeReS module on a port. Use as a context manager: it opens the port and handshakes.
 
     ``port``: a path or pyserial URL (``SERES_PORT`` is the CLI's default). The retry policy: ``timeout``,
@@ -217,396 +216,7 @@ class Module(SweepMixin):
         if self.on_notice is not None:
             self.on_notice(line)
 
-    def _open_port(self) -> None:
-        try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=POLL_S, exclusive=True)
-        except ValueError as e:  # bad URL or parameters
-            raise port_error(self.port, str(e)) from None
-        except (serial.SerialException, OSError) as e:
-            reason = str(e)
-            en = getattr(e, "errno", None) or (e.args[0] if e.args and isinstance(e.args[0], int) else None)
-            if "No such file" in reason or en == 2:
-                reason = "no such device"
-            elif "Permission denied" in reason or en == 13:
-                reason = "permission denied (is your user in the dialout group?)"
-            elif "busy" in reason.lower() or "lock" in reason.lower():
-                reason = f"busy (another program has it open: {reason})"
-            raise port_error(self.port, reason) from None
-        self._dec = p.Decoder()
-        self._pending.clear()
-        if self.capture and self._capture_fh is None:
-            try:
-                self._capture_fh = open(self.capture, "ab", buffering=0)
-            except OSError as e:
-                self._ser.close()
-                self._ser = None
-                raise PortError(f"{self.capture}: cannot write the capture file: {e.strerror}") from None
-        fd = getattr(self._ser, "fd", None)
-        self._fd = fd if type(self._ser) is serial.Serial and isinstance(fd, int) else None
-        if self._fd is not None:
-            self._poller = select.poll()
-            self._poller.register(self._fd, select.POLLIN)
-
-    # -- framing ------------------------------------------------------------------------------------------
-    def _require_open(self) -> None:
-        """Raise LinkError if the port is closed (e.g. closed by another thread at shutdown)."""
-        if self._ser is None:
-            raise LinkError(f"{self.port}: port is not open")
-
-    def _next_seq(self) -> int:
-        self._seq = self._seq % 0xFFFF + 1  # 1..65535, never 0
-        return self._seq
-
-    def _send(self, msg: m.Message, seq: int) -> None:
-        self._require_open()
-        assert self._ser is not None
-        # a leading delimiter ends any half frame left in the module's receiver (noise, an overrun), so it
-        # can never swallow this request (SPEC §2: empty runs are ignored)
-        data = b"\x00" + p.encode(msg, seq)
-        if self._fd is not None:  # a local tty: write directly (pyserial adds a select per write)
-            try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(self._fd, view) :]
-            except BlockingIOError:
-                self._ser.write(bytes(view))
-            except OSError as e:
-                raise serial.SerialException(f"write failed: {e}") from None
-        else:
-            self._ser.write(data)
-        self.counters.frames_tx += 1
-
-    def _poll(self, until: float) -> p.Frame | None:
-        """The next good frame received before the monotonic deadline ``until``, or None. Also None as soon
-        as a frame fails its CRC (``_crc_seen`` says so): that may have been the reply, so ask again."""
-        if self._pending:
-            return self._pending.pop(0)
-        self._require_open()
-        self._crc_seen = False
-        while True:
-            if time.monotonic() >= until:
-                return None
-            # the port's read timeout stays at POLL_S: setting it per call would reconfigure the tty each time
-            chunk = self._read_chunk()
-            if not chunk:
-                continue
-            if self._capture_fh is not None:
-                self._capture_fh.write(chunk)
-            for item in self._dec.feed(chunk):
-                if isinstance(item, p.FrameError):
-                    if item.reason == "crc":
-                        self.counters.crc_errors += 1
-                        self._crc_seen = True
-                    elif item.reason in ("cobs", "short", "oversize"):
-                        self.counters.framing_errors += 1
-                    else:
-                        self.counters.other_errors += 1
-                    continue
-                self.counters.frames_rx += 1
-                if item.seq == 0 and isinstance(item.msg, m.Hello):
-                    self._saw_boot(item.msg.boot_count)
-                self._pending.append(item)
-            if self._pending:
-                return self._pending.pop(0)
-            if self._crc_seen:
-                return None
-
-    def _read_chunk(self) -> bytes:
-        """Whatever has arrived, waiting at most POLL_S. Raises SerialException if the port went away."""
-        if self._fd is not None:  # a local tty: one poll and one read, no per-byte syscalls
-            assert self._poller is not None
-            if not self._poller.poll(POLL_MS):
-                return b""
-            try:
-                data = os.read(self._fd, 4096)
-            except OSError as e:
-                raise serial.SerialException(f"read failed: {e}") from None
-            if not data:
-                raise serial.SerialException("device disconnected (read returned nothing)")
-            return data
-        self._require_open()
-        assert self._ser is not None
-        # every pyserial port class defines in_waiting; SerialBase (serial_for_url's declared type) does not
-        waiting = self._ser.in_waiting  # type: ignore[attr-defined]
-        return self._ser.read(waiting if waiting else 1)
-
-    # -- reset detection ------------------------------------------------------------------------------------
-    def _saw_boot(self, boot_count: int) -> None:
-        """An unsolicited HELLO (seq 0): the module booted. Before our first handshake it is just old news."""
-        if self._boot_count is not None and boot_count != self._boot_count:
-            self._on_reset(boot_count)
-
-    def _note_uptime(self, msg: m.Message) -> None:
-        """Check a reply's ``uptime_ms`` against the last one of this boot: going backwards means a reset."""
-        u = getattr(msg, "uptime_ms", None)
-        if u is None:
-            return
-        last = self._last_uptime
-        wrapped = last is not None and last > _WRAP_MS - _HOUR_MS and u < _HOUR_MS
-        if last is not None and u < last and not wrapped:
-            self._on_reset(None)
-        self._last_uptime = u
-
-    def _on_reset(self, boot_count: int | None) -> None:
-        """The module rebooted: its settings, its pose (homed to 0°, 0°) and any sweep are gone."""
-        self.counters.resets_seen += 1
-        self._epoch += 1
-        self._reset_flag = True
-        self._boot_count = boot_count  # None: seen in the uptime, the next HELLO tells the boot count
-        self._last_uptime = None
-        self._pose_cdeg = (0, 0)
-        how = f"boot {boot_count}" if boot_count is not None else "its uptime went backwards"
-        self._notice(f"{self.port}: the module reset ({how}); restoring its settings and pose, continuing")
-
-    def _after_reset(self) -> None:
-        """Handshake again if the boot count is unknown, and restore the settings we had made."""
-        self._reset_flag = False
-        if self._boot_count is None:
-            self._call(lambda: self._hello_once())
-        self._restore_config()
-
-    def _boot_unchanged(self) -> bool:
-        """Prove with a HELLO that the module has not rebooted since the current pose was reached."""
-        self.counters.boot_checks += 1
-        epoch = self._epoch
-        self._call(lambda: self._hello_once())
-        if self._reset_flag:
-            self._after_reset()
-        return self._epoch == epoch
-
-    # -- requests -------------------------------------------------------------------------------------------
-    def request(self, msg: m.Message, extra_s: float = 0.0, reply: tuple[type, ...] | None = None) -> m.Message:
-        """Send one request and return its reply. Idempotent requests are retried; ERROR raises.
-
-        Every failure of the port or the link comes out as a ``LinkError`` (never a raw pyserial error).
-        """
-        with self._lock:
-            for _ in range(self.retries + 2):
-                epoch = self._epoch
-                out = self._call(lambda: self._request_once(msg, extra_s, reply))
-                if isinstance(msg, m.HelloRequest):
-                    return out
-                if self._reset_flag:
-                    self._after_reset()  # the module rebooted meanwhile: restore our settings
-                if self._epoch == epoch or type(msg) in _REDONE_BY_CALLER or type(msg) not in m.IDEMPOTENT:
-                    return out
-                # the reply may come from the rebooted module before its settings were restored: ask again
-            return out
-
-    def _request_once(
-        self,
-        msg: m.Message,
-        extra_s: float,
-        reply: tuple[type, ...] | None,
-        attempts: int | None = None,
-        backoff: float | None = None,
-    ) -> m.Message:
-        """One request: send, wait, re-send after each timeout (waits growing by ``backoff``). A frame that
-        fails its CRC while we wait may have been the reply: it is asked for again at once (at most
-        ``retries`` times per request, besides the timed re-sends)."""
-        self._require_open()
-        seq = self._next_seq()
-        if attempts is None:
-            attempts = 1 + (self.retries if type(msg) in m.IDEMPOTENT else 0)
-        factor = self.backoff if backoff is None else backoff
-        name = type(msg).__name__
-        wait, waited, timed_out, early = self.timeout, 0.0, 0, 0
-        while True:
-            self._send(msg, seq)
-            t0 = time.monotonic()
-            deadline = t0 + wait + extra_s
-            while (frame := self._poll(deadline)) is not None:
-                stream_frame = isinstance(frame.msg, (m.Sample, m.Done)) and not (reply and type(frame.msg) in reply)
-                if frame.seq != seq or stream_frame:
-                    self.counters.stale_frames += frame.seq != 0
-                    continue
-                if isinstance(frame.msg, m.Error):
-                    raise self._device_error(frame.msg, name)
-                if reply and not isinstance(frame.msg, reply):
-                    self.counters.other_errors += 1
-                    continue
-                self._note_uptime(frame.msg)
-                return frame.msg
-            waited += time.monotonic() - t0
-            if self._crc_seen and time.monotonic() < deadline and attempts > 1 and early < self.retries:
-                early += 1  # a corrupted frame, perhaps the reply: ask again at once
-            else:
-                self.counters.timeouts += 1
-                timed_out += 1
-                if timed_out >= attempts:
-                    break
-                wait = min(wait * factor, self.timeout * MAX_WAIT_FACTOR)
-            self.counters.retries += 1
-        raise DeviceTimeout(
-            f"{self.port}: no reply to {name} after {attempts} attempt{'s' * (attempts > 1)} ({waited:.2f} s in all)"
-        )
-
-    def _device_error(self, err: m.Error, name: str) -> DeviceError:
-        try:
-            code = m.ErrorCode(err.code).name
-        except ValueError:
-            code = f"code {err.code}"
-        return DeviceError(f"{self.port}: module refused {name}: {code} (detail {err.detail})", err.code, err.detail)
-
-    def _call(self, fn: Callable[[], T]) -> T:
-        """Run ``fn`` (one request with its re-sends). If the port goes away or the link stays silent, wait
-        up to ``reconnect_s`` for it (once the handshake has been made) and run ``fn`` again, a few times
-        at most. Raw pyserial and OS errors always come out as ``Disconnected``."""
-        for _ in range(4):
-            try:
-                return fn()
-            except (serial.SerialException, OSError) as e:
-                if self.reconnect_s <= 0 or self.identity is None:
-                    raise Disconnected(f"{self.port}: connection lost ({e})") from None
-                self.reconnect()
-            except DeviceTimeout as e:
-                if self.reconnect_s <= 0 or self.identity is None:
-                    raise
-                self._ride_out_silence(str(e))
-        try:
-            return fn()
-        except (serial.SerialException, OSError) as e:
-            raise Disconnected(f"{self.port}: connection lost ({e})") from None
-
-    def _ride_out_silence(self, reason: str) -> None:
-        """The link is silent: probe with HELLO at growing intervals until the module answers (then restore
-        what a reset lost) or ``reconnect_s`` passes (DeviceTimeout)."""
-        self.counters.outages += 1
-        what = reason.split(": ", 1)[-1]
-        self._notice(f"{self.port}: {what}; waiting up to {self.reconnect_s:g} s for the module to answer")
-        deadline = time.monotonic() + self.reconnect_s
-        wait = self.timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise DeviceTimeout(
-                    f"{self.port}: the link stayed silent ({what}, then nothing for "
-                    f"{self.reconnect_s:g} s more; is the module powered and connected? "
-                    "--reconnect-s waits longer)"
-                )
-            try:
-                self._hello_once(attempts=1)  # the boot count tells whether the module reset meanwhile
-                break
-            except DeviceTimeout:
-                wait = min(wait * self.backoff, self.timeout * MAX_WAIT_FACTOR)
-                time.sleep(max(0.0, min(wait - self.timeout, deadline - time.monotonic())))
-            except (serial.SerialException, OSError):
-                self.reconnect()  # the port went away too: reconnect() handshakes and restores
-                return
-        if self._reset_flag:
-            self._after_reset()
-        self._notice(f"{self.port}: answering again, continuing")
-
-    def reconnect(self) -> None:
-        """Re-open the port (same path, or one from ``port_provider``) and handshake again.
-
-        Waits up to ``reconnect_s``. Refuses a different module (another module id). A module that reset
-        meanwhile (another boot count) gets its settings back, and its pose is re-established by the next
-        ``read``.
-        """
-        old_id = self.identity.module_id if self.identity else None
-        self.close()
-        self._notice(f"{self.port}: connection lost; waiting up to {self.reconnect_s:g} s for it to come back")
-        deadline = time.monotonic() + self.reconnect_s
-        last = "not tried"
-        while time.monotonic() < deadline:
-            try:
-                self._open_port()
-                self._hello_once(backoff=1.0)
-                break
-            except (PortError, DeviceTimeout, serial.SerialException, OSError) as e:
-                last = str(e)
-                self.close()
-                if self.port_provider is not None:
-                    new = self.port_provider(self.port)
-                    if new:
-                        self.port = new
-                time.sleep(0.05)
-        else:
-            raise Disconnected(f"{self.port}: connection lost and not back after {self.reconnect_s:.1f} s ({last})")
-        self.counters.reconnects += 1
-        if old_id is not None and self.identity and self.identity.module_id != old_id:
-            raise LinkError(f"{self.port}: reconnected to module {self.identity.module_id}, expected {old_id}")
-        self._reset_flag = False
-        self._restore_config()
-        self._notice(f"{self.port}: back, continuing")
-
     # -- API ---------------------------------------------------------------------------------------------------
-    def hello(self) -> Identity:
-        """Handshake: check protocol version and schema hash; return the module's identity."""
-        with self._lock:
-            return self._call(lambda: self._hello_once())
-
-    def _hello_once(self, backoff: float | None = None, attempts: int | None = None) -> Identity:
-        h = self._request_once(m.HelloRequest(p.PROTOCOL_VERSION), 0.0, (m.Hello,), attempts, backoff)
-        assert isinstance(h, m.Hello)
-        if h.protocol_version != p.PROTOCOL_VERSION:
-            raise HandshakeError(
-                f"{self.port}: module speaks protocol v{h.protocol_version}, this host speaks v{p.PROTOCOL_VERSION}"
-            )
-        if h.schema_hash != p.SCHEMA_HASH:
-            raise HandshakeError(
-                f"{self.port}: module schema hash 0x{h.schema_hash:08X} differs from the host's 0x{p.SCHEMA_HASH:08X}"
-                " (firmware and host built from different protocol definitions)"
-            )
-        self.identity = Identity(
-            protocol_version=h.protocol_version,
-            schema_hash=h.schema_hash,
-            firmware=f"{h.fw_major}.{h.fw_minor}.{h.fw_patch}",
-            module_id=h.module_id,
-            adc_bits=h.adc_bits,
-            yaw_limits=(cdeg_to_deg(h.yaw_min_cdeg), cdeg_to_deg(h.yaw_max_cdeg)),
-            pitch_limits=(cdeg_to_deg(h.pitch_min_cdeg), cdeg_to_deg(h.pitch_max_cdeg)),
-            dock_faces=h.dock_faces,
-            boot_count=h.boot_count,
-        )
-        if self._boot_count is None:
-            self._boot_count = h.boot_count
-        elif h.boot_count != self._boot_count:
-            self._on_reset(h.boot_count)
-        return self.identity
-
-    def _read_config(self) -> None:
-        """Learn the pose and what the timeouts depend on (servo speed, settle time, ADC averaging); deal
-        with a sweep left running (``on_busy``)."""
-        st = self.request(m.StatusRequest(), reply=(m.Status,))
-        assert isinstance(st, m.Status)
-        self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)
-        if st.busy:
-            self.stale_sweep = True
-            if self.on_busy == "refuse":
-                raise ModuleBusy(
-                    f"{self.port}: the module is still running a sweep that no host is reading (one was killed "
-                    "or stopped mid-sweep); nothing was changed. Add --take-over to abort that sweep and go on, "
-                    f"or run: seres-hil abort --port {self.port}"
-                )
-            if self.on_busy == "ignore":
-                self._notice(
-                    f"{self.port}: the module is still running a sweep that no host reads (a killed "
-                    "host's?); `seres-hil abort` or --take-over ends it"
-                )
-                return
-            self._notice(
-                f"{self.port}: the module was still running a sweep left by an earlier host; "
-                "aborting it and parking the servos (--take-over)"
-            )
-            self.abort()
-            st = self.request(m.StatusRequest(), reply=(m.Status,))
-            assert isinstance(st, m.Status)
-            self._pose_cdeg = (st.yaw_cdeg, st.pitch_cdeg)
-        try:
-            self.speed_cdeg_s = self.config_get(m.ConfigKey.SERVO_SPEED)
-            self.settle_ms = self.config_get(m.ConfigKey.SETTLE_MS)
-            self.adc_averaging = self.config_get(m.ConfigKey.ADC_AVERAGING)
-        except DeviceError:
-            pass
-        self._commanded = self._pose_cdeg
-        self._pose_epoch, self._clean_since = self._epoch, self.counters.anomalies()
-
-    def _restore_config(self) -> None:
-        for key, value in self._config_applied.items():
-            self.request(m.ConfigSet(key, value), reply=(m.Config,))
-
     def ping(self) -> float:
         """One PING round trip; returns the RTT in seconds."""
         token = random.getrandbits(32)  # matched in the PONG; no need for a system call
