@@ -109,6 +109,23 @@ INLINE __uint24 mulu8(uint16_t a, uint8_t f)
     return r;
 }
 
+/* (a * f) >> 16 of a 16-bit and an 8-bit value */
+INLINE uint8_t mulu8_hi16(uint16_t a, uint8_t f)
+{
+    uint8_t r, t;
+    __asm__("mul %A[a], %[f]\n\t"
+            "mov %[t], r1\n\t"
+            "mul %B[a], %[f]\n\t"
+            "add %[t], r0\n\t"
+            "mov %[r], r1\n\t"
+            "clr r1\n\t" /* eor leaves the carry */
+            "adc %[r], r1"
+            : [r] "=&r"(r), [t] "=&r"(t)
+            : [a] "r"(a), [f] "r"(f)
+            : "r0");
+    return r;
+}
+
 /* a * b, the full product */
 INLINE uint32_t mulu32(uint16_t a, uint16_t b)
 {
@@ -134,11 +151,38 @@ INLINE uint32_t mulu32(uint16_t a, uint16_t b)
     return r;
 }
 
+/* a * b, signed, the full product (AVR201 muls16x16_32) */
+INLINE int32_t muls32(int16_t a, int16_t b)
+{
+    int32_t r;
+    uint8_t z;
+    __asm__("clr %[z]\n\t"
+            "muls %B[a], %B[b]\n\t"
+            "movw %C[r], r0\n\t"
+            "mul %A[a], %A[b]\n\t"
+            "movw %A[r], r0\n\t"
+            "mulsu %B[a], %A[b]\n\t"
+            "sbc %D[r], %[z]\n\t"
+            "add %B[r], r0\n\t"
+            "adc %C[r], r1\n\t"
+            "adc %D[r], %[z]\n\t"
+            "mulsu %B[b], %A[a]\n\t"
+            "sbc %D[r], %[z]\n\t"
+            "add %B[r], r0\n\t"
+            "adc %C[r], r1\n\t"
+            "adc %D[r], %[z]\n\t"
+            "clr r1"
+            : [r] "=&r"(r), [z] "=&r"(z)
+            : [a] "a"(a), [b] "a"(b)
+            : "r0");
+    return r;
+}
+
 /* (a * b) >> 14 of two Q14 values (|a * b| <= 2^29, so the product's << 2 stays in 32 bits) */
 INLINE int16_t mul14(int16_t a, int16_t b)
 {
     union { uint32_t u; uint16_t w[2]; } p;
-    p.u = (uint32_t)((int32_t)a * b) << 2;
+    p.u = (uint32_t)muls32(a, b) << 2;
     return (int16_t)p.w[1];
 }
 
@@ -216,9 +260,9 @@ void ob_pose(ob_pose_t *p, int16_t yaw, int16_t pitch)
     for (uint8_t i = 0; i < BAYES_N; i++) {
         int16_t cc = (int16_t)pgm_read_word(&OB_CC[i]), ss = (int16_t)pgm_read_word(&OB_SS[i]);
         union { uint32_t u; uint16_t w[2]; } x;
-        x.u = (uint32_t)((int32_t)cc * cy + (int32_t)ss * sy) << 2;
+        x.u = (uint32_t)(muls32(cc, cy) + muls32(ss, sy)) << 2;
         int16_t cd = (int16_t)x.w[1];
-        x.u = (uint32_t)((int32_t)ss * cy - (int32_t)cc * sy) << 2;
+        x.u = (uint32_t)(muls32(ss, cy) - muls32(cc, sy)) << 2;
         p->sd[i] = (int16_t)x.w[1];
         p->A[i] = mul14(ct, cd);
         p->B[i] = mul14(st, cd);
@@ -330,7 +374,7 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
 {
     ee_idle();
     uint16_t lfar = likelihood(b16, m->far, m->far_var);
-    uint32_t pmax = (uint32_t)bel_none * lfar;
+    uint32_t pmax = (uint32_t)bel_none * lfar; /* only its bit length matters: the OR of the products */
     uint16_t me = m->far, mv = m->far_var, ml = lfar; /* the last (E, var) and its likelihood */
     uint16_t *bp = bel, *lp = lik;
     for (uint8_t i = 0; i < BAYES_N; i++) {
@@ -348,7 +392,7 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
             q.u = mulu32(*bp, ml);
             *bp++ = q.w[1];
             *lp++ = q.w[0];
-            if (q.u > pmax) pmax = q.u;
+            pmax |= q.u;
         }
     }
     uint8_t t = 0, u = 0;
@@ -364,7 +408,14 @@ void ob_update(const ob_model_t *m, const ob_pose_t *p, uint16_t b16)
             uint16_t v = *bp >> s;
             *bp++ = v ? v : 1;
         } while (bp != end);
-    } else if (t) { /* q >> t = bits 16..31 of q * 2^(16 - t) (q < 2^(16 + t), so they are all of it) */
+    } else if (t >= 9) { /* q >> t = bits 16..31 of q * 2^(16 - t) (q < 2^(16 + t), so they are all of it) */
+        uint8_t mul = (uint8_t)(1U << (16 - t));
+        do {
+            uint16_t lo = *lp++;
+            uint16_t v = (uint16_t)(*bp * mul + mulu8_hi16(lo, mul));
+            *bp++ = v ? v : 1;
+        } while (bp != end);
+    } else if (t) {
         uint16_t mul = (uint16_t)(1U << (16 - t));
         do {
             uint16_t v = (uint16_t)(*bp * mul + mulu_hi(*lp++, mul));
