@@ -23,6 +23,11 @@
    in which no reading rose above the model's out-of-range floor (``not_found``: its map holds only
    exclusions). Cells: Chebyshev distance of cell indices; grid
    methods are scored at their peak cell (as the paper reports them).
+
+The parts, one file each: ``evaluate_readings`` (step 2's simulated readings), ``evaluate_report`` (step 4:
+the statistics, the table, the plot) and ``evaluate_options`` (the ``--eim-option`` values); this module holds
+the pipeline (``evaluate``), the batched localization of step 3 and the command. ``evaluate_adaptive`` and
+``evaluate_range`` are the adaptive and any-range variants.
 """
 
 from __future__ import annotations
@@ -33,7 +38,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,52 +46,11 @@ import numpy as np
 from .argtypes import seed as seed_arg
 from .argtypes import semi_axes
 from .errors import guarded
+from .evaluate_options import OPTION_KINDS, parse_options
+from .evaluate_readings import Simulation, servo_error_deg, simulate
+from .evaluate_report import format_table, plot, score, score_no_beacon
 from .grid import Grid
 from .trials import EIM_METHODS, METHOD_NAMES, eim_subset, expand_methods, load_plan
-
-
-def servo_error_deg(preset: str) -> tuple[float, float]:
-    """(std-dev of where a servo really lands, reported-pose quantum), degrees, from the mock's preset.
-
-    The batched simulation has no move history, so the backlash (a ±half-play offset that depends on the
-    direction of approach) is folded into the random error: std = hypot(slop, backlash / 2)."""
-    from mock_device.servo import SERVO_PRESETS
-
-    sp = SERVO_PRESETS.get(preset, SERVO_PRESETS["bench"])
-    return float(np.hypot(sp.slop_deg, sp.backlash_deg / 2)), float(sp.quantum_deg)
-
-
-@dataclass
-class Simulation:
-    sources: np.ndarray  # (T, 2) true beacon directions, degrees
-    poses_cmd: np.ndarray  # (R, 2) commanded
-    poses_rep: np.ndarray  # (T, R, 2) reported
-    counts: np.ndarray  # (T, R) mean counts
-    samples: int = 1  # ADC samples averaged into each reading
-
-
-def simulate(
-    physics: Any,
-    poses: np.ndarray,
-    sources: np.ndarray,
-    samples: int,
-    rng: np.random.Generator,
-    slop_deg: float,
-    quant_deg: float,
-) -> Simulation:
-    """Readings of T trials of an R-pose plan, all at once. Degrees in; mean ADC counts out."""
-    from mock_device.physics import ADC_MAX, detector_frame_offsets
-
-    T, R = len(sources), len(poses)
-    true = poses[None, :, :] + slop_deg * rng.standard_normal((T, R, 2))
-    rep = np.broadcast_to(np.round(poses / quant_deg) * quant_deg, true.shape).copy()  # the firmware reports the pulse
-    dy, dp = detector_frame_offsets(true[..., 0], true[..., 1], sources[:, 0:1], sources[:, 1:2])
-    mean = physics.ambient_counts + ADC_MAX * physics.fraction(dy, dp)
-    sig = physics.noise_sigma(mean - physics.ambient_counts)
-    x = mean[..., None] + sig[..., None] * rng.standard_normal((T, R, samples))
-    counts = np.clip(np.rint(x), 0, ADC_MAX).mean(axis=-1)
-    return Simulation(sources, poses, rep, counts, samples)
-
 
 LOCALIZE_CHUNK = 250  # trials per batched call when a progress tick is asked for (same results, any size)
 
@@ -154,118 +117,6 @@ def _localize_one(name: str, sim: Simulation, model: Any, grid: Grid, opts: dict
     if name not in EIM_METHODS:
         one["ties"] = ties
     return one
-
-
-def score(sim: Simulation, est: dict[str, dict[str, np.ndarray]], grid: Grid) -> dict[str, dict[str, Any]]:
-    """The summary statistics per method (see the module docstring)."""
-    true_cell = np.stack(grid.deg_to_cell(sim.sources[:, 0], sim.sources[:, 1]), axis=-1)
-    out = {}
-    for name, e in est.items():
-        ok = e["ok"]
-        err_deg = np.hypot(*(e["estimate"] - sim.sources).T)
-        err_cells = np.abs(np.asarray(e["cell"]) - true_cell).max(axis=-1)
-        d, c = err_deg[ok], err_cells[ok]
-        n = max(len(d), 1)
-        out[name] = {
-            "median_deg": float(np.median(d)) if len(d) else None,
-            "p90_deg": float(np.percentile(d, 90)) if len(d) else None,
-            "median_cells": float(np.median(c)) if len(c) else None,
-            "within_1_cell": float((c <= 1).sum() / n) if len(c) else 0.0,
-            "within_2_cells": float((c <= 2).sum() / n) if len(c) else 0.0,
-            "p90_cells": float(np.percentile(c, 90)) if len(c) else None,
-            "insufficient": float(1.0 - ok.mean()),
-            "trials": int(len(ok)),
-        }
-        if name in EIM_METHODS or not ok.all():  # over all trials, an insufficient (or tied) one a miss
-            out[name].update(_all_trials(np.where(ok, err_deg, np.inf), np.where(ok, err_cells, np.inf)))
-        if "ties" in e:
-            out[name]["peak_ties_median"] = float(np.median(e["ties"]))
-            out[name]["tied_fraction"] = float((e["ties"] > 1).mean())
-        e["err_deg"] = err_deg
-        e["err_cells"] = err_cells
-    return out
-
-
-def _all_trials(err_deg: np.ndarray, err_cells: np.ndarray) -> dict[str, float | None]:
-    """The ``*_all`` statistics: misses are infinite errors; a quantile that lands on one is None."""
-
-    def q(v, pct):
-        x = float(np.percentile(np.minimum(v, 1e300), pct))  # interpolating towards a miss is a miss too
-        return x if x < 1e299 else None
-
-    return {
-        "median_deg_all": q(err_deg, 50),
-        "p90_deg_all": q(err_deg, 90),
-        "median_cells_all": q(err_cells, 50),
-        "p90_cells_all": q(err_cells, 90),
-        "within_1_cell_all": float((err_cells <= 1).mean()),
-        "within_2_cells_all": float((err_cells <= 2).mean()),
-    }
-
-
-def plot(sim: Simulation, est: dict[str, dict[str, np.ndarray]], path: str, title: str) -> None:
-    """Error against the beacon's position: one square panel per method on a grid (at most three per row),
-    colour = error of the estimate in degrees; every marker is in the legend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-
-    names = list(est)
-    cols = min(3, len(names))
-    rows = -(-len(names) // cols)
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(4.2 * cols + 1.4, 4.2 * rows + 1.0), squeeze=False, layout="constrained"
-    )
-    sc = None
-    for ax in axes.ravel()[len(names) :]:
-        ax.set_visible(False)
-    for ax, name in zip(axes.ravel(), names, strict=False):  # the grid may have spare panels
-        e = est[name]
-        ok = e["ok"]
-        sc = ax.scatter(
-            sim.sources[ok, 0],
-            sim.sources[ok, 1],
-            c=np.clip(e["err_deg"][ok], 0, 20),
-            s=7,
-            cmap="viridis",
-            vmin=0,
-            vmax=20,
-        )
-        if (~ok).any():
-            ax.scatter(sim.sources[~ok, 0], sim.sources[~ok, 1], marker="x", c="red", s=10, lw=0.8)
-        poses = e.get("poses_shown", sim.poses_cmd)
-        ax.plot(*np.asarray(poses).T, "w^", mec="k", ms=8)
-        plan = e.get("plan_label", "paper plan")
-        ax.set_title(f"{name} ({plan})", fontsize=10)
-        ax.set_xlim(-52, 52)
-        ax.set_ylim(-52, 52)
-        ax.set_xticks(range(-50, 51, 25))
-        ax.set_yticks(range(-50, 51, 25))
-        ax.set_xlabel("beacon yaw (deg)")
-        ax.set_ylabel("beacon pitch (deg)")
-        ax.set_aspect("equal")
-    handles = [
-        Line2D([], [], ls="", marker="o", mfc="tab:green", mec="none", ms=5, label="beacon (colour: error, deg)"),
-        Line2D([], [], ls="", marker="x", c="red", ms=6, label="no estimate (insufficient / not-found)"),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="^",
-            mfc="w",
-            mec="k",
-            ms=8,
-            label="sample poses (adaptive: the first one; the rest are chosen per trial)",
-        ),
-    ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
-    if sc is not None:
-        fig.colorbar(sc, ax=axes, label="error (deg, clipped at 20)", shrink=0.85)
-    fig.suptitle(title)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def calibrate_on_mock(
@@ -438,14 +289,6 @@ class _SweepBars:
             self.cur(rec)
 
 
-def score_no_beacon(est: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
-    """With no beacon in view: the fraction of trials in which each fixed-plan method names no cell (a
-    grid method always names one: its not_found_rate is 0)."""
-    return {
-        name: {"trials": int(len(e["ok"])), "not_found_rate": float(1.0 - np.mean(e["ok"]))} for name, e in est.items()
-    }
-
-
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(
         prog="seres-hil evaluate",
@@ -591,102 +434,3 @@ def _evaluate_cli(a: argparse.Namespace) -> int:
     else:
         print(format_table(res))
     return 0
-
-
-#: The options ``--eim-option`` / ``--eim-lsq-option`` accept, with the kind of value each takes.
-OPTION_KINDS: dict[str, dict[str, str]] = {
-    "eim": {
-        "solver": "closed|companion|newton",
-        "rounds": "int|none",
-        "min_intersections": "int",
-        "point_tol": "float",
-        "n_starts": "int",
-        "deflate": "bool",
-        "max_iter": "int",
-        "oor_axes": "A,B",
-    },
-    "eim-lsq": {
-        "geometry": "detector|flat",
-        "oor_mode": "ellipse|outside",
-        "min_samples": "int",
-        "n_best": "int",
-        "max_iter": "int",
-        "x0": "YAW,PITCH",
-        "bounds_deg": "Y0,Y1,P0,P1",
-        "oor_axes": "A,B",
-    },
-}
-
-
-def parse_options(method: str, pairs: list[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` strings -> the keyword options of a method, checked against `OPTION_KINDS`."""
-    flag = f"--{method}-option"
-    kinds = OPTION_KINDS[method]
-    out: dict[str, Any] = {}
-    for text in pairs:
-        key, sep, val = text.partition("=")
-        key, val = key.strip().replace("-", "_"), val.strip()
-        if not sep or key not in kinds:
-            raise ValueError(f"{flag} {text!r}: expected KEY=VALUE with KEY one of {', '.join(kinds)}")
-        kind = kinds[key]
-        try:
-            if "|" in kind and not kind.startswith("int"):
-                if val not in kind.split("|"):
-                    raise ValueError
-                out[key] = val
-            elif kind == "int|none":
-                out[key] = None if val.lower() == "none" else int(val)
-            elif kind == "int":
-                out[key] = int(val)
-            elif kind == "float":
-                out[key] = float(val)
-            elif kind == "bool":
-                out[key] = {"true": True, "1": True, "false": False, "0": False}[val.lower()]
-            else:
-                nums = tuple(float(v) for v in val.split(","))
-                if len(nums) != len(kind.split(",")) or not all(np.isfinite(nums)):
-                    raise ValueError
-                if key == "oor_axes" and min(nums) <= 0:
-                    raise ValueError
-                out[key] = nums
-        except (ValueError, KeyError):
-            raise ValueError(f"{flag} {key}={val!r}: expected {kind}") from None
-        if kind in ("int", "int|none") and out[key] is not None and out[key] < (0 if key == "rounds" else 1):
-            raise ValueError(f"{flag} {key}={val!r}: must be at least {0 if key == 'rounds' else 1}")
-    return out
-
-
-def format_table(res: dict) -> str:
-    lines = [
-        f"{res['preset']}: {res['trials']} trials, plan {res['plan']}, {res['samples']} samples per pose",
-        f"{'method':14s} {'median°':>8s} {'p90°':>7s} {'med cells':>9s} {'≤1 cell':>8s} {'≤2 cells':>8s} "
-        f"{'insuff.':>8s}",
-    ]
-    for n, s in res["methods"].items():
-
-        def f(v, fmt):
-            return format(v, fmt) if v is not None else "—"
-
-        if "median_deg" not in s:  # no beacon: what each method said
-            lines.append(
-                f"{n:14s} not-found in {s['not_found_rate']:.0%} of {s['trials']} trials with no beacon in view"
-            )
-            continue
-        note = ""
-        if n == "adaptive":
-            note = (
-                f"  readings mean {s['readings_mean']:.1f} (p90 {s['readings_p90']:.0f}), p90 {f(s['p90_cells'], '.0f')} "
-                f"cells, 90% region covers the truth in {s['credible90_coverage']:.0%}"
-            )
-        if "median_deg_all" in s:  # EIM over all trials, an insufficient one a miss
-            note = (
-                f"  all trials: median {f(s['median_deg_all'], '.1f')}°, p90 {f(s['p90_cells_all'], '.0f')} cells, "
-                f"≤1 cell {s['within_1_cell_all']:.2f}, ≤2 cells {s['within_2_cells_all']:.2f}"
-            )
-        if "peak_ties_median" in s:
-            note = f"  peak ties: median {s['peak_ties_median']:.0f} cells, {s['tied_fraction']:.0%} of trials tied"
-        lines.append(
-            f"{n:14s} {f(s['median_deg'], '8.1f')} {f(s['p90_deg'], '7.1f')} {f(s['median_cells'], '9.1f')} "
-            f"{s['within_1_cell']:8.2f} {s['within_2_cells']:8.2f} {s['insufficient']:8.2f}{note}"
-        )
-    return "\n".join(lines)
