@@ -12,7 +12,8 @@
 /* Positions in units of 1/1024 centidegree so the 1 ms slew step needs no division. */
 static volatile int32_t pos_q[2], target_q[2];
 static volatile int32_t step_q; /* per ms */
-static volatile uint8_t moving;
+volatile uint8_t servo_slewing; /* read by the tick ISR (clock.c) */
+#define moving servo_slewing
 /* ticks * 65536 = off_q16[axis] + cdeg * slope_q16[axis] */
 static int32_t off_q16[2], slope_q16[2];
 static servo_cal_t cal_;
