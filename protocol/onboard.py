@@ -169,6 +169,7 @@ def _f(k: int) -> int:
 
 
 F_Q8 = np.array([_f(k) for k in range(F_N + 1)], dtype=np.int64)
+assert int(np.diff(F_Q8).max()) < 256  # the firmware interpolates with an 8 x 8 product
 VAR_MAX = 65535  # variances are u16 (Q4 counts²); the knots are kept <= KNOT_MAX so their steps fit an i16
 KNOT_MAX = 32767
 N_VI = 14 * 8  # variance bins: 8 per octave of var_q4 from 4 to 2^16

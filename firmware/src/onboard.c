@@ -282,7 +282,7 @@ INLINE uint16_t expect(const ob_model_t *m, int16_t A, int16_t B, int16_t sd, in
     if (k >= OB_F_N) goto outside;
     {
         uint16_t f0 = pgm_read_word(&OB_F[k]), f1 = pgm_read_word(&OB_F[k + 1]);
-        uint16_t f = (uint16_t)(f0 + (uint16_t)(((uint16_t)(f1 - f0) * (uint8_t)g) >> 8));
+        uint16_t f = (uint16_t)(f0 + (uint8_t)(((uint16_t)(uint8_t)(f1 - f0) * (uint8_t)g) >> 8)); /* steps < 256 */
         uint16_t fs = mulu_hi((uint16_t)(f << 1), m->inv); /* (f * inv) >> 15 */
         /* |right|, |up| <= sin 75.5 deg here (k < F_N), so twice them fits an i16 */
         int16_t py = (int16_t)(mulsu_hi((int16_t)(mulsu_hi(sd, cb) << 1), fs) - m->oyi);
