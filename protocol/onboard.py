@@ -8,7 +8,9 @@ shift in both languages (avr-gcc shifts signed values arithmetically). Only the 
 candidate is a float32 division.
 
 Units: angles in Q8 degrees (1/256°) inside the image, cdeg on the wire; brightness in Q4 counts (1/16
-count); variances in Q4 counts²; trigonometric values in Q14.
+count); variances in Q4 counts² (u16); trigonometric values in Q14, the cells' pitch cosines in Q16 (u16).
+Products the firmware keeps the high 16 bits of appear here as ``(a * b) >> 16``, so that an 8-bit MCU does
+each in a few hardware multiplies (see firmware/README.md, LOCATE).
 """
 
 from __future__ import annotations
