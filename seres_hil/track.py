@@ -80,21 +80,16 @@ def track_on_module(
     """Track the beacon on a module. Returns the summary record with ``records`` (every reading).
 
     ``truth``: the in-process mock's ``truth`` method, for the simulation-only score (None on a real port).
-    ``model``: a `SensorModel`, or a `SensorModelSet`, whose reference model (the calibration distance nearest
-    30 cm) is then used: the tracker follows the direction only.
+    ``model``: a `SensorModel` (direction only), or a `SensorModelSet`: the tracker's state is then (range,
+    cell) and the records carry ``range_cm`` and ``range_interval_cm``.
     """
-    from calibration.model_set import is_model_set
-
     from .localize.track import Tracker, run_track
-    from .locate import adaptive_policy
 
-    if is_model_set(model):  # the filter and the policy are direction-only (a set's policy is over range too)
-        model = model.reference
     ident = module.identity
-    pol = adaptive_policy(
+    pol = tracking_policy(
         model, samples, ident.yaw_limits if ident else (-50.0, 50.0), ident.pitch_limits if ident else (-50.0, 50.0)
     )
-    tracker = Tracker(model, samples, pol.grid, config)
+    tracker = Tracker(model, samples, pol.grid, config, getattr(pol, "ranges", None))
     truths: list[list[float]] = []
 
     def read(pose: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -119,6 +114,32 @@ def track_on_module(
     return summarize_track(recs, truths if truth is not None else None, tracker.lost_events, policy)
 
 
+_RANGED: dict[tuple, Any] = {}
+
+
+def tracking_policy(model: Any, samples: int, yaw_limits: tuple, pitch_limits: tuple) -> Any:
+    """The pose policy for tracking: a plain model's `ActivePolicy` (`locate.adaptive_policy`), or for a model
+    set a `RangedPolicy` on the tracker's `TRACK_RANGE_BINS` range bins, one range a bin (built once per set,
+    samples and limits: a few seconds)."""
+    from calibration.model_set import is_model_set
+
+    from .locate import adaptive_policy
+
+    if not is_model_set(model):
+        return adaptive_policy(model, samples, yaw_limits, pitch_limits)
+    from .localize.active import candidate_poses
+    from .localize.ranged import RangedPolicy, range_axis
+    from .localize.track import TRACK_RANGE_BINS
+
+    lim = (max(yaw_limits[0], -50.0), min(yaw_limits[1], 50.0), max(pitch_limits[0], -50.0), min(pitch_limits[1], 50.0))
+    key = (model.fingerprint, int(samples), lim)
+    if key not in _RANGED:
+        _RANGED.clear()
+        r = range_axis(model, TRACK_RANGE_BINS)
+        _RANGED[key] = RangedPolicy(model, int(samples), candidate_poses(lim[:2], lim[2:]), ranges=r, range_step=1)
+    return _RANGED[key]
+
+
 def summarize_track(
     recs: list[dict], truths: list[list[float]] | None, lost_events: int, policy: str, interrupted: bool = False
 ) -> dict:
@@ -137,6 +158,8 @@ def summarize_track(
         "final": (
             {k: recs[-1][k] for k in ("status", "estimate_deg", "credible90", "velocity_deg_s")} if recs else None
         ),
+        "range_cm": recs[-1].get("range_cm") if recs else None,
+        "range_interval_cm": recs[-1].get("range_interval_cm") if recs else None,
     }
     k = locked_from(recs)
     out["lock_reading"] = None if k is None else k + 1
@@ -254,6 +277,7 @@ def run_track_cli(a: argparse.Namespace) -> int:
                 f"t {rec['t_s']:7.2f} s  pose ({rec['pose'][0]:+6.1f}°, {rec['pose'][1]:+6.1f}°)  "
                 f"{rec['counts']:7.2f} counts -> {rec['status']} {where}, 90% {rec['credible90']['area_deg2']:.0f} deg²"
                 + (f", v ({v[0]:+.1f}, {v[1]:+.1f}) deg/s" if v else "")
+                + (f", range {rec['range_cm']:.1f} cm" if rec.get("range_cm") is not None else "")
                 + ("  LOST, reacquiring" if rec["lost"] else ""),
                 flush=True,
             )

@@ -124,9 +124,9 @@ def test_locate_with_a_model_set_reads_out_the_range_live(set_file):
         close()
 
 
-def test_track_with_a_model_set_follows_the_direction_with_its_reference_model(set_file):
-    """A set's policy is over direction x range; the tracker is direction-only: it tracks with the set's
-    reference model (before, `seres-hil track --model SET` failed with a numpy shape error)."""
+def test_track_with_a_model_set_follows_the_direction_and_the_range(set_file):
+    """With a set the tracker's state is (range, cell) (seres_hil/localize/track.py): the records carry the
+    range and the status text shows it (before, `seres-hil track --model SET` failed with a numpy shape error)."""
     from calibration import load_model
     from seres_hil.ui.track_panel import TrackRunner, track_text
 
@@ -139,7 +139,7 @@ def test_track_with_a_model_set_follows_the_direction_with_its_reference_model(s
         assert status.startswith("track: track done: "), status
         live = runner.live
         assert live.summary["readings"] == len(live.records) >= 10 and live.records[-1]["t_s"] >= 3.0
-        assert "tracking uses its reference model (30 cm), direction only" in track_text(live)
+        assert live.records[-1]["range_cm"] is not None and "range " in track_text(live) and " cm (90 %: " in track_text(live)
     finally:
         close()
 
@@ -184,7 +184,7 @@ def test_track_and_range_in_the_page(set_file, tmp_path):
                                    ".innerText.includes('Track #1 done')", timeout=60000)
             status = page.locator("#seres-track-status").inner_text()
             assert "lock: locked since reading" in status and "velocity (" in status, status
-            assert "reference model (30 cm)" in status
+            assert re.search(r"range \d+\.\d cm \(90 %: ", status), status  # a set: the range is tracked too
             time.sleep(1.0)
             page.screenshot(path=str(ARTIFACTS / "ui-track.png"))
             green1, gold1 = _colour_pixels(page, "green"), _colour_pixels(page, "gold")

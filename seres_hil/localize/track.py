@@ -30,6 +30,21 @@ Where to look next (`choose_pose`)
     * ``random``: the paper's "weighted system of constant random sampling": a cell drawn from the
       predicted belief, the pose a random offset (uniform in a disc of `RANDOM_OFFSET_DEG`) from it,
       and with probability `RANDOM_EXPLORE` a pose drawn uniformly over the workspace.
+
+Range (a `calibration.model_set.SensorModelSet`)
+    With a model set the state is (range, cell), as `seres_hil.localize.ranged.RangedBelief`: the fine
+    grid times `TRACK_RANGE_BINS` (13) range bins spaced evenly in ln(distance) over the same span as the
+    localizer's (`range_axis`: the set's distances widened by 1.25; 16-75 cm for models at 20-60 cm, bins
+    13.7 % apart: about half the localizer's 25 bins, for speed; the median of `range_summary`
+    interpolates inside a bin). The reading model is `ranged_counts` (the localizer's, not a copy). The
+    prediction applies the direction drift-diffusion above to every range slice, then a diffusion in
+    ln(range): a random walk with ``sd = range_diffusion * sqrt(dt)`` (default `RANGE_DIFFUSION` = 0.05
+    per sqrt(s): 5 % in 1 s, 16 % in 10 s without a reading; a beacon's distance changes slowly
+    compared with its direction), as a 3-tap kernel with reflecting ends (a Gaussian when it is wider
+    than a bin). Birth term (the flat prior over (range, cell)) and CUSUM as above, over the joint.
+    ``info`` is `RangedPolicy.choose` on the predicted joint (the policy's range bins must be the
+    tracker's, ``range_step=1``); ``random`` draws from the direction marginal. Each step's summary
+    gains ``range_cm`` and ``range_interval_cm`` (`range_summary`; None with a plain model).
 """
 
 from __future__ import annotations
@@ -45,6 +60,7 @@ from scipy.special import logsumexp
 
 from seres_hil.grid import Grid
 from seres_hil.localize.active import ActivePolicy
+from seres_hil.localize.ranged import RangedBelief, range_axis, range_summary, ranged_counts
 from seres_hil.localize.reading import expected_counts, far_field_counts, log_likelihood, reading_variance
 from seres_hil.localize.sequential import P_NONE_PRIOR, Belief, summarize, workspace_mask
 from seres_hil.localize.validate import check_readings
@@ -59,6 +75,8 @@ __all__ = [
     "within_cells",
     "LOCK_CELLS",
     "PAPER_CELL_DEG",
+    "TRACK_RANGE_BINS",
+    "RANGE_DIFFUSION",
 ]
 
 SIGMA_FLOOR_DEG = 0.15
@@ -68,6 +86,10 @@ RANDOM_EXPLORE = 0.1
 PAPER_CELL_DEG = 4.2
 #: Lock: the 90 % region within this many paper cells (its bounding box, both axes).
 LOCK_CELLS = 2
+#: Range bins of the tracker's (range, cell) state with a model set (the localizer has 25).
+TRACK_RANGE_BINS = 13
+#: The ln(range) random walk, per sqrt(second): sd 0.05 * sqrt(dt).
+RANGE_DIFFUSION = 0.05
 
 ReadFn = Callable[[np.ndarray], tuple[np.ndarray, float, float]]
 
@@ -81,32 +103,54 @@ class TrackConfig:
     birth_per_s: float = 0.02
     lost_nats: float = 5.0
     velocity_window_s: float = VELOCITY_WINDOW_S
+    range_diffusion: float = RANGE_DIFFUSION  # ln(range) sd per sqrt(s) (a model set only)
 
     def __post_init__(self) -> None:
         if self.motion not in ("drift", "diffusion"):
             raise ValueError(f"motion {self.motion!r}: choose drift or diffusion")
         if not (self.speed_deg_s >= 0 and math.isfinite(self.speed_deg_s)):
             raise ValueError(f"speed_deg_s {self.speed_deg_s} must be a finite number >= 0")
+        if not (self.range_diffusion >= 0 and math.isfinite(self.range_diffusion)):
+            raise ValueError(f"range_diffusion {self.range_diffusion} must be a finite number >= 0")
 
 
 class Tracker:
     """The tracking filter for one beacon. Times in module milliseconds, angles in degrees.
 
     Attributes:
-        belief: the current `Belief` (after the last update).
+        belief: the current `Belief` (after the last update), or `RangedBelief` with a model set.
+        ranges: (R,) the range bins (cm) with a model set, else None.
         velocity: (2,) deg/s estimate or None.
         lost_events: how many times the track was declared lost.
     """
 
-    def __init__(self, model: Any, samples: int = 8, grid: Grid | None = None, config: TrackConfig | None = None):
+    def __init__(
+        self,
+        model: Any,
+        samples: int = 8,
+        grid: Grid | None = None,
+        config: TrackConfig | None = None,
+        ranges: np.ndarray | None = None,
+    ):
+        from calibration.model_set import is_model_set
         from seres_hil.localize.active import fine_grid
 
         self.model, self.samples = model, int(samples)
         self.grid = grid or fine_grid()
         self.config = config or TrackConfig()
         self._mask = workspace_mask(self.grid)
-        self._flat = Belief(self.grid)
-        self.belief = Belief(self.grid)
+        self.belief: Belief | RangedBelief
+        self._flat: Belief | RangedBelief
+        if is_model_set(model):
+            self.ranges: np.ndarray | None = (
+                range_axis(model, TRACK_RANGE_BINS) if ranges is None else np.asarray(ranges, float)
+            )
+            self._flat = RangedBelief(self.grid, self.ranges)
+            self.belief = RangedBelief(self.grid, self.ranges)
+        else:
+            self.ranges = None
+            self._flat = Belief(self.grid)
+            self.belief = Belief(self.grid)
         self.t_ms: float | None = None
         self.velocity: np.ndarray | None = None
         self.lost_events = 0
@@ -129,13 +173,16 @@ class Tracker:
         p = np.exp(self.belief.log_cells)
         pn = float(np.exp(self.belief.log_none))
         v = self.velocity if cfg.motion == "drift" else None
+        lead = (0.0,) if self.ranges is not None else ()  # a model set: per range slice
         if v is not None:
-            p = ndimage.shift(p, (v[0] * dt / g.cell_deg, v[1] * dt / g.cell_deg), order=1, mode="constant")
+            p = ndimage.shift(p, lead + (v[0] * dt / g.cell_deg, v[1] * dt / g.cell_deg), order=1, mode="constant")
             unc = cfg.speed_deg_s / 2
         else:
             unc = cfg.speed_deg_s / (math.sqrt(2.0) if cfg.motion == "diffusion" else 1.0)
         sigma = math.hypot(unc * dt, SIGMA_FLOOR_DEG) / g.cell_deg
-        p = ndimage.gaussian_filter(p, sigma, mode="constant", truncate=3.0) * self._mask
+        p = ndimage.gaussian_filter(p, lead + (sigma, sigma), mode="constant", truncate=3.0) * self._mask
+        if self.ranges is not None:
+            p = self._range_diffusion(p, dt)
         s = p.sum()
         if s > 0:  # the blur spills no mass over the workspace's edge
             p = p * ((1.0 - pn) / s)
@@ -145,17 +192,39 @@ class Tracker:
         with np.errstate(divide="ignore"):
             return np.log(np.maximum(p, 0.0)), np.asarray(math.log(max(pn, 1e-300)))
 
+    def _range_diffusion(self, p: np.ndarray, dt: float) -> np.ndarray:
+        """(R, ny, np) mass after ``dt`` s of the ln(range) random walk (reflecting ends: no mass lost)."""
+        assert self.ranges is not None
+        R = len(self.ranges)
+        if R < 2 or self.config.range_diffusion <= 0:
+            return p
+        step = math.log(self.ranges[-1] / self.ranges[0]) / (R - 1)
+        s = self.config.range_diffusion * math.sqrt(dt) / step  # sd in bins
+        if s <= 0.7:  # a 3-tap kernel of variance s^2: a share s^2 / 2 to each neighbour
+            a = 0.5 * s * s
+            return ndimage.convolve1d(p, [a, 1.0 - 2.0 * a, a], axis=0, mode="reflect")
+        return ndimage.gaussian_filter1d(p, s, axis=0, mode="reflect", truncate=3.0)
+
+    def cells(self, log_cells: np.ndarray) -> np.ndarray:
+        """The direction marginal P(cell, beacon in view), (ny, np), of (log) cells of this tracker's state."""
+        if self.ranges is None:
+            return np.exp(log_cells)
+        return np.exp(logsumexp(log_cells, axis=0))
+
     # -- update -----------------------------------------------------------------------------------------
     def update(self, pose_deg: np.ndarray, counts: float, t_ms: float) -> dict:
         """Predict to ``t_ms``, then update with a reading (mean of ``samples`` samples, counts) at the
         reported pose (degrees). Returns the step's summary (`summarize` plus ``lost``, ``velocity_deg_s``,
-        ``predictive_llr_nats``)."""
+        ``predictive_llr_nats``, ``range_cm`` and ``range_interval_cm``: None with a plain model)."""
         c = float(check_readings(np.asarray([counts]))[0])
         lc, ln = self.predicted(t_ms)
         g = self.grid
-        mu, var = expected_counts(
-            self.model, np.asarray(pose_deg, float), g.yaw_deg, g.pitch_deg, g.cell_deg, self.samples
-        )
+        if self.ranges is not None:
+            mu, var = ranged_counts(self.model, np.asarray(pose_deg, float), g, self.ranges, self.samples)
+        else:
+            mu, var = expected_counts(
+                self.model, np.asarray(pose_deg, float), g.yaw_deg, g.pitch_deg, g.cell_deg, self.samples
+            )
         amax = float(self.model.adc_max)
         ll = log_likelihood(c, mu, var, self.samples, amax)
         ll_none = float(log_likelihood(c, self._mn, self._var_none, self.samples, amax))
@@ -175,7 +244,11 @@ class Tracker:
         tot = np.logaddexp(logsumexp(post), post_none)
         self.belief.log_cells, self.belief.log_none = post - tot, np.asarray(post_none - tot)
         self.t_ms = float(t_ms)
-        res = summarize(np.exp(self.belief.log_cells), float(np.exp(self.belief.log_none)), g)
+        res = summarize(self.cells(self.belief.log_cells), float(np.exp(self.belief.log_none)), g)
+        res["range_cm"] = res["range_interval_cm"] = None
+        if self.ranges is not None:
+            rs = range_summary(np.exp(logsumexp(self.belief.log_cells, axis=(-2, -1))), self.ranges)
+            res["range_cm"], res["range_interval_cm"] = rs["range_cm"], rs["range_interval_cm"]
         self._velocity(res)
         res["lost"] = bool(lost)
         res["predictive_llr_nats"] = round(llr, 3)
@@ -221,14 +294,19 @@ def choose_pose(
     tracker: Tracker, policy: ActivePolicy, kind: str, t_next_ms: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, float | None]:
     """The next pose (degrees) and, for ``info``, its expected gain (nats), over the belief predicted to
-    ``t_next_ms``. ``kind``: ``info`` | ``random`` (see the module docstring)."""
-    lc, ln = tracker.predicted(t_next_ms, birth=False)
-    cells = np.exp(lc)
-    if kind == "info":
-        c, gains = policy.choose(cells, float(np.exp(ln)))
-        return policy.candidates[c].copy(), float(gains[c])
-    if kind != "random":
+    ``t_next_ms``. ``kind``: ``info`` | ``random`` (see the module docstring). With a model set, ``policy``
+    is a `RangedPolicy` on the tracker's range bins (``range_step=1``)."""
+    if kind not in ("info", "random"):
         raise ValueError(f"policy {kind!r}: choose info or random")
+    lc, ln = tracker.predicted(t_next_ms, birth=False)
+    if kind == "info":
+        if tracker.ranges is not None:
+            pr = getattr(policy, "ranges", None)
+            if pr is None or len(pr) != len(tracker.ranges) or getattr(policy, "range_step", 0) != 1:
+                raise ValueError("a ranged tracker needs a RangedPolicy on its range bins with range_step=1")
+        c, gains = policy.choose(np.exp(lc), float(np.exp(ln)))
+        return policy.candidates[c].copy(), float(gains[c])
+    cells = tracker.cells(lc)
     lo, hi = policy.candidates.min(axis=0), policy.candidates.max(axis=0)
     if rng.random() < RANDOM_EXPLORE or cells.sum() <= 0:
         return rng.uniform(lo, hi), None
@@ -289,6 +367,8 @@ def run_track(
             "velocity_deg_s": res["velocity_deg_s"],
             "lost": res["lost"],
             "predictive_llr_nats": res["predictive_llr_nats"],
+            "range_cm": res["range_cm"],
+            "range_interval_cm": res["range_interval_cm"],
         }
         recs.append(rec)
         if on_record is not None:

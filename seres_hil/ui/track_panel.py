@@ -1,8 +1,8 @@
 """The dashboard's Track tab: follow a moving beacon live on the connected module.
 
 `TrackRunner` (no viser) runs ``seres-hil track``'s loop (`seres_hil.track.track_on_module`, the one loop the
-command and this tab share) as a ``Session`` job, on the session's module and with the session's model (a model
-set is tracked with its reference model: the tracker follows the direction only). Settings: the pose policy
+command and this tab share) as a ``Session`` job, on the session's module and with the session's model (with a
+model set the tracker follows the range too, and the text says it). Settings: the pose policy
 (``info``: expected information gain over the predicted belief; ``random``: the paper's weighted random
 sampling), the duration in *module* seconds (the READ replies' time stamps, as ``track --duration``), samples per
 reading and the motion model's expected speed. Each reading record goes to the tab, to the session's
@@ -60,7 +60,7 @@ class LiveTrack:
     records: list[dict] = field(default_factory=list)
     summary: dict | None = None  # seres_hil.track.summarize_track's record (without "records")
     stopped: bool = False  # ended by Stop tracking or Abort before its duration
-    note: str = ""  # e.g. a model set tracked with its reference model
+    note: str = ""  # a warning shown under the status text
     started: float = field(default_factory=time.time)
 
     @property
@@ -124,8 +124,6 @@ class TrackRunner:
         return False
 
     def _job(self, live: LiveTrack) -> str:
-        from calibration.model_set import is_model_set
-
         from ..link import LinkError
         from ..localize.track import TrackConfig
         from ..track import summarize_track, track_on_module
@@ -137,9 +135,6 @@ class TrackRunner:
             raise ValueError("not connected or no model")
         s.operator_prompt("Set the beacon moving (or place it) for tracking; then press Continue.")
         self.live = live  # shown from here on (a Cancel at the prompt leaves the last run on show)
-        if is_model_set(model):
-            ref = next(d for d, m in zip(model.distances_cm, model.models, strict=True) if m is model.reference)
-            live.note = f"the model is a set: tracking uses its reference model ({ref:g} cm), direction only"
         s.emit("track", phase="start", number=live.number)
         writer = self._open_log(live)
 
@@ -255,6 +250,9 @@ def track_text(live: LiveTrack | None) -> str:
                 f"estimate {_deg(r['estimate_deg'])} ({html.escape(r['status'])}), 90 % region "
                 f"{c['area_deg2']:.0f} deg² in {c['parts']} part(s)"
             )
+        if r.get("range_cm") is not None:
+            lo, hi = r["range_interval_cm"]
+            lines.append(f"range {r['range_cm']:.1f} cm (90 %: {lo:.1f}–{hi:.1f} cm)")
         v = r["velocity_deg_s"]
         lines.append(
             "velocity: not estimated yet (needs a run of localized readings)"
