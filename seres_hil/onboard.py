@@ -224,6 +224,25 @@ def replay_host(model: Any, steps: list[dict], samples: int) -> dict:
     return summarize(b.cells, float(b.p_none), g)
 
 
+def _region(flat_cells: np.ndarray) -> dict:
+    """The 90 % region of the module's belief (flat row-major indices of its 24 x 24 cells) in the host
+    ``locate`` format: cells, area (deg²), parts (8-connected) and the outline polygon ([yaw, pitch] deg)."""
+    from scipy import ndimage
+
+    from .grid import Grid
+    from .localize.sequential import region_polygon
+
+    mask = np.zeros(ob.N * ob.N, bool)
+    mask[flat_cells] = True
+    mask = mask.reshape(ob.N, ob.N)
+    return {
+        "area_deg2": round(len(flat_cells) * CELL_DEG**2, 3),
+        "polygon": region_polygon(mask, Grid()),
+        "parts": int(ndimage.label(mask, structure=np.ones((3, 3), bool))[1]),
+        "cells": len(flat_cells),
+    }
+
+
 def checks(model: Any, r: m.LocateResult, steps: list[dict], samples: int) -> dict:
     """Both checks of a module's LOCATE against the model file (see the module docstring)."""
     img = build_image(model)
@@ -239,6 +258,7 @@ def checks(model: Any, r: m.LocateResult, steps: list[dict], samples: int) -> di
     cells = bel[:-1].astype(float) / bel.sum()
     order = np.argsort(-cells, kind="stable")
     n90 = int(np.searchsorted(np.cumsum(cells[order]), 0.9 * cells.sum())) + 1
+    region = _region(order[:n90])
     host = replay_host(model, steps, samples)
     dist = None
     if host["peak_cell"] is not None and r.status in (0, 2):
@@ -247,6 +267,7 @@ def checks(model: Any, r: m.LocateResult, steps: list[dict], samples: int) -> di
     return {
         "exact": exact,
         "credible90_cells": n90,
+        "credible90": region,
         "host": {
             "status": host["status"],
             "peak_cell": host["peak_cell"],
@@ -300,11 +321,8 @@ def run_onboard_cli(a: Any) -> int:
     res["readings"] = [{"pose": s["pose"], "sum": s["sum"], "samples": s["samples"]} for s in steps]
     res.update(score_against_truth(res, a.truth))
     ck = res.get("checks")
-    if ck is not None:
-        res["credible90"] = {
-            "cells": ck["credible90_cells"],
-            "area_deg2": round(ck["credible90_cells"] * CELL_DEG**2, 3),
-        }
+    if ck is not None:  # the module reports its peak only: the region is the replay of its own algorithm
+        res["credible90"] = ck["credible90"]
     if a.json:
         print(json.dumps(res))
     else:

@@ -258,6 +258,12 @@ def test_cli_model_upload_info_and_locate_onboard(mock_url, model, capsys):
     for key in ("status", "peak_cell", "estimate_deg", "p_peak", "p_none", "readings_used", "credible90"):
         assert key in res
     assert res["verdict"] == "PASS" and res["checks"]["host_agrees"] is True
+    # the region has the host locate's fields; its outline (the cells' corners) holds the truth
+    c90 = res["credible90"]
+    assert set(c90) == {"area_deg2", "polygon", "parts", "cells"} and c90["parts"] >= 1
+    poly = np.array(c90["polygon"])
+    assert len(poly) >= 4 and poly[:, 0].min() <= -35 <= poly[:, 0].max() and poly[:, 1].min() <= 30 <= poly[:, 1].max()
+    assert c90["area_deg2"] == pytest.approx(c90["cells"] * 4.2**2, abs=1e-3)
     # without --model: the module's answer alone
     assert cli_main(["locate", "--onboard", "--port", url, "--json"]) == 0
     assert "checks" not in json.loads(capsys.readouterr().out)

@@ -173,14 +173,14 @@ def summarize(cells: np.ndarray, p_none: float, grid: Grid, paper: Grid | None =
         "modes": modes,
         "credible90": {
             "area_deg2": round(float(n * grid.cell_deg**2), 3),
-            "polygon": _hull(main, grid),
+            "polygon": region_polygon(main, grid),
             "parts": int(nparts),
             "cells": int(n),
         },
     }
 
 
-def _hull(mask: np.ndarray, grid: Grid) -> list[list[float]]:
+def region_polygon(mask: np.ndarray, grid: Grid) -> list[list[float]]:
     """Convex hull (counter-clockwise [yaw, pitch] degrees) of the corners of the cells in mask."""
     from scipy.spatial import ConvexHull, QhullError
 
