@@ -232,9 +232,9 @@ def _region(flat_cells: np.ndarray) -> dict:
     from .grid import Grid
     from .localize.sequential import region_polygon
 
-    mask = np.zeros(ob.N * ob.N, bool)
-    mask[flat_cells] = True
-    mask = mask.reshape(ob.N, ob.N)
+    flat = np.zeros(ob.N * ob.N, bool)
+    flat[flat_cells] = True
+    mask = flat.reshape(ob.N, ob.N)
     return {
         "area_deg2": round(len(flat_cells) * CELL_DEG**2, 3),
         "polygon": region_polygon(mask, Grid()),
