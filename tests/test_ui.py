@@ -7,11 +7,9 @@ save screenshots under test-artifacts/.
 from __future__ import annotations
 
 import io
-import json
 import math
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -20,13 +18,10 @@ import pytest
 
 from seres_hil.ui import geometry as geo
 from seres_hil.ui.session import Session, parse_truth
+from ui_browser import ARTIFACTS, launch_browser, open_page, start_ui, stop_ui
+from ui_browser import CHROMIUM as CHROMIUM, CHROMIUM_FLAGS as CHROMIUM_FLAGS  # for tests/test_procedure.py
 
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+# (tests/test_procedure.py uses _open, _start_ui and _stop too)
 MOCK_URL = "mock://?preset=bench&source=17,17&seed=1&time_scale=0"
 
 
@@ -247,22 +242,11 @@ def _canvas_region(png: bytes) -> np.ndarray:
 
 
 def _start_ui(cwd: Path, *extra: str) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "ui", "--port", MOCK_URL, "--http-port", "0",
-                             "--json", "--data-dir", str(cwd / "data"), *extra], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    if not line:
-        proc.kill()
-        raise RuntimeError(f"seres-hil ui printed nothing: {proc.stderr.read()}")
-    return proc, json.loads(line)["url"]
+    """``seres-hil ui`` on the bench mock at (17°, 17°) (tests/ui_browser.py's ``start_ui``)."""
+    return start_ui(cwd, MOCK_URL, *extra)
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+_stop = stop_ui
 
 
 @pytest.fixture(scope="module")
@@ -275,22 +259,12 @@ def ui_server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"Debian chromium is not installed at {CHROMIUM} (apt-get install chromium); "
-                    "the browser tests need it and never download a browser")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e .[test])")
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+    with launch_browser() as b:
         yield b
-        b.close()
 
 
 def _open(browser, url: str):
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    page.goto(url)
-    page.get_by_text("Connected", exact=True).first.wait_for(timeout=20000)  # viser's panel title once the socket is up
-    return page
+    return open_page(browser, url, hello=False)  # viser's panel title once the socket is up
 
 
 def _input(page, label: str):

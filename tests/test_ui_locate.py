@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,13 +17,8 @@ import pytest
 
 from seres_hil.ui.locate_panel import Locator, explain_step, gain_image, paper_map
 from seres_hil.ui.session import Session
+from ui_browser import ARTIFACTS, launch_browser, open_page, start_ui, stop_ui
 
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 SOURCE = (17.0, 17.0)
 MOCK_URL = f"mock://?preset=bench&source={SOURCE[0]:g},{SOURCE[1]:g}&seed=1&time_scale=0"
 
@@ -212,38 +205,17 @@ def test_gain_image_and_paper_map():
 
 
 # ------------------------------------------------------------------------------------------- the browser
-def _start_ui(cwd: Path, model: Path) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "seres_hil", "ui", "--port", MOCK_URL, "--http-port", "0",
-                             "--json", "--data-dir", str(cwd / "data"), "--model", str(model)], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    if not line:
-        proc.kill()
-        raise RuntimeError(f"seres-hil ui printed nothing: {proc.stderr.read()}")
-    return proc, json.loads(line)["url"]  # http://127.0.0.1:PORT/?token=...: opening it sets the cookie
-
-
 @pytest.fixture(scope="module")
 def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"Debian chromium is not installed at {CHROMIUM} (apt-get install chromium); "
-                    "the browser tests need it and never download a browser")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e .[test])")
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+    with launch_browser() as b:
         yield b
-        b.close()
 
 
 @pytest.mark.browser
 def test_locate_in_the_page_shows_steps_result_and_verdict(browser, model_file, tmp_path):
-    proc, url = _start_ui(tmp_path, model_file)
+    proc, url = start_ui(tmp_path, MOCK_URL, "--model", str(model_file))
     try:
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(url)
-        page.get_by_text("Connected", exact=True).first.wait_for(timeout=20000)
-        page.get_by_text("module_id").wait_for(timeout=10000)  # the mock module answered HELLO
+        page = open_page(browser, url)  # once the mock module answered HELLO
         page.get_by_role("tab", name="Trial").click()
         truth = page.locator("xpath=//*[normalize-space(text())='Truth (yaw, pitch °)']/following::input[1]")
         truth.fill(f"{SOURCE[0]:g}, {SOURCE[1]:g}")
@@ -275,8 +247,4 @@ def test_locate_in_the_page_shows_steps_result_and_verdict(browser, model_file, 
         assert box.is_checked() != checked  # the layer switch works
         page.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_ui(proc)

@@ -168,7 +168,8 @@ def test_track_and_range_in_the_page(set_file, tmp_path):
     beacon moves on its path (Locate's prompt then places the beacon, which ends the path)."""
     from ui_browser import ARTIFACTS, browser_page, start_ui, stop_ui
 
-    proc, url = start_ui(tmp_path, set_file, "mock://?preset=bench&path=circle:20,30&seed=2&time_scale=0")
+    proc, url = start_ui(tmp_path, "mock://?preset=bench&path=circle:20,30&seed=2&time_scale=0",
+                         "--model", str(set_file))
     try:
         with browser_page(url) as page:
             # -- Track: the estimated track and the true path appear, with the lock and velocity in text
