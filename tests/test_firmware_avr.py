@@ -1,82 +1,37 @@
-"""The reference firmware (firmware/) on a simulated ATmega128 under simavr, processor in the loop.
+"""The reference firmware (firmware/) on a simulated ATmega128 under simavr, processor in the loop: the
+protocol core (boot, handshake, golden vectors, MOVE / READ / CONFIG, SWEEP / ABORT, link robustness).
 
-Every test here runs the real AVR binary: the golden vectors go in over the pty byte for byte, the
-firmware's frames must decode, and the optional on-board EIM / Bayes results are compared with numpy.
-Built once per session; one simulator per module (real-time pacing). Skipped only when the AVR toolchain
-or simavr is not installed (firmware/install-deps.sh installs them).
+Every test here runs the real AVR binary: the golden vectors go in over the pty byte for byte, and the
+firmware's frames must decode. Built once per session; one simulator per module (real-time pacing). Skipped
+only when the AVR toolchain or simavr is not installed (firmware/install-deps.sh installs them). The on-board
+compute and LOCATE are in test_firmware_onboard.py; the host client, the test image and the EEPROM file in
+test_firmware_system.py; the fixtures in avr_fixtures.py.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from avr_fixtures import (  # noqa: F401  (fixtures: found by name)
+    GARBAGE,
+    GOLDEN,
+    SOURCE,
+    VECTORS,
+    built_fixture,
+    client_fixture,
+    frames_until,
+    set_config,
+    sim_fixture,
+    status,
+)
 
 from protocol import codec as pc
 from protocol import messages as m
-from seres_hil import sim as S
-from seres_hil.link import Module
 
 pytestmark = pytest.mark.avr
-
-VECTORS = json.loads((Path(__file__).resolve().parent.parent / "protocol" / "vectors.json").read_text())
-GOLDEN = {f["name"]: f for f in VECTORS["frames"]}
-GARBAGE = {g["name"]: g for g in VECTORS["garbage"]}
-SOURCE = (10.0, 5.0)
-
-
-@pytest.fixture(scope="session")
-def built():
-    missing = S.missing_tools()
-    if missing:
-        pytest.skip(f"AVR toolchain / simavr not installed: {', '.join(missing)} (firmware/install-deps.sh)")
-    return S.build()
-
-
-@pytest.fixture(scope="module")
-def sim(built):
-    s = S.Simulator(preset="ideal", source=SOURCE, seed=3, speed=1.0, do_build=False)
-    s.start()
-    # the first client sees the boot announcement (the CPU is held until the pty is opened)
-    with S.RawClient(s.port) as c:
-        s.boot = c.receive(3.0)
-    yield s
-    rc = s.stop()
-    assert rc == 0, s.stderr_tail
-
-
-@pytest.fixture
-def client(sim):
-    with S.RawClient(sim.port, timeout=3.0) as c:
-        yield c
-
-
-def frames_until(c: S.RawClient, cls, timeout: float) -> list:
-    """All frames up to and including the first of type ``cls``."""
-    out = []
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        item = c.receive(deadline - time.monotonic())
-        if item is None:
-            break
-        assert isinstance(item, pc.Frame), f"firmware sent an undecodable frame: {item}"
-        out.append(item)
-        if isinstance(item.msg, cls):
-            return out
-    raise AssertionError(f"no {cls.__name__} within {timeout} s; got {[type(f.msg).__name__ for f in out]}")
-
-
-def status(c: S.RawClient) -> m.Status:
-    return c.request(m.StatusRequest()).msg
-
-
-def set_config(c: S.RawClient, key: int, value: int) -> None:
-    r = c.request(m.ConfigSet(key, value)).msg
-    assert r == m.Config(key, value)
 
 
 # --- boot, handshake, golden vectors -------------------------------------------------------------------
@@ -409,251 +364,3 @@ def test_receive_ring_overrun_is_counted(client):
     assert s1.overruns - s0.overruns == 400 - 255, (s0.overruns, s1.overruns)
     assert s1.framing_errors == s0.framing_errors
     set_config(client, m.ConfigKey.ADC_AVERAGING, 1)
-
-
-# --- optional on-board computation ------------------------------------------------------------------------------
-def _ellipse_through(src, pose, ratio=1.25):
-    """Semi-axes (a, b) of the axis-parallel ellipse centred at pose through src, a/b = ratio."""
-    dy, dp = src[0] - pose[0], src[1] - pose[1]
-    b = math.sqrt((dy / ratio) ** 2 + dp**2)
-    return ratio * b, b
-
-
-def test_on_board_eim_matches_numpy_and_finds_the_source(client):
-    rng = np.random.default_rng(11)
-    triangle = [(0.0, 0.0), (-29.4, 0.0), (8.4, -25.2)]  # the paper's cells (12,12), (5,12), (14,6)
-    for trial in range(8):
-        src = tuple(rng.uniform(-30, 30, 2))
-        # even trials: one aspect ratio for all (a sensor model's 45/36); odd: each its own (full quartic)
-        ratios = [1.25] * 3 if trial % 2 == 0 else list(rng.uniform(1.0, 1.5, 3))
-        readings = [(h, k, *_ellipse_through(src, (h, k), r)) for (h, k), r in zip(triangle, ratios)]
-        req = S.Eim.from_readings(readings)
-        fw = client.request(req, timeout=5.0).msg
-        assert isinstance(fw, S.EimResult), fw
-        ref = S.eim_reference(req.readings_cdeg())
-        assert (fw.points, fw.kept, fw.status) == (ref["points"], ref["kept"], ref["status"]), (src, fw, ref)
-        assert abs(fw.yaw_cdeg - ref["yaw_cdeg"]) <= 3 and abs(fw.pitch_cdeg - ref["pitch_cdeg"]) <= 3
-        assert fw.status == 0 and fw.kept >= 3 and fw.cycles > 0
-        # every pair meets at the source: three intersections there (the paper's one-round clustering
-        # does not always land on them, so the centre is compared with numpy, not with the truth)
-        near = [p for p in ref["intersections_deg"] if math.dist(p, src) < 0.3]
-        assert len(near) == 3, (src, ref["intersections_deg"])
-
-
-def test_on_board_eim_insufficient_and_same_yaw_pairs(client):
-    # far apart small ellipses: no intersections at all
-    fw = client.request(S.Eim.from_readings([(-40, -40, 3, 3), (40, 40, 3, 3), (40, -40, 3, 3)])).msg
-    assert (fw.points, fw.status) == (0, 1)
-    # two readings at the same yaw: the resultant is a perfect square (double roots)
-    readings = [(h, k, *_ellipse_through((6.0, 4.0), (h, k))) for h, k in ((0, 0), (0, 20), (-20, 10))]
-    req = S.Eim.from_readings(readings)
-    fw = client.request(req).msg
-    ref = S.eim_reference(req.readings_cdeg())
-    assert (fw.points, fw.kept) == (ref["points"], ref["kept"]) and fw.status == 0
-    assert abs(fw.yaw_cdeg - ref["yaw_cdeg"]) <= 3 and abs(fw.pitch_cdeg - ref["pitch_cdeg"]) <= 3
-    assert sum(math.dist(p, (6.0, 4.0)) < 0.3 for p in ref["intersections_deg"]) == 3
-    # a non-positive semi-axis is refused
-    e = client.request(S.Eim(0, 0, 0, 100, 0, 0, 100, 100, 0, 0, 100, 100)).msg
-    assert isinstance(e, m.Error) and e.code == m.ErrorCode.BAD_ARGUMENT
-
-
-def _bench_model(sim) -> S.BayesModel:
-    ph = sim.physics
-    wy, wp = ph.width_yaw_deg, ph.width_pitch_deg
-    return S.BayesModel.from_response(
-        lambda r2: ph.ambient_counts + 1023 * ph.fraction(wy * np.sqrt(r2), 0.0), wy, wp,
-        4.0, ph.noise_shot)  # sigma 4 counts: noise plus the 4.2° cells
-
-
-def test_on_board_bayes_is_bit_exact_and_close_to_float(sim, client):
-    model = _bench_model(sim)
-    assert client.request(model).msg == m.Ack(0x12)
-    assert client.request(S.BayesReset()).msg == m.Ack(0x11)
-    bel = np.full((24, 24), 65535, dtype=np.uint16)
-    post = np.full((24, 24), 1 / 576)
-    src = SOURCE
-    for cell in ((12, 12), (5, 12), (14, 6), (14, 14)):  # the paper's sampling plan
-        pose = ((cell[0] - 12) * 4.2, (cell[1] - 12) * 4.2)
-        counts = int(round(float(sim.physics.expected_counts_at(*pose))))
-        h, k = int(round(pose[0] * 100)), int(round(pose[1] * 100))
-        fw = client.request(S.BayesUpdate(h, k, counts), timeout=5.0).msg
-        assert isinstance(fw, S.BayesResult), fw
-        bel, info = S.bayes_fixed_reference(bel, model, h, k, counts)
-        post = S.bayes_float_reference(post, model, h, k, counts)
-        assert (fw.peak_i, fw.peak_j, fw.peak_q16, fw.status) == (info["peak_i"], info["peak_j"],
-                                                                 info["peak_q16"], info["status"])
-    rows = np.array([client.request(S.BayesGet(i)).msg.cells for i in range(24)], dtype=np.uint16)
-    assert np.array_equal(rows, bel)
-    fixed = rows / rows.sum()
-    assert 0.5 * np.abs(fixed - post).sum() < 0.02  # total variation vs float64
-    pi, pj = np.unravel_index(np.argmax(post), post.shape)
-    assert abs(int(pi) - fw.peak_i) <= 1 and abs(int(pj) - fw.peak_j) <= 1
-    want = (round(src[0] / 4.2) + 12, round(src[1] / 4.2) + 12)
-    assert abs(fw.peak_i - want[0]) <= 2 and abs(fw.peak_j - want[1]) <= 2, (fw, want)
-    assert fw.updates == 4
-    e = client.request(S.BayesGet(24)).msg
-    assert isinstance(e, m.Error) and e.code == m.ErrorCode.BAD_ARGUMENT
-
-
-def test_compute_markers_match_the_firmware_cycle_stamp(sim, client):
-    n0 = len(sim.marker_spans())
-    fw = client.request(S.Eim.from_readings([(0, 0, 20, 16), (-20, 0, 25, 20), (5, -15, 22, 18)])).msg
-    time.sleep(0.05)
-    spans = sim.marker_spans()
-    assert len(spans) == n0 + 1
-    assert abs(spans[-1] - fw.cycles) <= 400  # 8-cycle timer resolution plus the stamp's own cost
-
-
-# --- through the host client, when it is there -------------------------------------------------------------------
-def test_host_link_module_against_the_firmware(sim):
-    link = pytest.importorskip("seres_hil.link")
-    with link.Module(sim.port) as mod:
-        ident = mod.hello()
-        assert ident is not None
-        mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
-        pose = mod.move(SOURCE[0], SOURCE[1])
-        assert abs(pose.yaw - SOURCE[0]) <= 0.1 and abs(pose.pitch - SOURCE[1]) <= 0.1
-        r = mod.read(4, face=0)
-        assert r.mean == pytest.approx(123, abs=0.5)
-        pts = list(mod.sweep("yaw", -10.0, 30.0, 5.0, other=SOURCE[1], samples=2, settle_ms=5))
-        assert len(pts) == 9
-        st = mod.status()
-        assert st is not None
-        mod.abort()
-        assert mod.ping() < 1.0
-
-
-def test_calibration_sweep_and_paper_bayes_trial_on_the_bench_preset(built):
-    """Processor in the loop end to end: calibrate from on-board sweeps, then localize from 4 readings."""
-    link = pytest.importorskip("seres_hil.link")
-    fit = pytest.importorskip("calibration.fit")
-    points = pytest.importorskip("calibration.points")
-    trials = pytest.importorskip("seres_hil.trials")
-    grid_mod = pytest.importorskip("seres_hil.grid")
-    # calibration: the beacon on the axis, 100° sweeps in yaw and pitch (offset = source - pose = -pose)
-    with S.Simulator(preset="bench", source=(0.0, 0.0), seed=21, speed=1.0, do_build=False) as s0:
-        with link.Module(s0.port) as mod:
-            mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
-            sets = {}
-            for axis in ("yaw", "pitch"):
-                pts = list(mod.sweep(axis, -50.0, 50.0, 2.5, samples=4, settle_ms=5))
-                assert len(pts) == 41
-                pose = np.array([(p.yaw, p.pitch) for p in pts])
-                sets[axis] = points.PointSet.from_samples(-pose[:, 0], -pose[:, 1], [list(p.samples) for p in pts])
-    model = fit.calibrate(sets["yaw"], sets["pitch"]).model
-    assert 100 < float(model.brightness(0.0, 0.0)) < 150  # 12 % of full scale on axis
-    # the paper's trial B-a: beacon at cell (16, 16), samples at (12,12), (5,12), (14,6), (14,14)
-    grid = grid_mod.Grid()
-    truth = tuple(float(v) for v in grid.cell_to_deg(16, 16))
-    with S.Simulator(preset="bench", source=truth, seed=22, speed=1.0, do_build=False) as s1:
-        with link.Module(s1.port) as mod:
-            mod.config_set(m.ConfigKey.SERVO_SPEED, 60000)
-            readings = trials.measure(mod, trials.paper_plan(grid), samples=4)
-    res = trials.apply_methods(readings, model, ["bayes-forward"], grid)["bayes-forward"]
-    summary = trials.summarize("bayes-forward", res, grid, truth)
-    assert summary["error_cells"] is not None and summary["error_cells"] <= 3, summary
-
-
-# --- the test hook 0x1F STALL: only in the test image ------------------------------------------------------------
-def test_release_image_has_no_stall_hook_and_lists_its_capabilities(client):
-    e = client.request(S.Stall()).msg
-    assert isinstance(e, m.Error) and (e.code, e.ref_type) == (m.ErrorCode.NOT_SUPPORTED, 0x1F)
-    caps = client.request(m.CapabilitiesRequest()).msg
-    assert caps == m.Capabilities(0x03FF07FE, 0)
-    assert 0x1F not in caps.types() and set(caps.types()) == {*range(1, 11), *range(0x10, 0x1A)}
-    assert status(client).busy == 0  # still running: no reset
-
-
-def test_watchdog_resets_a_stalled_main_loop_in_the_test_image(built):
-    with S.Simulator(preset="ideal", seed=3, do_build=False, image="test") as tsim:
-        with S.RawClient(tsim.port, timeout=3.0) as client:
-            assert client.receive(3.0).msg.boot_count >= 1  # the boot HELLO
-            assert client.request(m.CapabilitiesRequest()).msg == m.Capabilities(0x83FF07FE, 0)
-            set_config(client, m.ConfigKey.SETTLE_MS, 12)
-            boots = status(client)
-            h0 = client.request(m.HelloRequest(1)).msg
-            assert client.request(S.Stall()).msg == m.Ack(0x1F)
-            hello = frames_until(client, m.Hello, 3.0)[-1]
-            assert hello.seq == 0 and hello.msg.boot_count == h0.boot_count + 1
-            st = status(client)
-            assert st.uptime_ms < boots.uptime_ms and st.frames_rx == 1  # RAM state is gone
-            assert client.request(m.ConfigGet(m.ConfigKey.SETTLE_MS)).msg == m.Config(2, 30)
-        assert tsim.resets, "the harness saw no restart"
-
-
-def test_eeprom_file_keeps_the_boot_count_across_runs(built, tmp_path):
-    ee = tmp_path / "module.eeprom"
-    counts = []
-    for _ in range(2):
-        s = S.Simulator(preset="ideal", seed=1, eeprom=ee, do_build=False)
-        s.start()
-        with Module(s.port, timeout=2.0) as mod:
-            counts.append(mod.identity.boot_count)
-        assert s.stop() == 0, s.stderr_tail
-        assert ee.stat().st_size == 4096  # the ATmega128's whole EEPROM, saved on exit
-    assert counts[1] == counts[0] + 1
-
-
-# --- the model on the module and LOCATE (SPEC §9.1, §9.2) -----------------------------------------------------
-@pytest.fixture(scope="module")
-def onboard_model(tmp_path_factory):
-    from seres_hil.evaluate import calibrate_on_mock
-
-    path = tmp_path_factory.mktemp("obmodel") / "model.json"
-    calibrate_on_mock("bench", None, 1001, True).save(path)
-    return path
-
-
-def test_model_survives_a_restart_and_locate_matches_the_reference(built, onboard_model, tmp_path):
-    """Upload at simavr speed with the EEPROM write time modelled; restart the simulator on the same EEPROM
-    file; the model is still in force, and LOCATE's answer is the reference algorithm's, bit for bit."""
-    from calibration import load_model
-    from seres_hil.onboard import build_image, info, locate_onboard, upload
-
-    model = load_model(onboard_model)
-    image = build_image(model)
-    ee = tmp_path / "ee.bin"
-    with S.Simulator(preset="bench", source=(-35, 30), seed=2, speed=0.0, eeprom=ee, do_build=False) as sim:
-        with Module(sim.port, baudrate=38400) as mod:
-            got = upload(mod, image)
-    assert got["crc32"] == f"0x{image.crc:08X}" and got["present"]
-    with S.Simulator(preset="bench", source=(-35, 30), seed=2, speed=0.0, eeprom=ee, do_build=False, image="test") as sim:
-        with Module(sim.port, baudrate=38400) as mod:
-            now = info(mod)
-            assert (now["crc32"], now["size"], now["generation"]) == (got["crc32"], 1767, 1)
-            # a torn upload (another image's first chunks, then a watchdog reset): the model stays
-            other = image.to_bytes()[:16] + bytes([image.to_bytes()[16] ^ 1]) + image.to_bytes()[17:]
-            from protocol import onboard as ob
-
-            mod.request(m.ModelBegin(5, len(other), ob.crc32(other), 1), reply=(m.Ack,))
-            mod.request(m.ModelChunk(5, 0, tuple(other[:48])), extra_s=1.0, reply=(m.Ack,))
-            try:
-                mod.request(S.Stall(), reply=(m.Ack,))
-            except Exception:  # noqa: BLE001 - the reset may overtake the ACK
-                pass
-            time.sleep(1.0)
-            assert info(mod)["crc32"] == got["crc32"]
-            res = locate_onboard(mod, model=model)
-        time.sleep(0.2)
-    assert res["status"] == "localized" and max(abs(res["peak_cell"][0] - 4), abs(res["peak_cell"][1] - 19)) <= 1
-    assert res["checks"]["exact"]["match"] and res["checks"]["host_agrees"]
-    # the first pose is the reference policy's choice from the uniform prior
-    assert res["steps"][0]["candidate"] == ob.choose(image, ob.vt_table(image, 8), ob.new_belief())[0]
-    size = S.firmware_size()
-    assert sim.stack_peak_bytes is not None and size["stack_margin_bytes"] - sim.stack_peak_bytes >= 64
-
-
-def test_locate_refuses_bad_requests(client):
-    e = client.request(m.Locate(0, 8, 100)).msg
-    assert isinstance(e, m.Error) and (e.code, e.detail) in ((m.ErrorCode.BAD_ARGUMENT, 0),)
-    client.write(pc.encode(m.Ping(1), 9))  # a LOCATE with an empty body: BAD_LENGTH (detail 4)
-    from mock_device.testing import raw_frame
-
-    client.write(raw_frame(1, 0x19, 4321))
-    err = None
-    for _ in range(20):
-        item = client.receive(1.0)
-        if isinstance(item, pc.Frame) and item.seq == 4321:
-            err = item.msg
-            break
-    assert isinstance(err, m.Error) and (err.code, err.detail) == (m.ErrorCode.BAD_LENGTH, 4)
