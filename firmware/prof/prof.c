@@ -1,7 +1,7 @@
 /* The LOCATE kernel profiler's image (firmware/prof/profile.py): the firmware's onboard.c, model.c and the
  * 1 ms tick (clock.c, servo.c) on the ATmega128, replaying a generated sequence of (pose, reading) steps
  * (seq.h: a fresh belief every SEQ_RESET steps). PORTA marks the spans: 1..2 the policy (ob_choose),
- * 3..4 the update (ob_pose + ob_update, as main.c times it). After each step it keeps the chosen candidate
+ * 3..4 the update (ob_pose + ob_update, as locate.c times it). After each step it keeps the chosen candidate
  * and the CRC-16 of the belief, which the host compares with protocol/onboard.py. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
