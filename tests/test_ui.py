@@ -176,14 +176,15 @@ def test_trial_refusals_name_the_problem():
     assert not s.busy and s.history == []
 
 
-def test_session_trial_step_by_step_updates_beliefs():
+def test_session_trial_step_by_step_updates_beliefs(tmp_path):
+    from seres_hil.datafile import read_file
     from seres_hil.ui.mockpanel import _registry, build_mock
 
     dev = build_mock("bench", (17.0, 17.0), seed=1, time_scale=0.0)
     register, unregister, _ = _registry()
     url = register(f"test-step-{os.getpid()}", dev)
     seen = []
-    s = Session(auto_prompts=True)
+    s = Session(auto_prompts=True, data_dir=tmp_path)
     s.on(lambda ev, d: seen.append(ev))
     s.auto_operator = lambda act: dev.set_source(*((0.0, 0.0) if act.get("beacon") != "trial" else (17.0, 17.0)))
     try:
@@ -198,6 +199,10 @@ def test_session_trial_step_by_step_updates_beliefs():
         assert len(s.history) == 1 and set(s.history[0]["methods"]) == {"bayes-ring", "eim"}
         assert s.history[0]["truth_cell"] == [16, 16]
         assert s.history[0]["methods"]["bayes-ring"]["error_cells"] <= 3
+        # the finished trial is logged once, after the log's start record, with each method's details
+        text = (tmp_path / "trials.jsonl").read_text()
+        assert text.count('"record":"start"') == 1 and text.count('"record":"trial"') == 1 and '"details"' in text
+        assert read_file(tmp_path / "trials.jsonl", kind="trials") is not None
     finally:
         s.close()
         unregister(f"test-step-{os.getpid()}")

@@ -292,32 +292,7 @@ class Locator:
             ],
             "methods": {"adaptive": {k: res.get(k) for k in keys}},
         }
-        with s._lock:
-            s.history.append(rec)
-            del s.history[: -s.max_history]
-        if s.data_dir is not None:
-            from ..datafile import RecordWriter
-
-            log = s.data_dir / "trials.jsonl"
-            try:
-                new = not log.exists() or log.stat().st_size == 0
-                with RecordWriter(log, append=not new) as w:
-                    if new:
-                        w.write(
-                            {
-                                "record": "start",
-                                "kind": "trials",
-                                "schema": 1,
-                                "model": s.model_source,
-                                "host_time": round(time.time(), 3),
-                            }
-                        )
-                    for st in live.steps:
-                        w.write({**st, "name": rec["name"]})
-                    w.write(rec)
-            except (OSError, ValueError) as e:
-                s.message(f"could not log the Locate run to {log}: {e}", "warning")
-        s.emit("trials", record=rec)
+        s.add_trial(rec, [*({**st, "name": rec["name"]} for st in live.steps), rec], "the Locate run")
 
 
 def result_text(live: LiveLocate | None) -> str:

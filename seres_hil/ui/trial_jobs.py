@@ -214,33 +214,37 @@ class TrialJobs(SessionCore):
             "readings": readings.to_dict(),
             "methods": methods,
         }
+        from ..trials import detail
+
+        details = {n: detail(n, r) for n, r in tr.results.items() if n in tr.methods}
+        self.add_trial(rec, [{**rec, "details": details}], "the trial")
+
+    def add_trial(self, rec: dict, log_records: list[dict], what: str) -> None:
+        """Put a finished trial's record in the history (the newest ``max_history``), append
+        ``log_records`` to the data directory's ``trials.jsonl`` (its start record first when the file is
+        new; a write that fails is a warning naming ``what``), and tell the listeners (event ``trials``)."""
+        from ..datafile import RecordWriter
+
         with self._lock:
             self.history.append(rec)
             del self.history[: -self.max_history]
         if self.data_dir is not None:
-            self._log_trial(rec, tr)
+            log = self.data_dir / "trials.jsonl"
+            try:
+                new = not log.exists() or log.stat().st_size == 0
+                with RecordWriter(log, append=not new) as w:
+                    if new:
+                        w.write(
+                            {
+                                "record": "start",
+                                "kind": "trials",
+                                "schema": 1,
+                                "model": self.model_source,
+                                "host_time": round(time.time(), 3),
+                            }
+                        )
+                    for r in log_records:
+                        w.write(r)
+            except (OSError, ValueError) as e:
+                self.message(f"could not log {what} to {log}: {e}", "warning")
         self.emit("trials", record=rec)
-
-    def _log_trial(self, rec: dict, tr: LiveTrial) -> None:
-        from ..datafile import RecordWriter
-        from ..trials import detail
-
-        assert self.data_dir is not None
-        log = self.data_dir / "trials.jsonl"
-        try:
-            new = not log.exists() or log.stat().st_size == 0
-            with RecordWriter(log, append=not new) as w:
-                if new:
-                    w.write(
-                        {
-                            "record": "start",
-                            "kind": "trials",
-                            "schema": 1,
-                            "model": self.model_source,
-                            "host_time": round(time.time(), 3),
-                        }
-                    )
-                details = {n: detail(n, r) for n, r in tr.results.items() if n in tr.methods}
-                w.write({**rec, "details": details})
-        except (OSError, ValueError) as e:
-            self.message(f"could not log the trial to {log}: {e}", "warning")
