@@ -7,6 +7,12 @@ module (or simulates T of them) to the commanded poses and returns the mean of n
 A trial stops when its 90 % credible region is one connected part whose area is at most ``stop_deg²``
 (and P(no beacon) is below `FOUND_P_NONE`), when P(no beacon) reaches `NOT_FOUND_P_NONE`, or after ``max_readings``.
 
+Where the detector points: with a model whose calibration fitted the servo's play (``model.servo_play``,
+from sweeps in both directions), each update uses the commanded poses through that play
+(`seres_hil.localize.servo_play`: the shaft lags half the backlash on the side it came from) and blurs by
+the slop only; the step records carry it as ``shaft_deg``. ``policy.servo_model = False`` takes the
+reported pose as where the detector points.
+
 Choosing the second pose of many trials at once: the belief after the first reading is a function of
 that reading alone (the first pose is the same in every trial), so the choice is cached by the
 reading rounded to 1/n count (computed once from the commanded pose); every later choice is computed

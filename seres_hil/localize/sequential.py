@@ -41,7 +41,16 @@ from seres_hil.localize.reading import (
 )
 from seres_hil.localize.validate import check_readings
 
-__all__ = ["P_NONE_PRIOR", "MODE_MASS", "WORKSPACE_DEG", "Belief", "summarize", "paper_cells", "workspace_mask"]
+__all__ = [
+    "P_NONE_PRIOR",
+    "MODE_MASS",
+    "WORKSPACE_DEG",
+    "Belief",
+    "summarize",
+    "paper_cells",
+    "workspace_mask",
+    "region_polygon",
+]
 
 #: Prior probability that no beacon is in view.
 P_NONE_PRIOR = 0.1
