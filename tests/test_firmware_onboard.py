@@ -153,6 +153,22 @@ def test_model_survives_a_restart_and_locate_matches_the_reference(built, onboar
             time.sleep(1.0)
             assert info(mod)["crc32"] == got["crc32"]
             res = locate_onboard(mod, model=model)
+            # an ABORT during a LOCATE: the result says aborted (3), then the servos park and the ABORT is ACKed
+            seq = mod._next_seq()
+            mod._send(m.Locate(12, 8, 65535), seq)
+            mod._send(m.Abort(), 900)
+            frames = []
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not any(isinstance(f.msg, m.Ack) for f in frames):
+                f = mod._poll(time.monotonic() + 0.5)
+                if f is not None:
+                    frames.append(f)
+            kinds = [type(f.msg).__name__ for f in frames]
+            assert "LocateResult" in kinds and kinds.index("LocateResult") < kinds.index("Ack"), kinds
+            assert [f.msg.status for f in frames if isinstance(f.msg, m.LocateResult)] == [3]
+            assert [f.seq for f in frames if isinstance(f.msg, m.Ack)] == [900]
+            st = mod.status()
+            assert (st["yaw"], st["pitch"], st["busy"]) == (0.0, 0.0, False), st
         time.sleep(0.2)
     assert res["status"] == "localized" and max(abs(res["peak_cell"][0] - 4), abs(res["peak_cell"][1] - 19)) <= 1
     assert res["checks"]["exact"]["match"] and res["checks"]["host_agrees"]

@@ -7,6 +7,8 @@
 #include "clock.h"
 #include "dispatch.h"
 #include "link.h"
+#include "proto.h"
+#include "reply.h"
 #include "servo.h"
 
 sweep_state_t sw;
@@ -59,4 +61,21 @@ void wait_ms(uint16_t ms, uint8_t serve)
         }
         idle();
     }
+}
+
+void busy_end(void)
+{
+    if (sw.aborts) {
+        /* still busy while parking: the link is served, a duplicate ABORT is ignored (its ACK follows) */
+        servo_set_target(0, 0);
+        wait_motion(2);
+        for (uint8_t k = 0; k < sw.aborts; k++) {
+            cur_type = T_ABORT;
+            cur_seq = sw.abort_seq[k];
+            cur_crc = sw.abort_crc[k];
+            reply_ack(T_ABORT);
+        }
+        sw.aborts = 0;
+    }
+    sw.running = 0;
 }

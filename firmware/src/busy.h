@@ -27,5 +27,8 @@ void service(void);
 void wait_motion(uint8_t serve);
 /* Wait ms milliseconds; serve: the link is served, and the wait ends at an ABORT. */
 void wait_ms(uint16_t ms, uint8_t serve);
+/* End a SWEEP or LOCATE after its last reply: if it was aborted, park the servos (serving the link) and
+ * ACK every ABORT it received; then the module is no longer busy. */
+void busy_end(void);
 
 #endif

@@ -99,16 +99,5 @@ void do_locate(const uint8_t *b, uint16_t seq)
     put16(body + 6, s.none_q16);
     put32(body + 8, crc);
     send_frame(T_LOCATE_RESULT, seq, body, 12);
-    if (sw.aborts) {
-        servo_set_target(0, 0);
-        wait_motion(2);
-        for (uint8_t k = 0; k < sw.aborts; k++) {
-            cur_type = T_ABORT;
-            cur_seq = sw.abort_seq[k];
-            cur_crc = sw.abort_crc[k];
-            reply_ack(T_ABORT);
-        }
-        sw.aborts = 0;
-    }
-    sw.running = 0;
+    busy_end();
 }

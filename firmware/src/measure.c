@@ -117,17 +117,5 @@ void do_sweep(const uint8_t *b, uint16_t seq)
     put16(body + 2, sent);
     body[4] = sent < points ? SWEEP_ABORTED : SWEEP_COMPLETE;
     send_frame(T_DONE, seq, body, 5);
-    if (sw.aborts) {
-        /* still busy while parking: the link is served, a duplicate ABORT is ignored (its ACK follows) */
-        servo_set_target(0, 0);
-        wait_motion(2);
-        for (uint8_t k = 0; k < sw.aborts; k++) {
-            cur_type = T_ABORT;
-            cur_seq = sw.abort_seq[k];
-            cur_crc = sw.abort_crc[k];
-            reply_ack(T_ABORT);
-        }
-        sw.aborts = 0;
-    }
-    sw.running = 0;
+    busy_end();
 }
