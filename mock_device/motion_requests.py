@@ -128,15 +128,14 @@ class MotionRequests(MainLoop):
             self._send(Done(points=points, sent=sweep.sent, status=status), seq)
             if sweep.aborts:
                 sweep.stopping = True  # parking, still busy: the link is served, ABORTs are still noted
-                self._move_to(0, 0, 0, busy=True)
-                for s_ in sweep.aborts:
-                    self._executing = Abort()
-                    self._reply(s_, Abort.TYPE, Ack(acked_type=Abort.TYPE))
+                self._park_and_ack(sweep.aborts, busy=True)
         finally:
             self._sweep = None
 
-    def _park_and_ack(self, abort_seqs: list[int]) -> None:
-        self._move_to(0, 0, 0, busy=False)
+    def _park_and_ack(self, abort_seqs: list[int], busy: bool = False) -> None:
+        """Park the servos, then ACK each ABORT (by its seq). ``busy``: the end of a SWEEP or LOCATE, which
+        stays busy while parking (the link is served, further ABORTs are noted in the same list)."""
+        self._move_to(0, 0, 0, busy=busy)
         for s in abort_seqs:
             self._executing = Abort()
             self._reply(s, Abort.TYPE, Ack(acked_type=Abort.TYPE))

@@ -22,7 +22,6 @@ import numpy as np
 
 from protocol import onboard as ob
 from protocol.messages import (
-    Abort,
     Ack,
     ErrorCode,
     Locate,
@@ -225,9 +224,6 @@ class Onboard:
             )
             if sweep.aborts:
                 sweep.stopping = True
-                d._move_to(0, 0, 0, busy=True)
-                for s_ in sweep.aborts:
-                    d._executing = Abort()
-                    d._reply(s_, Abort.TYPE, Ack(acked_type=Abort.TYPE))
+                d._park_and_ack(sweep.aborts, busy=True)
         finally:
             d._sweep = None
