@@ -213,6 +213,11 @@ def live_ui(tmp_path_factory):
     _stop(proc)
 
 
+def _wrong(token: str) -> str:
+    """The token with its last character changed (a random token may already end in "x")."""
+    return token[:-1] + ("y" if token[-1] == "x" else "x")
+
+
 def _parts(url: str) -> tuple[str, int, str]:
     u = urlsplit(url)
     token = dict(q.split("=", 1) for q in u.query.split("&"))["token"]
@@ -249,7 +254,7 @@ def test_raw_websocket_needs_the_served_origin_and_the_token(live_ui):
     assert _refused(port, good_origin)  # the right Origin alone
     assert _refused(port, "http://evil.example", cookie)  # a foreign page, even with the cookie
     assert _refused(port, f"http://127.0.0.1:{port + 1}", cookie)  # another port of this host
-    assert _refused(port, good_origin, f"seres-hil-token-{port}={token[:-1]}x")  # a wrong token
+    assert _refused(port, good_origin, f"seres-hil-token-{port}={_wrong(token)}")  # a wrong token
     assert _refused(port, good_origin, f"seres-hil-token-{port + 1}={token}")  # another dashboard's cookie
     for origin in (good_origin, f"http://localhost:{port}"):
         with _ws(port, origin, cookie) as conn:  # accepted: the viser client state arrives
@@ -273,7 +278,7 @@ def test_the_printed_url_sets_the_cookie_and_a_bare_url_is_refused(live_ui):
     cookie = e.value.headers["Set-Cookie"]
     assert cookie.startswith(f"seres-hil-token-{port}={token};") and "HttpOnly" in cookie \
         and "SameSite=Strict" in cookie
-    for bare, code in ((url.split("?")[0], 401), (url[:-1] + "x", 403)):
+    for bare, code in ((url.split("?")[0], 401), (url[:-1] + _wrong(token)[-1], 403)):
         with pytest.raises(urllib.error.HTTPError) as e:
             opener.open(bare, timeout=10)
         assert e.value.code == code and b"?token=" in e.value.read()
